@@ -1,0 +1,50 @@
+"""The ``piezo-force`` command: one subcommand per module of this package.
+
+Each subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``. Any :class:`~piezo_force_control.errors.InputError` becomes a
+one-line ``piezo-force NAME: error: ...`` on stderr and exit code 2; argparse's own usage
+errors exit 2 as well.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..errors import InputError, SynthesisError
+
+#: subcommand name -> module in this package (``import`` is a keyword, hence the alias).
+SUBCOMMANDS = {
+    'simulate': 'simulate',
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='piezo-force',
+        description='Simulate, identify, control and diagnose a piezoelectric '
+                    'microgripper cantilever (SI units throughout).')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    sub.required = True
+    for name, module_name in SUBCOMMANDS.items():
+        module = importlib.import_module(f'{__name__}.{module_name}')
+        child = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(child)
+        child.set_defaults(_run=module.run, _name=name)
+    return parser
+
+
+def main(args=None) -> int:
+    """Entry point of ``piezo-force``; returns the exit code."""
+    parser = build_parser()
+    ns = parser.parse_args(args)
+    try:
+        code = ns._run(ns)
+    except (InputError, SynthesisError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f'piezo-force {ns._name}: error: {message}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'piezo-force {ns._name}: interrupted', file=sys.stderr)
+        return 130
+    return int(code or 0)

@@ -1,0 +1,227 @@
+"""ROS 2 parameter files and declared parameters, without rclpy.
+
+A params file has the standard layout ``NODE: ros__parameters: {...}`` (``/**`` matches
+every node). Nested mappings become dotted names, as ROS 2 flattens them:
+``dynamics: {a: 4.7e-8}`` is the parameter ``dynamics.a``. Every consumer (nodes, CLI,
+simulator, controller) works on such flat ``{name: value}`` dicts, described by
+:class:`ParamSpec` lists so that nodes can declare them with defaults and descriptions.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping
+
+import yaml
+
+from .errors import InputError
+
+__all__ = ['ParamSpec', 'flatten', 'load_params_file', 'load_params_sections',
+           'resolve_params', 'dump_params_file', 'positive', 'non_negative', 'finite',
+           'one_of', 'probability']
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Flatten nested mappings into dotted names, as ROS 2 does for params files."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """Inverse of :func:`flatten`, for writing readable params files."""
+    tree: dict[str, Any] = {}
+    for name, value in flat.items():
+        node = tree
+        parts = name.split('.')
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return tree
+
+
+def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
+    """Read a params file into ``{node_name: {dotted.name: value}}``.
+
+    Raises
+    ------
+    InputError
+        The file is missing, is not YAML, or lacks the ``ros__parameters`` layout.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+    except OSError as exc:
+        raise InputError(f'{path}: cannot read params file: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' (line {mark.line + 1})' if mark is not None else ''
+        raise InputError(f'{path}: not valid YAML{where}') from None
+    if not isinstance(document, Mapping) or not document:
+        raise InputError(f'{path}: expected "NODE: ros__parameters: ..." at the top level')
+    sections = {}
+    for node, body in document.items():
+        if not isinstance(body, Mapping) or 'ros__parameters' not in body:
+            raise InputError(f'{path}: {node}: missing "ros__parameters"')
+        params = body['ros__parameters']
+        if params is None:
+            params = {}
+        if not isinstance(params, Mapping):
+            raise InputError(f'{path}: {node}.ros__parameters: expected a mapping')
+        sections[str(node).lstrip('/')] = flatten(params)
+    return sections
+
+
+def load_params_file(path: str | os.PathLike, node: str) -> dict[str, Any]:
+    """The flat parameters of one node in a params file (``/**`` sections merged first).
+
+    A namespaced key (``/ns/cantilever``) matches the node's base name too.
+    """
+    sections = load_params_sections(path)
+    merged: dict[str, Any] = dict(sections.get('**', {}))
+    matched = '**' in sections
+    for key, params in sections.items():
+        if key != '**' and (key == node or key.rsplit('/', 1)[-1] == node):
+            merged.update(params)
+            matched = True
+    if not matched:
+        raise InputError(f'{os.fspath(path)}: no section for node "{node}" '
+                         f'(sections: {", ".join(sorted(sections))})')
+    return merged
+
+
+def dump_params_file(path: str | os.PathLike, sections: Mapping[str, Mapping[str, Any]],
+                     header: str = '') -> None:
+    """Write ``{node: flat params}`` as a params file, atomically (temp file + rename)."""
+    document = {node: {'ros__parameters': unflatten(params)}
+                for node, params in sections.items()}
+    text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+    if header:
+        text = ''.join(f'# {line}\n' for line in header.splitlines()) + text
+    path = os.fspath(path)
+    tmp = f'{path}.tmp{os.getpid()}'
+    with open(tmp, 'w', encoding='utf-8') as stream:
+        stream.write(text)
+    os.replace(tmp, path)
+
+
+# --- declared parameters -------------------------------------------------------------
+
+Check = Callable[[Any], 'str | None']
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter: dotted name, default, SI unit, description, checks.
+
+    ``checks`` are callables returning ``None`` when the value is fine or a short reason
+    (``'must be > 0'``) when it is not.
+    """
+
+    name: str
+    default: Any
+    unit: str
+    description: str
+    checks: tuple[Check, ...] = field(default=())
+
+    def coerce(self, value: Any, where: str = '') -> Any:
+        """Return ``value`` converted to the default's type, or raise InputError."""
+        prefix = f'{where}: ' if where else ''
+        kind = type(self.default)
+        try:
+            if kind is bool:
+                if not isinstance(value, bool):
+                    raise TypeError
+                out = value
+            elif kind is float:
+                if isinstance(value, bool):
+                    raise TypeError
+                out = float(value)
+            elif kind is int:
+                if isinstance(value, bool) or (isinstance(value, float)
+                                               and not value.is_integer()):
+                    raise TypeError
+                out = int(value)
+            elif kind is str:
+                if not isinstance(value, str):
+                    raise TypeError
+                out = value
+            elif kind in (list, tuple):
+                if not isinstance(value, (list, tuple)):
+                    raise TypeError
+                out = [float(v) for v in value]
+            else:
+                out = value
+        except (TypeError, ValueError):
+            raise InputError(f'{prefix}{self.name}: expected {kind.__name__}, '
+                             f'got {value!r}') from None
+        for check in self.checks:
+            reason = check(out)
+            if reason:
+                raise InputError(f'{prefix}{self.name}: {reason}, got {value!r}')
+        return out
+
+
+def resolve_params(specs: Iterable[ParamSpec], given: Mapping[str, Any], where: str = '',
+                   allow_unknown: bool = False) -> dict[str, Any]:
+    """Defaults overlaid with ``given``, each value coerced and checked.
+
+    Raises
+    ------
+    InputError
+        Naming the first bad or unknown field (prefixed by ``where``, e.g. the file).
+    """
+    specs = list(specs)
+    by_name = {spec.name: spec for spec in specs}
+    if not allow_unknown:
+        unknown = sorted(set(given) - set(by_name))
+        if unknown:
+            prefix = f'{where}: ' if where else ''
+            raise InputError(f'{prefix}{unknown[0]}: unknown parameter')
+    out = {spec.name: spec.default for spec in specs}
+    for name, value in given.items():
+        if name in by_name:
+            out[name] = by_name[name].coerce(value, where)
+    return out
+
+
+def _all_finite(value: Any) -> bool:
+    values = value if isinstance(value, (list, tuple)) else [value]
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def finite(value: Any) -> str | None:
+    return None if _all_finite(value) else 'must be finite'
+
+
+def positive(value: Any) -> str | None:
+    values = value if isinstance(value, (list, tuple)) else [value]
+    if not _all_finite(value):
+        return 'must be finite'
+    return None if all(v > 0 for v in values) else 'must be > 0'
+
+
+def non_negative(value: Any) -> str | None:
+    values = value if isinstance(value, (list, tuple)) else [value]
+    if not _all_finite(value):
+        return 'must be finite'
+    return None if all(v >= 0 for v in values) else 'must be >= 0'
+
+
+def probability(value: Any) -> str | None:
+    if not _all_finite(value):
+        return 'must be finite'
+    return None if 0.0 <= value <= 1.0 else 'must be within [0, 1]'
+
+
+def one_of(*choices: str) -> Check:
+    def check(value: Any) -> str | None:
+        return None if value in choices else f'must be one of {", ".join(choices)}'
+    return check

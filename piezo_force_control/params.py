@@ -156,11 +156,23 @@ class ParamSpec:
             elif kind in (list, tuple):
                 if not isinstance(value, (list, tuple)):
                     raise TypeError
-                out = [float(v) for v in value]
+                if self.default and isinstance(self.default[0], str):
+                    if not all(isinstance(v, str) for v in value):
+                        raise TypeError
+                    out = list(value)
+                else:
+                    # YAML 1.1 reads 1e-08 (no dot) as a string; ROS reads it as a number
+                    if any(isinstance(v, bool) for v in value):
+                        raise TypeError
+                    out = [float(v) for v in value]
             else:
                 out = value
         except (TypeError, ValueError):
-            raise InputError(f'{prefix}{self.name}: expected {kind.__name__}, '
+            expected = kind.__name__
+            if kind in (list, tuple):
+                expected = ('list of str' if self.default and isinstance(self.default[0], str)
+                            else 'list of numbers')
+            raise InputError(f'{prefix}{self.name}: expected {expected}, '
                              f'got {value!r}') from None
         for check in self.checks:
             reason = check(out)

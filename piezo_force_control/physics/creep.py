@@ -1,0 +1,35 @@
+"""Creep: the slow drift of the deflection after a voltage step (Fig. 7 of the paper).
+
+The linear creep operator ``psi_creep = sum_i k_i / (tau_i s + 1) * U`` adds a few percent
+of the step over tens of seconds. It is linear, so it is discretized exactly.
+"""
+from __future__ import annotations
+
+from ..errors import InputError
+from ..params import ParamSpec, finite, positive
+from .block import PhysicsBlock
+
+
+class LinearCreep(PhysicsBlock):
+    """Sum of first-order creep terms acting on the voltage."""
+
+    name = 'creep'
+    summary = 'linear creep operator'
+    default_enabled = True
+    PARAMETERS = (
+        ParamSpec('gains', [1.0e-8, 1.5e-8], 'm/V', 'static gain k_i of each creep term',
+                  (finite,)),
+        ParamSpec('time_constants', [2.0, 20.0], 's', 'time constant tau_i of each term',
+                  (positive,)),
+    )
+
+    def check(self, where: str) -> None:
+        if len(self['gains']) != len(self['time_constants']):
+            prefix = f'{where}: ' if where else ''
+            raise InputError(f'{prefix}creep.time_constants: needs one per gain '
+                             f'({len(self["gains"])}), got {len(self["time_constants"])}')
+        if len(self['gains']) > 4:
+            prefix = f'{where}: ' if where else ''
+            raise InputError(f'{prefix}creep.gains: at most 4 terms, '
+                             f'got {len(self["gains"])}')
+

@@ -1,0 +1,58 @@
+"""The manipulated micro-object: mass, damping, stiffness, unilateral contact (Eq. 4-6).
+
+In contact the object's compression is ``c = delta + q - gap`` (``q``: the finger's tip
+position toward the object) and it pushes back with the manipulation force
+
+    Fm = me * c'' + ce * c' + ke * c   (>= 0: an object cannot pull).
+
+Contact is lost when Fm would turn negative; the object then relaxes on its own and
+contact returns when the tip reaches its surface again.
+"""
+from __future__ import annotations
+
+from ..errors import InputError
+from ..params import ParamSpec, non_negative, one_of
+from .block import PhysicsBlock
+
+#: preset -> (stiffness N/m, damping N s/m, mass kg). See README "Micro-object presets":
+#: the flexible object lowers the static gain to sp/(se+sp) = 0.885, the softest object
+#: inside the +-alpha_e/alpha_o = +-12.7 % gain uncertainty the H-infinity design covers.
+OBJECT_PRESETS = {
+    'flexible': (4.0e3, 0.2, 1.0e-6),
+    'rigid': (1.0e5, 1.0, 1.0e-7),
+}
+
+
+class MicroObject(PhysicsBlock):
+    """Micro-object in contact with the tip; ``preset: none`` means no object at all."""
+
+    name = 'object'
+    summary = 'micro-object in contact'
+    PARAMETERS = (
+        ParamSpec('preset', 'flexible', '',
+                  'none | flexible | rigid | custom (custom uses stiffness/damping/mass)',
+                  (one_of('none', 'flexible', 'rigid', 'custom'),)),
+        ParamSpec('stiffness', 4.0e3, 'N/m', 'ke of a custom object', (non_negative,)),
+        ParamSpec('damping', 0.2, 'N s/m', 'ce of a custom object', (non_negative,)),
+        ParamSpec('mass', 1.0e-6, 'kg', 'effective mass me of a custom object',
+                  (non_negative,)),
+        ParamSpec('gap', 0.0, 'm', 'distance from the tip at rest to the object surface '
+                  '(0: touching)', (non_negative,)),
+    )
+
+    @property
+    def present(self) -> bool:
+        return self['preset'] != 'none'
+
+    def properties(self) -> tuple[float, float, float]:
+        """``(ke N/m, ce N s/m, me kg)`` of the selected preset or custom values."""
+        preset = self['preset']
+        if preset in OBJECT_PRESETS:
+            return OBJECT_PRESETS[preset]
+        return self['stiffness'], self['damping'], self['mass']
+
+    def check(self, where: str) -> None:
+        if self['preset'] == 'custom' and self['stiffness'] <= 0:
+            prefix = f'{where}: ' if where else ''
+            raise InputError(f'{prefix}object.stiffness: must be > 0 for a custom object, '
+                             f'got {self["stiffness"]}')

@@ -1,0 +1,418 @@
+"""The simulated force cantilever: the physics blocks composed into one plant.
+
+:class:`CantileverPlant` validates the blocks' parameters (one flat, dotted params dict,
+as in ``config/cantilever.yaml``), turns them into the exact zero-order-hold coefficients
+of the one kernel (:mod:`~piezo_force_control.physics.kernel`) and keeps the state. The
+same object serves the ``cantilever`` node (``step`` one sample at a time), ``simulate``
+(``simulate`` a whole signal) and the closed loop, so all three give the same numbers.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import scipy.linalg
+
+from ..errors import InputError
+from ..params import ParamSpec, load_params_file, non_negative, positive
+from . import kernel as K
+from .amplifier import VoltageAmplifier
+from .block import PhysicsBlock
+from .contact_nonlinearity import ContactNonlinearity
+from .creep import LinearCreep
+from .delay import TransportDelay
+from .dynamics import CantileverDynamics
+from .hysteresis import BoucWenHysteresis
+from .micro_object import MicroObject
+from .noise import NoiseStream
+from .second_mode import SecondMode
+from .sensor import DeflectionSensor, ForceSensor
+from .sensor_dynamics import SensorDynamics
+from .thermal_drift import ThermalDrift
+
+#: every block of the plant, in signal order
+BLOCKS: tuple[type[PhysicsBlock], ...] = (
+    TransportDelay, VoltageAmplifier, BoucWenHysteresis, LinearCreep, ThermalDrift,
+    CantileverDynamics, SecondMode, MicroObject, ContactNonlinearity,
+    ForceSensor, DeflectionSensor, SensorDynamics,
+)
+
+GENERAL_SPECS = (
+    ParamSpec('sample_rate', 10000.0, 'Hz', 'plant and sensor sample rate (ZOH voltage)',
+              (positive,)),
+    ParamSpec('seed', 0, '', 'seed of the sensor noise (same seed, same samples)',
+              (non_negative,)),
+)
+
+#: parameters of the cantilever node itself, allowed in the same params-file section
+NODE_SPECS = (
+    ParamSpec('clock_mode', 'lockstep', '', 'lockstep (sim time, owns /clock) | wall'),
+    ParamSpec('lockstep_timeout', 1.0, 's',
+              'wall time to wait for the voltage of a step before stepping anyway',
+              (positive,)),
+    ParamSpec('start_timeout', 10.0, 's',
+              'wall time to wait for a matched voltage publisher before starting',
+              (non_negative,)),
+    ParamSpec('duration', 0.0, 's', 'simulated time after which the node stops (0: never)',
+              (non_negative,)),
+    ParamSpec('frame_id', 'force_cantilever_tip', '', 'frame_id of the force messages'),
+    ParamSpec('lockstep_inputs', ['voltage'], '',
+              'topics awaited each step: voltage, and finger when the finger is simulated'),
+)
+
+
+@dataclass(frozen=True)
+class PlantSample:
+    """One measurement at time ``t`` (s): sensors and the true values behind them."""
+
+    t: float
+    force: float            #: measured manipulation force, N
+    deflection: float       #: measured tip deflection, m
+    force_true: float       #: true manipulation force Fm, N
+    deflection_true: float  #: true deflection, m
+    in_contact: bool
+    voltage: float          #: voltage applied over the period before t, V
+    psi: float              #: static deflection psi(U) over that period, m
+
+
+@dataclass
+class SimResult:
+    """Arrays of a simulation, one entry per sample time ``t`` (s)."""
+
+    t: np.ndarray
+    force: np.ndarray
+    deflection: np.ndarray
+    force_true: np.ndarray
+    deflection_true: np.ndarray
+    in_contact: np.ndarray
+    voltage: np.ndarray
+    psi: np.ndarray
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_rows(cls, t: np.ndarray, rows: np.ndarray, params: dict) -> 'SimResult':
+        return cls(t=t, force=rows[:, K.O_FORCE].copy(), deflection=rows[:, K.O_DEFL].copy(),
+                   force_true=rows[:, K.O_FORCE_TRUE].copy(),
+                   deflection_true=rows[:, K.O_DEFL_TRUE].copy(),
+                   in_contact=rows[:, K.O_CONTACT] > 0.5, voltage=rows[:, K.O_VOLTAGE].copy(),
+                   psi=rows[:, K.O_PSI].copy(), params=params)
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretization of x' = A x + B u."""
+    n, m = b.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n] = a
+    block[:n, n:] = b
+    e = scipy.linalg.expm(block * period)
+    return e[:n, :n].copy(), e[:n, n:].copy()
+
+
+class PlantConfig:
+    """Validated blocks of one plant and the kernel coefficients they give."""
+
+    def __init__(self, params: Mapping[str, Any] | None = None, where: str = ''):
+        params = dict(params or {})
+        known = {s.name for s in CantileverPlant.parameter_specs()}
+        node_only = {s.name for s in NODE_SPECS}
+        prefix = f'{where}: ' if where else ''
+        for name in params:
+            if name not in known and name not in node_only:
+                raise InputError(f'{prefix}{name}: unknown parameter')
+        general = {s.name: params[s.name] for s in GENERAL_SPECS if s.name in params}
+        self.general = {s.name: (s.coerce(general[s.name], where) if s.name in general
+                                 else s.default) for s in GENERAL_SPECS}
+        self.blocks: dict[str, PhysicsBlock] = {}
+        for block_type in BLOCKS:
+            head = block_type.name + '.'
+            mine = {n[len(head):]: v for n, v in params.items() if n.startswith(head)}
+            self.blocks[block_type.name] = block_type(mine, where)
+        self.params = self.to_params()
+        self._build()
+
+    def __getitem__(self, name: str) -> PhysicsBlock:
+        return self.blocks[name]
+
+    @property
+    def sample_period(self) -> float:
+        return 1.0 / self.general['sample_rate']
+
+    def to_params(self) -> dict[str, Any]:
+        out = dict(self.general)
+        for block in self.blocks.values():
+            out.update(block.to_params())
+        return out
+
+    def object_properties(self) -> tuple[float, float, float] | None:
+        """``(ke, ce, me)`` of the object in contact, or None without an object."""
+        obj = self.blocks['object']
+        return obj.properties() if obj.present else None
+
+    def _build(self) -> None:
+        T = self.sample_period
+        b = self.blocks
+        dyn = b['dynamics']
+        p = np.zeros(K.P_SIZE)
+        p[K.P_T] = T
+        p[K.P_DP] = dyn['dp']
+        p[K.P_SP] = dyn['sp']
+        hyst = b['hysteresis']
+        p[K.P_HYST_ON] = float(hyst.enabled)
+        p[K.P_BW_ALPHA], p[K.P_BW_BETA], p[K.P_BW_GAMMA] = (
+            hyst['alpha'], hyst['beta'], hyst['gamma'])
+        creep = b['creep']
+        if creep.enabled:
+            p[K.P_CREEP_N] = len(creep['gains'])
+            for i, (k_i, tau_i) in enumerate(zip(creep['gains'], creep['time_constants'])):
+                decay = math.exp(-T / tau_i)
+                p[K.P_CREEP_DECAY + i] = decay
+                p[K.P_CREEP_GAIN + i] = k_i * (1.0 - decay)
+        thermal = b['thermal_drift']
+        p[K.P_THERM_ON] = float(thermal.enabled)
+        p[K.P_THERM_AMP] = thermal['amplitude']
+        p[K.P_THERM_TAU] = thermal['time_constant']
+        amp = b['amplifier']
+        p[K.P_AMP_ON] = float(amp.enabled)
+        p[K.P_VMIN], p[K.P_VMAX] = amp['voltage_min'], amp['voltage_max']
+        p[K.P_AMP_ALPHA] = math.exp(-2.0 * math.pi * amp['bandwidth'] * T)
+        p[K.P_SLEW_STEP] = amp['slew_rate'] * T
+        obj = b['object']
+        p[K.P_OBJ_PRESENT] = float(obj.present)
+        p[K.P_GAP] = obj['gap']
+        ke, ce, me = obj.properties() if obj.present else (0.0, 0.0, 0.0)
+        p[K.P_KE] = ke
+        cn = b['contact_nonlinearity']
+        p[K.P_CN_ON] = float(cn.enabled and obj.present)
+        p[K.P_CN_EXP] = cn['exponent']
+        p[K.P_CN_CREF] = cn['reference_compression']
+        sd_on = b['sensor_dynamics'].enabled
+        fs, ds = b['force_sensor'], b['deflection_sensor']
+        p[K.P_SD_ON] = float(sd_on)
+        p[K.P_F_ALPHA] = math.exp(-2.0 * math.pi * fs['bandwidth'] * T)
+        p[K.P_D_ALPHA] = math.exp(-2.0 * math.pi * ds['bandwidth'] * T)
+        p[K.P_F_DRIFT] = fs['offset_drift'] * T
+        p[K.P_D_DRIFT] = ds['offset_drift'] * T
+        p[K.P_F_NOISE], p[K.P_F_RES] = fs['noise_std'], fs['resolution']
+        p[K.P_D_NOISE], p[K.P_D_RES] = ds['noise_std'], ds['resolution']
+        delay = b['delay']
+        p[K.P_DELAY_N] = round(delay['time'] / T) if delay.enabled else 0
+        self.p = p
+        self._build_mechanics(T, dyn, b['second_mode'], ke, ce, me, obj.present)
+
+    def _build_mechanics(self, T, dyn, mode2, ke, ce, me, present) -> None:
+        """Exact ZOH matrices of the cantilever modes, free and in contact (Eq. 4-6).
+
+        State [x1, v1, x2, v2] (modal deflections), inputs [psi, F_ext, q - gap, F_nl].
+        Each mode: a_i x_i'' + b_i x_i' + x_i = psi + sp (F_ext - Fm); delta = sum w_i x_i.
+        In contact Fm = me c'' + ce c' + ke c + F_nl with c = delta + q - gap, solved for
+        Fm algebraically (the object's mass loads the modes).
+        """
+        sp = dyn['sp']
+        a2, b2 = mode2.modal_coefficients()
+        w2 = mode2['weight'] if mode2.enabled else 0.0
+        a = np.array([dyn['a'], a2])
+        bb = np.array([dyn['b'], b2])
+        w = np.array([1.0 - w2, w2])
+        A0 = np.zeros((4, 4))
+        Bp = np.zeros(4)
+        for i in range(2):
+            A0[2 * i, 2 * i + 1] = 1.0
+            A0[2 * i + 1, 2 * i] = -1.0 / a[i]
+            A0[2 * i + 1, 2 * i + 1] = -bb[i] / a[i]
+            Bp[2 * i + 1] = 1.0 / a[i]
+        B_free = np.zeros((4, 4))
+        B_free[:, 0] = Bp
+        B_free[:, 1] = sp * Bp
+        S = float(np.sum(w / a))
+        D = 1.0 + me * sp * S
+        kz = np.zeros(4)
+        for i in range(2):
+            kz[2 * i] = (-me * w[i] / a[i] + ke * w[i]) / D
+            kz[2 * i + 1] = (-me * w[i] * bb[i] / a[i] + ce * w[i]) / D
+        ku = np.array([me * S, me * S * sp, ke, 1.0]) / D
+        A_c = A0 - sp * np.outer(Bp, kz)
+        B_c = B_free - sp * np.outer(Bp, ku)
+        self.phi_f, self.gam_f = _zoh(A0, B_free, T)
+        self.phi_c, self.gam_c = _zoh(A_c, B_c, T)
+        self.kz, self.ku, self.wv = kz, ku, w
+        # the object relaxing on its own while out of contact
+        if not present:
+            phi_o = np.zeros((2, 2))
+        elif me > 0:
+            phi_o, _ = _zoh(np.array([[0.0, 1.0], [-ke / me, -ce / me]]), np.zeros((2, 1)), T)
+        elif ce > 0:
+            phi_o = np.array([[math.exp(-ke * T / ce), 0.0], [0.0, 0.0]])
+        else:
+            phi_o = np.zeros((2, 2))
+        self.phi_o = phi_o
+
+    def kernel_coefficients(self) -> tuple[np.ndarray, ...]:
+        return (self.p, self.phi_f, self.gam_f, self.phi_c, self.gam_c, self.kz, self.ku,
+                self.wv, self.phi_o)
+
+
+class CantileverPlant:
+    """The simulated force cantilever (with its micro-object and sensors).
+
+    Parameters
+    ----------
+    params : mapping, optional
+        Flat dotted parameters (``object.preset``, ``dynamics.a`` ...); missing ones take
+        their defaults, unknown or invalid ones raise :class:`InputError`.
+    seed : int, optional
+        Noise seed; overrides the ``seed`` parameter.
+    where : str
+        Prefix for error messages (the params file).
+
+    Notes
+    -----
+    Time advances in periods of ``1/sample_rate``; the measurement at t_k is taken just
+    before the voltage u_k is applied, which is then held over [t_k, t_k + T).
+    """
+
+    def __init__(self, params: Mapping[str, Any] | None = None, seed: int | None = None,
+                 where: str = ''):
+        self.config = PlantConfig(params, where)
+        self._row = np.zeros(K.O_SIZE)
+        self.reset(seed)
+
+    # --- construction -----------------------------------------------------------------
+    @classmethod
+    def parameter_specs(cls) -> list[ParamSpec]:
+        """Every plant parameter (general + each block's), with defaults and units."""
+        specs = list(GENERAL_SPECS)
+        for block_type in BLOCKS:
+            specs.extend(block_type.parameter_specs())
+        return specs
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any] | None = None, seed: int | None = None,
+                    where: str = '') -> 'CantileverPlant':
+        return cls(params, seed=seed, where=where)
+
+    @classmethod
+    def from_file(cls, path, node: str = 'cantilever', overrides: Mapping | None = None,
+                  seed: int | None = None) -> 'CantileverPlant':
+        """Plant from a params file's ``node`` section (node-only entries ignored)."""
+        params = load_params_file(path, node)
+        params.update(overrides or {})
+        return cls(params, seed=seed, where=str(path))
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """All plant parameters in effect (flat, dotted)."""
+        return dict(self.config.params)
+
+    @property
+    def sample_period(self) -> float:
+        return self.config.sample_period
+
+    @property
+    def time(self) -> float:
+        return float(self._z[K.Z_TIME])
+
+    @property
+    def in_contact(self) -> bool:
+        return bool(self._z[K.Z_CONTACT] > 0.5)
+
+    # --- state ------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> PlantSample:
+        """Back to rest at t = 0 (object touching when gap = 0); returns the first sample."""
+        self.seed = int(self.config.general['seed'] if seed is None else seed)
+        self._noise_f = NoiseStream(self.seed, 0)
+        self._noise_d = NoiseStream(self.seed, 1)
+        z = np.zeros(K.Z_SIZE)
+        obj = self.config['object']
+        z[K.Z_CONTACT] = 1.0 if (obj.present and obj['gap'] <= 0.0) else 0.0
+        z[K.Z_QG] = -obj['gap']
+        self._z = z
+        self._dbuf = np.zeros(max(1, int(self.config.p[K.P_DELAY_N])))
+        K.measure(self.config.p, self.config.wv, self._z, self._noise_f.next(),
+                  self._noise_d.next(), self._row)
+        return self.measure()
+
+    def measure(self) -> PlantSample:
+        """The measurement at the current time (taken once per sample; no new noise)."""
+        r = self._row
+        return PlantSample(t=self.time, force=float(r[K.O_FORCE]),
+                           deflection=float(r[K.O_DEFL]),
+                           force_true=float(r[K.O_FORCE_TRUE]),
+                           deflection_true=float(r[K.O_DEFL_TRUE]),
+                           in_contact=bool(r[K.O_CONTACT] > 0.5), voltage=float(r[K.O_VOLTAGE]),
+                           psi=float(r[K.O_PSI]))
+
+    def step(self, voltage: float, finger_position: float = 0.0,
+             tip_force: float = 0.0) -> PlantSample:
+        """Hold ``voltage`` (V) over one period; returns the measurement at the new time.
+
+        ``finger_position`` (m) moves the object toward the tip; ``tip_force`` (N) is an
+        external load at the tip (the weight test). Non-finite inputs are refused.
+        """
+        if not (math.isfinite(voltage) and math.isfinite(finger_position)
+                and math.isfinite(tip_force)):
+            raise InputError(f'non-finite plant input: voltage={voltage}, '
+                             f'finger_position={finger_position}, tip_force={tip_force}')
+        c = self.config
+        K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o,
+                  self._z, self._dbuf, float(voltage), float(finger_position),
+                  float(tip_force))
+        K.measure(c.p, c.wv, self._z, self._noise_f.next(), self._noise_d.next(), self._row)
+        return self.measure()
+
+    def simulate(self, voltage: Sequence[float] | np.ndarray,
+                 finger_position: Sequence[float] | np.ndarray | None = None,
+                 tip_force: Sequence[float] | np.ndarray | None = None) -> SimResult:
+        """Run a whole signal from the current state; sample k is taken before voltage k.
+
+        Returns arrays of ``len(voltage)`` samples at t_k; afterwards the plant stands at
+        t_N with the next measurement available from :meth:`measure`.
+        """
+        u = np.ascontiguousarray(voltage, dtype=float)
+        n = u.size
+        q = self._input(finger_position, n, 'finger_position')
+        f = self._input(tip_force, n, 'tip_force')
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(q)) and np.all(np.isfinite(f))):
+            raise InputError('non-finite plant input in the voltage, finger_position or '
+                             'tip_force signal')
+        rows = np.empty((n, K.O_SIZE))
+        t = self.time + self.sample_period * np.arange(n)
+        if n == 0:
+            return SimResult.from_rows(t, rows, self.params)
+        rows[0] = self._row
+        c = self.config
+        noise_f = self._noise_f.take(n)
+        noise_d = self._noise_d.take(n)
+        tail = np.empty((n, K.O_SIZE))
+        K.run(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, self._z,
+              self._dbuf, u, q, f, noise_f, noise_d, tail)
+        rows[1:] = tail[:-1]
+        self._row = tail[-1].copy()
+        # the time axis drifts by rounding when built by += T; use the kernel's clock
+        return SimResult.from_rows(t, rows, self.params)
+
+    @staticmethod
+    def _input(values, n: int, name: str) -> np.ndarray:
+        if values is None:
+            return np.zeros(n)
+        arr = np.ascontiguousarray(values, dtype=float)
+        if arr.shape != (n,):
+            raise InputError(f'{name}: expected {n} samples like the voltage, got {arr.size}')
+        return arr
+
+    def reconfigure(self, changes: Mapping[str, Any], where: str = '') -> None:
+        """Apply changed parameters while keeping the state; invalid ones raise InputError
+        and leave the plant untouched."""
+        merged = self.params
+        merged.update(changes)
+        new = PlantConfig(merged, where)
+        old_delay = int(self.config.p[K.P_DELAY_N])
+        self.config = new
+        n_delay = int(new.p[K.P_DELAY_N])
+        if n_delay != old_delay:
+            self._dbuf = np.full(max(1, n_delay), self._z[K.Z_UPREV])
+            self._z[K.Z_DELAY_I] = 0.0
+        if not new['object'].present:
+            self._z[K.Z_CONTACT] = 0.0
+            self._z[K.Z_FM] = 0.0

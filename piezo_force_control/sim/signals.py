@@ -1,0 +1,100 @@
+"""Input signals from CSV files, validated, and their zero-order-hold resampling."""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+
+
+@dataclass
+class Signal:
+    """A sampled signal: time ``t`` (s, strictly increasing) and ``values`` (SI)."""
+
+    t: np.ndarray
+    values: np.ndarray
+    name: str = ''
+
+    def zoh(self, sample_period: float, t_end: float | None = None) -> tuple[np.ndarray,
+                                                                               np.ndarray]:
+        """Samples every ``sample_period`` (s) from the first time to ``t_end`` (default:
+        the last time), each holding the latest value at or before it."""
+        t0 = float(self.t[0])
+        t_end = float(self.t[-1]) if t_end is None else float(t_end)
+        n = int(math.floor((t_end - t0) / sample_period + 1e-9)) + 1
+        grid = t0 + sample_period * np.arange(n)
+        idx = np.searchsorted(self.t, grid + 1e-12 * sample_period, side='right') - 1
+        return grid, self.values[np.clip(idx, 0, None)]
+
+
+def _bad_row(path: str, columns: tuple[str, ...], indices: list[int]) -> InputError:
+    """Locate the first bad value with the csv module, for a one-line error."""
+    with open(path, newline='', encoding='utf-8') as stream:
+        reader = csv.reader(stream)
+        next(reader, None)
+        for line_no, row in enumerate(reader, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            for name, i in zip(columns, indices):
+                if i >= len(row):
+                    return InputError(f'{path}: line {line_no}: {name}: missing value')
+                cell = row[i].strip()
+                try:
+                    value = float(cell)
+                except ValueError:
+                    return InputError(f'{path}: line {line_no}: {name}: not a number '
+                                      f'({cell!r})')
+                if not math.isfinite(value):
+                    return InputError(f'{path}: line {line_no}: {name}: not finite ({cell})')
+    return InputError(f'{path}: cannot parse the columns {", ".join(columns)}')
+
+
+def read_signal_csv(path: str | os.PathLike, value_column: str,
+                    time_column: str = 't') -> Signal:
+    """Read ``t,<value_column>`` from a CSV with a header row (other columns ignored).
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the line and the field: a missing column, a value that
+        is not a finite number, a time that does not increase, fewer than two rows.
+    """
+    path = os.fspath(path)
+    try:
+        with open(path, newline='', encoding='utf-8') as stream:
+            header = next(csv.reader(stream), None)
+    except OSError as exc:
+        raise InputError(f'{path}: cannot read: {exc.strerror}') from None
+    except UnicodeDecodeError:
+        raise InputError(f'{path}: not a text CSV file') from None
+    if not header:
+        raise InputError(f'{path}: empty file (expected a header "{time_column},'
+                         f'{value_column}")')
+    names = [h.strip().lower() for h in header]
+    columns = (time_column, value_column)
+    indices = []
+    for name in columns:
+        if name.lower() not in names:
+            raise InputError(f'{path}: missing column "{name}" (columns: '
+                             f'{", ".join(h.strip() for h in header)})')
+        indices.append(names.index(name.lower()))
+    try:
+        data = np.loadtxt(path, delimiter=',', skiprows=1, usecols=indices, ndmin=2,
+                          dtype=float)
+    except ValueError:
+        raise _bad_row(path, columns, indices) from None
+    if not np.all(np.isfinite(data)):
+        raise _bad_row(path, columns, indices)
+    if data.shape[0] < 2:
+        raise InputError(f'{path}: needs at least two rows of {time_column},{value_column}')
+    t, values = data[:, 0], data[:, 1]
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0)) + 1
+        raise InputError(f'{path}: line {k + 2}: {time_column}: time must increase '
+                         f'({t[k]!r} after {t[k - 1]!r})')
+    return Signal(t=t, values=values, name=value_column)

@@ -78,7 +78,7 @@ Z_TIME = 23        # current time t_k, s
 Z_DELAY_I = 24     # ring-buffer index
 Z_SIZE = 25
 
-# --- out: one row per sample ----------------------------------------------------------
+# --- out: one column per sample ----------------------------------------------------------
 O_FORCE = 0        # measured force, N
 O_DEFL = 1         # measured deflection, m
 O_FORCE_TRUE = 2   # true manipulation force Fm, N
@@ -89,7 +89,7 @@ O_PSI = 6          # static deflection psi(U) held over that period, m
 O_SIZE = 7
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline='always')
 def bouc_wen_update(h, u0, u1, alpha, beta, gamma):
     """Exact Bouc-Wen state after a monotonic voltage move from u0 to u1 (V).
 
@@ -126,16 +126,17 @@ def bouc_wen_update(h, u0, u1, alpha, beta, gamma):
     return h
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline='always')
 def _quantize(y, res):
     if res > 0.0:
         return math.floor(y / res + 0.5) * res
     return y
 
 
-@numba.njit(cache=True)
-def measure(p, wv, z, noise_f, noise_d, row):
-    """Fill ``row`` with the measurement at the current time (updates sensor states)."""
+@numba.njit(cache=True, inline='always')
+def measure(p, wv, z, noise_f, noise_d, out, k):
+    """Fill column ``k`` of ``out`` with the measurement at the current time (updates the
+    sensor states)."""
     delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
     fm = z[Z_FM]
     if p[P_SD_ON] > 0.5:
@@ -150,27 +151,38 @@ def measure(p, wv, z, noise_f, noise_d, row):
     else:
         yf = fm
         yd = delta
-    row[O_FORCE] = _quantize(yf + p[P_F_NOISE] * noise_f, p[P_F_RES])
-    row[O_DEFL] = _quantize(yd + p[P_D_NOISE] * noise_d, p[P_D_RES])
-    row[O_FORCE_TRUE] = fm
-    row[O_DEFL_TRUE] = delta
-    row[O_CONTACT] = z[Z_CONTACT]
-    row[O_VOLTAGE] = z[Z_UPREV]
-    row[O_PSI] = z[Z_PSI]
+    out[O_FORCE, k] = _quantize(yf + p[P_F_NOISE] * noise_f, p[P_F_RES])
+    out[O_DEFL, k] = _quantize(yd + p[P_D_NOISE] * noise_d, p[P_D_RES])
+    out[O_FORCE_TRUE, k] = fm
+    out[O_DEFL_TRUE, k] = delta
+    out[O_CONTACT, k] = z[Z_CONTACT]
+    out[O_VOLTAGE, k] = z[Z_UPREV]
+    out[O_PSI, k] = z[Z_PSI]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline='always')
 def contact_force(kz, ku, z, m):
     """Manipulation force in contact: Fm = kz . mech_state + ku . inputs (N)."""
     f = 0.0
     for j in range(4):
-        f += kz[j] * z[Z_MECH + j] + ku[j] * m[j]
+        f += kz[j] * z[Z_MECH + j] + ku[j] * m[4 + j]
     return f
 
 
-@numba.njit(cache=True)
-def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, u_cmd, q, fext):
-    """Advance the state by one sample period with the voltage ``u_cmd`` (V) held."""
+@numba.njit(cache=True, inline='always')
+def _mech_step(phi, gam, work, z):
+    for r in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += phi[r, j] * work[j] + gam[r, j] * work[4 + j]
+        z[Z_MECH + r] = acc
+
+
+@numba.njit(cache=True, inline='always')
+def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work, u_cmd, q, fext):
+    """Advance the state by one sample period with the voltage ``u_cmd`` (V) held.
+
+    ``work`` is scratch space of 8 floats (no allocation per sample)."""
     # transport delay (ring buffer of whole samples)
     n_delay = int(p[P_DELAY_N])
     if n_delay > 0:
@@ -214,19 +226,17 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, u_cmd, q,
     if contact and p[P_CN_ON] > 0.5:
         c = max(z[Z_C], 0.0)
         fnl = p[P_KE] * c * ((c / p[P_CN_CREF]) ** (p[P_CN_EXP] - 1.0) - 1.0)
-    m = np.empty(4)
-    m[0] = psi
-    m[1] = fext
-    m[2] = qg
-    m[3] = fnl
-    x = z[Z_MECH:Z_MECH + 4].copy()
-    phi = phi_c if contact else phi_f
-    gam = gam_c if contact else gam_f
-    for r in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += phi[r, j] * x[j] + gam[r, j] * m[j]
-        z[Z_MECH + r] = acc
+    # work[0:4]: mechanical state before the step, work[4:8]: inputs held over it
+    for j in range(4):
+        work[j] = z[Z_MECH + j]
+    work[4] = psi
+    work[5] = fext
+    work[6] = qg
+    work[7] = fnl
+    if contact:
+        _mech_step(phi_c, gam_c, work, z)
+    else:
+        _mech_step(phi_f, gam_f, work, z)
     delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
     delta_rate = wv[0] * z[Z_MECH + 1] + wv[1] * z[Z_MECH + 3]
     fm = 0.0
@@ -239,7 +249,7 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, u_cmd, q,
         if contact:
             z[Z_C] = delta + qg
             z[Z_CD] = delta_rate
-            fm = contact_force(kz, ku, z, m)
+            fm = contact_force(kz, ku, z, work)
             if fm < 0.0:          # an object cannot pull: contact is lost
                 contact = False
                 fm = 0.0
@@ -253,10 +263,11 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, u_cmd, q,
 
 
 @numba.njit(cache=True)
-def run(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, u_cmd, q, fext,
+def run(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work, u_cmd, q, fext,
         noise_f, noise_d, out):
-    """Advance ``len(u_cmd)`` periods; ``out[k]`` is the measurement after period k."""
+    """Advance ``len(u_cmd)`` periods; column ``k + 1`` of ``out`` (shape O_SIZE x n+1) is
+    the measurement after period k."""
     for k in range(u_cmd.shape[0]):
-        advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf,
+        advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work,
                 u_cmd[k], q[k], fext[k])
-        measure(p, wv, z, noise_f[k], noise_d[k], out[k])
+        measure(p, wv, z, noise_f[k], noise_d[k], out, k + 1)

@@ -92,12 +92,12 @@ class SimResult:
     params: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_rows(cls, t: np.ndarray, rows: np.ndarray, params: dict) -> 'SimResult':
-        return cls(t=t, force=rows[:, K.O_FORCE].copy(), deflection=rows[:, K.O_DEFL].copy(),
-                   force_true=rows[:, K.O_FORCE_TRUE].copy(),
-                   deflection_true=rows[:, K.O_DEFL_TRUE].copy(),
-                   in_contact=rows[:, K.O_CONTACT] > 0.5, voltage=rows[:, K.O_VOLTAGE].copy(),
-                   psi=rows[:, K.O_PSI].copy(), params=params)
+    def from_columns(cls, t: np.ndarray, out: np.ndarray, params: dict) -> 'SimResult':
+        """From the kernel's output (one row per quantity; views, no copies)."""
+        return cls(t=t, force=out[K.O_FORCE], deflection=out[K.O_DEFL],
+                   force_true=out[K.O_FORCE_TRUE], deflection_true=out[K.O_DEFL_TRUE],
+                   in_contact=out[K.O_CONTACT] > 0.5, voltage=out[K.O_VOLTAGE],
+                   psi=out[K.O_PSI], params=params)
 
 
 def _zoh(a: np.ndarray, b: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
@@ -275,7 +275,8 @@ class CantileverPlant:
     def __init__(self, params: Mapping[str, Any] | None = None, seed: int | None = None,
                  where: str = ''):
         self.config = PlantConfig(params, where)
-        self._row = np.zeros(K.O_SIZE)
+        self._row = np.zeros((K.O_SIZE, 1))
+        self._work = np.zeros(8)
         self.reset(seed)
 
     # --- construction -----------------------------------------------------------------
@@ -330,12 +331,12 @@ class CantileverPlant:
         self._z = z
         self._dbuf = np.zeros(max(1, int(self.config.p[K.P_DELAY_N])))
         K.measure(self.config.p, self.config.wv, self._z, self._noise_f.next(),
-                  self._noise_d.next(), self._row)
+                  self._noise_d.next(), self._row, 0)
         return self.measure()
 
     def measure(self) -> PlantSample:
         """The measurement at the current time (taken once per sample; no new noise)."""
-        r = self._row
+        r = self._row[:, 0]
         return PlantSample(t=self.time, force=float(r[K.O_FORCE]),
                            deflection=float(r[K.O_DEFL]),
                            force_true=float(r[K.O_FORCE_TRUE]),
@@ -356,9 +357,10 @@ class CantileverPlant:
                              f'finger_position={finger_position}, tip_force={tip_force}')
         c = self.config
         K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o,
-                  self._z, self._dbuf, float(voltage), float(finger_position),
+                  self._z, self._dbuf, self._work, float(voltage), float(finger_position),
                   float(tip_force))
-        K.measure(c.p, c.wv, self._z, self._noise_f.next(), self._noise_d.next(), self._row)
+        K.measure(c.p, c.wv, self._z, self._noise_f.next(), self._noise_d.next(),
+                  self._row, 0)
         return self.measure()
 
     def simulate(self, voltage: Sequence[float] | np.ndarray,
@@ -376,21 +378,16 @@ class CantileverPlant:
         if not (np.all(np.isfinite(u)) and np.all(np.isfinite(q)) and np.all(np.isfinite(f))):
             raise InputError('non-finite plant input in the voltage, finger_position or '
                              'tip_force signal')
-        rows = np.empty((n, K.O_SIZE))
+        out = np.empty((K.O_SIZE, n + 1))
         t = self.time + self.sample_period * np.arange(n)
-        if n == 0:
-            return SimResult.from_rows(t, rows, self.params)
-        rows[0] = self._row
+        out[:, :1] = self._row
         c = self.config
         noise_f = self._noise_f.take(n)
         noise_d = self._noise_d.take(n)
-        tail = np.empty((n, K.O_SIZE))
         K.run(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, self._z,
-              self._dbuf, u, q, f, noise_f, noise_d, tail)
-        rows[1:] = tail[:-1]
-        self._row = tail[-1].copy()
-        # the time axis drifts by rounding when built by += T; use the kernel's clock
-        return SimResult.from_rows(t, rows, self.params)
+              self._dbuf, self._work, u, q, f, noise_f, noise_d, out)
+        self._row = out[:, n:].copy()
+        return SimResult.from_columns(t, out[:, :n], self.params)
 
     @staticmethod
     def _input(values, n: int, name: str) -> np.ndarray:

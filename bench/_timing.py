@@ -1,0 +1,32 @@
+"""Timing helpers for the benchmarks: medians of repeated runs, peak memory in a child."""
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import time
+from typing import Callable
+
+
+def median_time(fn: Callable[[], object], repeat: int = 5, warmup: int = 1) -> dict:
+    """Median and spread of ``fn()``'s wall time (s) over ``repeat`` runs."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return {'median_s': statistics.median(times), 'min_s': min(times), 'max_s': max(times),
+            'runs': repeat}
+
+
+def peak_rss_mb(code: str) -> float:
+    """Peak resident memory (MB) of a fresh Python running ``code`` (its own process, so
+    the number is not polluted by the caller's allocations)."""
+    probe = (code + '\nimport resource, json\n'
+             'print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0))')
+    out = subprocess.run([sys.executable, '-c', probe], check=True, capture_output=True,
+                         text=True)
+    return float(json.loads(out.stdout.strip().splitlines()[-1]))

@@ -16,6 +16,7 @@ from ..errors import InputError, SynthesisError
 #: subcommand name -> module in this package (``import`` is a keyword, hence the alias).
 SUBCOMMANDS = {
     'simulate': 'simulate',
+    'demo': 'demo',
 }
 
 

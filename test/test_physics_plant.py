@@ -236,3 +236,17 @@ def test_non_finite_input_is_refused():
     with pytest.raises(InputError):
         plant.simulate(np.array([1.0, np.inf]))
     assert plant.time == 0.0
+
+
+def test_a_run_driven_sample_by_sample_equals_simulate():
+    u = 25.0 + 10.0 * np.sin(np.linspace(0, 30, 5000))
+    q = 1e-7 * np.sin(np.linspace(0, 5, 5000))
+    batch = CantileverPlant(seed=4).simulate(u, finger_position=q)
+    plant = CantileverPlant(seed=4)
+    run = plant.start_run(u.size)
+    for k in range(u.size):
+        run.step(k, u[k], q[k])
+    result = run.finish()
+    assert np.array_equal(result.force, batch.force)
+    assert np.array_equal(result.deflection_true, batch.deflection_true)
+    assert plant.measure().t == pytest.approx(5000 * plant.sample_period)

@@ -389,6 +389,11 @@ class CantileverPlant:
         self._row = out[:, n:].copy()
         return SimResult.from_columns(t, out[:, :n], self.params)
 
+    def start_run(self, n: int) -> 'PlantRun':
+        """A run of ``n`` periods driven one sample at a time (closed loops): the same
+        kernel and output layout as :meth:`simulate`, without per-sample objects."""
+        return PlantRun(self, n)
+
     @staticmethod
     def _input(values, n: int, name: str) -> np.ndarray:
         if values is None:
@@ -413,3 +418,47 @@ class CantileverPlant:
         if not new['object'].present:
             self._z[K.Z_CONTACT] = 0.0
             self._z[K.Z_FM] = 0.0
+
+
+class PlantRun:
+    """``n`` periods of a plant driven sample by sample, recorded like :meth:`simulate`.
+
+    Usage: ``y = run.force(k)`` (measured at t_k), ``run.step(k, u_k)``, ...,
+    ``result = run.finish()``. Stepping the plant through a run is identical, sample for
+    sample, to ``plant.simulate`` with the same inputs.
+    """
+
+    def __init__(self, plant: CantileverPlant, n: int):
+        self.plant = plant
+        self.n = int(n)
+        self.out = np.empty((K.O_SIZE, self.n + 1))
+        self.out[:, :1] = plant._row
+        self.t0 = plant.time
+        self._next_f = plant._noise_f.next
+        self._next_d = plant._noise_d.next
+
+    def force(self, k: int) -> float:
+        """Measured force at t_k, N."""
+        return self.out[K.O_FORCE, k]
+
+    def deflection(self, k: int) -> float:
+        """Measured deflection at t_k, m."""
+        return self.out[K.O_DEFL, k]
+
+    def step(self, k: int, voltage: float, finger_position: float = 0.0,
+             tip_force: float = 0.0) -> float:
+        """Hold ``voltage`` over period k; returns the measured force at t_(k+1), N."""
+        plant = self.plant
+        c = plant.config
+        K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o,
+                  plant._z, plant._dbuf, plant._work, voltage, finger_position, tip_force)
+        K.measure(c.p, c.wv, plant._z, self._next_f(), self._next_d(), self.out, k + 1)
+        return self.out[K.O_FORCE, k + 1]
+
+    def finish(self, steps: int | None = None) -> SimResult:
+        """The recorded samples t_0 .. t_(steps-1) (default: all n); the plant keeps the
+        measurement at t_steps as its current one."""
+        steps = self.n if steps is None else int(steps)
+        self.plant._row = self.out[:, steps:steps + 1].copy()
+        t = self.t0 + self.plant.sample_period * np.arange(steps)
+        return SimResult.from_columns(t, self.out[:, :steps], self.plant.params)

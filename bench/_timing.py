@@ -24,9 +24,11 @@ def median_time(fn: Callable[[], object], repeat: int = 5, warmup: int = 1) -> d
 
 def peak_rss_mb(code: str) -> float:
     """Peak resident memory (MB) of a fresh Python running ``code`` (its own process, so
-    the number is not polluted by the caller's allocations)."""
-    probe = (code + '\nimport resource, json\n'
-             'print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0))')
+    the number is not polluted by the caller's allocations). Read from VmHWM: ru_maxrss
+    carries the parent's peak across fork and exec on Linux."""
+    probe = (code + '\nimport json\n'
+             'hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")][0]\n'
+             'print(json.dumps(int(hwm.split()[1]) / 1024.0))')
     out = subprocess.run([sys.executable, '-c', probe], check=True, capture_output=True,
                          text=True)
     return float(json.loads(out.stdout.strip().splitlines()[-1]))

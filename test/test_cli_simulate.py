@@ -35,11 +35,11 @@ def test_simulate_writes_a_bag_rosbags_reads(tmp_path):
     assert main(['simulate', '--model', MODEL, '--object', 'rigid', '--voltage', csv,
                  '--out', str(bag), '--seed', '3', '--json', str(tmp_path / 's.json')]) == 0
     topics = read_with_rosbags(bag)
-    assert set(topics) == {'/clock', 'cantilever/voltage', 'cantilever/force',
-                           'cantilever/deflection'}
+    assert set(topics) == {'/clock', '/cantilever/voltage', '/cantilever/force',
+                           '/cantilever/deflection'}
     n = 301
     assert all(len(v) == n for v in topics.values())
-    forces = topics['cantilever/force']
+    forces = topics['/cantilever/force']
     stamps = [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for _, m in forces]
     assert stamps == [t for t, _ in forces] == [k * 100_000 for k in range(n)]
     # the same physics in-process, same seed: identical samples
@@ -47,8 +47,8 @@ def test_simulate_writes_a_bag_rosbags_reads(tmp_path):
     expected = CantileverPlant.from_file(MODEL, overrides={'object.preset': 'rigid'},
                                          seed=3).simulate(u)
     assert np.array_equal([m.wrench.force.x for _, m in forces], expected.force)
-    assert np.array_equal([m.data for _, m in topics['cantilever/voltage']], u)
-    assert np.array_equal([m.data for _, m in topics['cantilever/deflection']],
+    assert np.array_equal([m.data for _, m in topics['/cantilever/voltage']], u)
+    assert np.array_equal([m.data for _, m in topics['/cantilever/deflection']],
                           expected.deflection)
     assert (tmp_path / 's.json').exists()
 

@@ -1,4 +1,8 @@
-"""Write a simulation into a bag with the contract's topics (see DESIGN.md)."""
+"""Write a simulation into a bag with the contract's topics (see DESIGN.md).
+
+Topic names are absolute, as `ros2 bag record` stores them; readers resolve
+`cantilever/force` to `/cantilever/force` or `/ns/cantilever/force`.
+"""
 from __future__ import annotations
 
 import os
@@ -9,10 +13,10 @@ import numpy as np
 from ..bag.writer import BagWriter
 from ..physics import SimResult
 
-VOLTAGE = 'cantilever/voltage'
-FORCE = 'cantilever/force'
-DEFLECTION = 'cantilever/deflection'
-REFERENCE = 'force/reference'
+VOLTAGE = '/cantilever/voltage'
+FORCE = '/cantilever/force'
+DEFLECTION = '/cantilever/deflection'
+REFERENCE = '/force/reference'
 
 
 def write_simulation_bag(path: str | os.PathLike, result: SimResult, voltage_command: np.ndarray,

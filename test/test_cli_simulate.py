@@ -113,3 +113,17 @@ def test_installed_command_answers_help():
         assert 'simulate' in proc.stdout
     proc = subprocess.run([exe, 'simulate'], capture_output=True, text=True, timeout=60, env=env)
     assert proc.returncode == 2
+
+
+def test_repair_subcommand_recovers_a_cut_bag(tmp_path, capsys):
+    csv = write_csv(tmp_path / 'v.csv', 't,voltage', [(0.0, 0.0), (2.0, 10.0)])
+    bag = tmp_path / 'bag'
+    assert main(['simulate', '--model', MODEL, '--voltage', csv, '--out', str(bag)]) == 0
+    mcap = next(bag.glob('*.mcap'))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) * 2 // 3])          # a recorder killed mid-write
+    assert main(['repair', str(bag), '--json', str(tmp_path / 'r.json')]) == 0
+    assert 'repaired' in capsys.readouterr().out
+    topics = read_with_rosbags(bag)
+    assert 0 < len(topics['/cantilever/force']) < 20001
+    assert main(['repair', str(tmp_path / 'nothing')]) == 2

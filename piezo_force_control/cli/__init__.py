@@ -17,6 +17,7 @@ from ..errors import InputError, SynthesisError
 SUBCOMMANDS = {
     'simulate': 'simulate',
     'demo': 'demo',
+    'repair': 'repair',
 }
 
 

@@ -16,8 +16,11 @@ from ..errors import InputError, SynthesisError
 #: subcommand name -> module in this package (``import`` is a keyword, hence the alias).
 SUBCOMMANDS = {
     'simulate': 'simulate',
+    'synthesize': 'synthesize',
     'demo': 'demo',
     'repair': 'repair',
+    'identify': 'identify',
+    'import': 'import_table',
 }
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ._kernels import turning_points
 
 
 @dataclass
@@ -32,19 +33,26 @@ class QuadrilateralFit:
         return 0.5 * (self.alpha_M - self.alpha_m)
 
 
-def split_branches(u: np.ndarray, min_span_fraction: float = 0.5) -> list[slice]:
+def split_branches(u: np.ndarray, min_span_fraction: float = 0.5,
+                   reversal_threshold: float | None = None) -> list[slice]:
     """Monotonic branches of ``u`` between turning points, spanning at least
-    ``min_span_fraction`` of the whole range (so partial first/last branches drop out)."""
+    ``min_span_fraction`` of the whole range (so partial first/last branches drop out).
+
+    A turning point is an extreme from which the voltage moves back by more than
+    ``reversal_threshold`` (V; default 2 % of the range), so measurement noise on the
+    voltage makes no spurious reversal. Each slice includes both of its turning points.
+    """
     u = np.asarray(u, dtype=float)
+    if u.size < 3:
+        return []
     du = np.diff(u)
     moving = np.flatnonzero(du != 0.0)
     if moving.size < 2:
         return []
-    sign = np.sign(du[moving])
-    change = np.flatnonzero(sign[1:] != sign[:-1])
-    # turning points at the sample where direction flips
-    turns = np.concatenate(([moving[0]], moving[change] + 1, [moving[-1] + 1]))
-    span = np.ptp(u)
+    span = float(np.ptp(u))
+    threshold = 0.02 * span if reversal_threshold is None else float(reversal_threshold)
+    inner = turning_points(u, threshold)
+    turns = np.concatenate(([moving[0]], inner, [moving[-1] + 1]))
     out = []
     for start, stop in zip(turns[:-1], turns[1:]):
         if stop - start >= 8 and np.ptp(u[start:stop + 1]) >= min_span_fraction * span:
@@ -66,7 +74,24 @@ def _two_segment_fit(v: np.ndarray, y: np.ndarray, grid: int = 60):
     return float(coef[1]), float(coef[1] + coef[2]), float(vb), sse
 
 
-def quadrilateral_slopes(u, delta, max_points_per_branch: int = 4000) -> QuadrilateralFit:
+def _slope_errors(v: np.ndarray, y: np.ndarray, vb: float) -> tuple[float, float]:
+    """Standard errors of the two slopes of the two-segment line at breakpoint ``vb``."""
+    basis = np.column_stack([np.ones_like(v), v, np.maximum(0.0, v - vb)])
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    dof = max(1, v.size - 3)
+    sigma2 = float(np.sum((basis @ coef - y) ** 2)) / dof
+    try:
+        cov = sigma2 * np.linalg.inv(basis.T @ basis)
+    except np.linalg.LinAlgError:
+        return float('inf'), float('inf')
+    se1 = float(np.sqrt(max(cov[1, 1], 0.0)))
+    se2 = float(np.sqrt(max(cov[1, 1] + cov[2, 2] + 2 * cov[1, 2], 0.0)))
+    return se1, se2
+
+
+def quadrilateral_slopes(u, delta, max_points_per_branch: int = 4000, *,
+                         min_span_fraction: float = 0.5,
+                         reversal_threshold: float | None = None) -> QuadrilateralFit:
     """Quadrilateral slopes alpha_m, alpha_M (m/V) of a (U, delta) hysteresis loop.
 
     Parameters
@@ -75,6 +100,10 @@ def quadrilateral_slopes(u, delta, max_points_per_branch: int = 4000) -> Quadril
         Voltage, V: a slow periodic excitation (the paper uses a 0.1 Hz sine).
     delta : array_like
         Deflection, m, same length.
+    max_points_per_branch : int
+        Each branch is thinned to at most this many evenly spaced points.
+    min_span_fraction, reversal_threshold
+        Passed to :func:`split_branches`.
 
     Raises
     ------
@@ -85,7 +114,7 @@ def quadrilateral_slopes(u, delta, max_points_per_branch: int = 4000) -> Quadril
     delta = np.asarray(delta, dtype=float)
     ok = np.isfinite(u) & np.isfinite(delta)
     u, delta = u[ok], delta[ok]
-    branches = split_branches(u)
+    branches = split_branches(u, min_span_fraction, reversal_threshold)
     if not branches:
         raise InputError('hysteresis loop: no complete monotonic branch of the voltage '
                          '(needs a slow periodic excitation over its whole range)')
@@ -99,8 +128,10 @@ def quadrilateral_slopes(u, delta, max_points_per_branch: int = 4000) -> Quadril
             idx = np.linspace(0, v.size - 1, max_points_per_branch).astype(int)
             v, y = v[idx], y[idx]
         s1, s2, vb, sse = _two_segment_fit(v, y)
+        se1, se2 = _slope_errors(v, y, vb)
         fits.append({'start': sl.start, 'stop': sl.stop, 'direction': direction,
                      'slope_first': s1, 'slope_second': s2,
+                     'se_first': se1, 'se_second': se2, 'points': int(v.size),
                      'break_voltage': float(ub[0] + direction * vb),
                      'rms_residual': float(np.sqrt(sse / v.size))})
     shallow = np.median([min(f['slope_first'], f['slope_second']) for f in fits])

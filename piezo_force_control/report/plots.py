@@ -69,3 +69,36 @@ def harmonic(data: dict, path: str) -> str:
     ax.grid(alpha=0.3, which='both')
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def force_steps(runs: dict, path: str, title: str = 'Fig. 15: 8 mN force step',
+                delay: float = 0.0) -> str:
+    """Closed-loop force steps, one curve per ``{label: ClosedLoopResult}``, with the
+    reference."""
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    first = None
+    for label, res in runs.items():
+        first = first or res
+        ax.plot((res.t - delay) * 1e3, res.sim.force * 1e3, lw=1.1, label=label)
+    if first is not None:
+        ax.plot((first.t - delay) * 1e3, first.reference * 1e3, 'k:', lw=1, label='reference')
+    ax.set_xlabel('time [ms]')
+    ax.set_ylabel('manipulation force Fm [mN]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def closed_loop_magnitude(frequencies, curves: dict, path: str,
+                          title: str = 'Fig. 16: |Fm/Fmc| of the force loop') -> str:
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, mag in curves.items():
+        ax.semilogx(frequencies, 20 * np.log10(mag), 'o-', ms=3, label=label)
+    ax.axhline(-3.0, color='grey', lw=0.8, ls='--')
+    ax.set_xlabel('frequency [Hz]')
+    ax.set_ylabel('|Fm/Fmc| [dB]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which='both')
+    ax.legend(fontsize=8)
+    return _save(fig, path)

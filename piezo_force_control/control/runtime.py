@@ -1,0 +1,488 @@
+"""The one runtime force controller: ``voltage = ctrl.step(force_measured_N, reference_N)``.
+
+Used by the ``controller`` node and the in-process simulation alike. It runs any discrete
+SISO state-space controller (H-infinity design, the paper's K, a PI)::
+
+    e_k = clamp(r_k, reference_min, max_force) - y_k
+    u_k = C x_k + D e_k                     v_k = clamp(u_k, voltage_min, voltage_max)
+    x_{k+1} = A x_k + B e_k + L (v_k - u_k)
+
+Anti-windup (observer form, Åström & Wittenmark, *Computer-Controlled Systems*, 9.4):
+while the voltage saturates, ``L (v_k - u_k)`` drives the controller state towards the
+state consistent with the voltage actually applied, at the speed of the poles of
+``A - L C``: the controller's slow modes moved to ``antiwindup_bandwidth`` Hz, its fast
+modes kept (:func:`antiwindup_gain`; for a PI this is classic back-calculation with a
+tracking time constant 1/(2 pi f)). Unsaturated, the term is
+zero and the controller is exactly the linear design. Without it the slow mode of K
+(pole at -0.3 rad/s, a leaky integrator with DC gain ~4e6 V/N) integrates the error for
+as long as the voltage is limited, and the force overshoots once the limit releases.
+
+Bumpless transfer (:meth:`ForceController.swap`, :meth:`reset`, resume after an invalid
+sample): the new state is the one that (1) gives exactly the voltage that would have been
+applied, ``C x + D e = v`` and (2) is as stationary as possible, min ||(A - I) x + B e||
+(a least-squares problem with one equality constraint, solved with its KKT system), so
+the voltage neither jumps at the swap nor drifts right after it. A swap requested from
+another thread (a synthesis finished off the control path) takes effect at the next
+:meth:`step`.
+
+A non-finite force sample never enters the state: the controller holds the last voltage
+and counts it (``invalid_samples``); :meth:`hold` applies a chosen voltage (e.g. the safe
+voltage after a sensor time-out) and the next valid sample resumes bumplessly.
+
+Speed: :meth:`step` is one call of a numba kernel (``@njit(cache=True)``) that does the
+reference clamp, the NaN check, the output, the limits and the state update on three
+packed arrays (few arguments: numba's dispatch cost grows with each one); the slow path
+(swap, re-initialization, hold) is taken only when flagged. Without numba the same kernel
+runs as pure Python. bench/bench_control.py measures the µs per step.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ['ForceController', 'bumpless_state', 'antiwindup_gain']
+
+try:  # pragma: no cover - exercised through the backend switch
+    from numba import njit
+    _HAVE_NUMBA = True
+except Exception:  # pragma: no cover
+    _HAVE_NUMBA = False
+
+# layout of the parameter/status vector shared with the kernel
+P_VMIN, P_VMAX, P_RMIN, P_RMAX, P_AW = 0, 1, 2, 3, 4
+P_V, P_U, P_R, P_SAT, P_RCLAMP, P_STEPS = 5, 6, 7, 8, 9, 10
+P_SIZE = 11
+
+
+def _step_python(M, x, p, y, r):
+    """One sample. ``M = [[A, B, L], [C, D, 0]]`` ((n+1) x (n+2)), ``x`` = state and
+    scratch (2n), ``p`` = limits and status (see P_*). Returns the voltage, or NaN for a
+    non-finite measurement (state untouched)."""
+    n = M.shape[0] - 1
+    if math.isfinite(r):
+        if r < p[2]:
+            r = p[2]
+            p[9] = 1.0
+        elif r > p[3]:
+            r = p[3]
+            p[9] = 1.0
+        else:
+            p[9] = 0.0
+        p[7] = r
+    else:
+        r = p[7]
+    if not math.isfinite(y):
+        return math.nan
+    e = r - y
+    u = M[n, n] * e
+    for i in range(n):
+        u += M[n, i] * x[i]
+    v = u
+    if v < p[0]:
+        v = p[0]
+    elif v > p[1]:
+        v = p[1]
+    corr = (v - u) * p[4]
+    for i in range(n):
+        acc = M[i, n] * e + M[i, n + 1] * corr
+        for j in range(n):
+            acc += M[i, j] * x[j]
+        x[n + i] = acc
+    for i in range(n):
+        x[i] = x[n + i]
+    p[5] = v
+    p[6] = u
+    p[8] = 1.0 if v != u else 0.0
+    p[10] += 1.0
+    return v
+
+
+if _HAVE_NUMBA:
+    _step_numba = njit(cache=True)(_step_python)
+else:  # pragma: no cover
+    _step_numba = None
+
+
+def antiwindup_gain(A: np.ndarray, C: np.ndarray, dt: float, bandwidth_hz: float
+                    ) -> np.ndarray:
+    """L for the observer-form anti-windup: eig(A - L C) = eig(A) with every mode slower
+    than ``bandwidth_hz`` moved to that speed (spread by 1.5x), faster modes kept.
+
+    Only the slow modes (the integrator or leaky integrator that winds up) are
+    conditioned; moving the fast modes (the roll-off and notch dynamics) as well, or
+    placing everything slowly, produced limit cycles between the two voltage limits in
+    the saturation test (measured). Returns zeros if placement fails (unobservable mode).
+    """
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    eig = np.linalg.eigvals(A)
+    radius = math.exp(-2 * math.pi * bandwidth_hz * dt)
+    slow = np.abs(eig) > radius
+    if not np.any(slow):
+        return np.zeros(n)
+    target = eig.astype(complex).copy()
+    rates = 2 * math.pi * bandwidth_hz * 1.5 ** np.arange(int(np.sum(slow)))
+    target[slow] = np.exp(-rates * dt)
+    if n == 1:
+        c = float(C[0])
+        return np.array([(A[0, 0] - target[0].real) / c]) if c != 0 else np.zeros(1)
+    try:
+        from scipy.signal import place_poles
+        gain = place_poles(A.T, C.reshape(-1, 1), target).gain_matrix
+        L = np.asarray(gain, float).reshape(-1)
+    except Exception:
+        return np.zeros(n)
+    if not np.all(np.abs(np.linalg.eigvals(A - np.outer(L, C))) < 1.0):
+        return np.zeros(n)
+    return L
+
+
+def bumpless_state(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: float, error: float,
+                   voltage: float) -> np.ndarray:
+    """State x with ``C x + D error = voltage`` and least ||(A - I) x + B error||.
+
+    Solves the KKT system of the equality-constrained least-squares problem (lstsq, so
+    a singular A - I, e.g. the integrator of a PI, is fine).
+    """
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    M = A - np.eye(n)
+    b = B * error
+    kkt = np.zeros((n + 1, n + 1))
+    kkt[:n, :n] = 2.0 * M.T @ M
+    kkt[:n, n] = C
+    kkt[n, :n] = C
+    rhs = np.concatenate([-2.0 * M.T @ b, [voltage - D * error]])
+    sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+    return np.ascontiguousarray(sol[:n])
+
+
+class _Matrices:
+    """Contiguous float arrays of one discrete controller (+ its anti-windup gain)."""
+
+    def __init__(self, A, B, C, D, dt: float, bandwidth_hz: float):
+        A = np.atleast_2d(np.asarray(A, float))
+        n = A.shape[0] if A.size else 0
+        A = A.reshape(n, n)
+        B = np.asarray(B, float).reshape(-1)[:n] if n else np.zeros(0)
+        C = np.asarray(C, float).reshape(-1)[:n] if n else np.zeros(0)
+        D = float(np.asarray(D, float).reshape(-1)[0])
+        if B.shape != (n,) or C.shape != (n,):
+            raise ValueError('controller must be SISO: B (n x 1), C (1 x n)')
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(C))
+                and math.isfinite(D)):
+            raise ValueError('controller matrices must be finite')
+        if n and not np.all(np.abs(np.linalg.eigvals(A)) <= 1.0 + 1e-9):
+            raise ValueError('controller is unstable (|eig(A)| > 1)')
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f'dt must be > 0, got {dt!r}')
+        self.A = np.ascontiguousarray(A)
+        self.B = np.ascontiguousarray(B)
+        self.C = np.ascontiguousarray(C)
+        self.D = D
+        self.dt = float(dt)
+        self.n = n
+        self.L = np.ascontiguousarray(antiwindup_gain(self.A, self.C, dt, bandwidth_hz))
+        M = np.zeros((n + 1, n + 2))
+        M[:n, :n] = self.A
+        M[:n, n] = self.B
+        M[:n, n + 1] = self.L
+        M[n, :n] = self.C
+        M[n, n] = self.D
+        self.M = M
+
+
+class ForceController:
+    """Discrete SISO force controller with limits, anti-windup and bumpless swaps.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        Discrete controller from e = r - y (N) to u (V): n x n, n x 1, 1 x n, 1 x 1.
+    dt : float
+        Sample period (s); the controller is only valid at this rate.
+    voltage_min, voltage_max : float
+        Amplifier limits (V).
+    reference_min, max_force : float
+        Reference clamp (N); ``max_force`` protects fragile objects.
+    antiwindup : bool
+        Observer-form anti-windup on the voltage limits.
+    antiwindup_bandwidth : float
+        Hz, speed of the state correction while saturated.
+    safe_voltage : float
+        Voltage for :meth:`hold` without an argument (sensor invalid).
+    backend : {'auto', 'numba', 'python'}
+    """
+
+    def __init__(self, A, B, C, D, dt: float, *, voltage_min: float = -100.0,
+                 voltage_max: float = 100.0, reference_min: float = 0.0,
+                 max_force: float = 0.02, antiwindup: bool = True,
+                 antiwindup_bandwidth: float = 100.0, safe_voltage: float = 0.0,
+                 name: str = 'controller', backend: str = 'auto'):
+        self.name = name
+        self.antiwindup_bandwidth = float(antiwindup_bandwidth)
+        self._m = _Matrices(A, B, C, D, dt, self.antiwindup_bandwidth)
+        self._M = self._m.M
+        self._x = np.zeros(2 * self._m.n)
+        self._p = np.zeros(P_SIZE)
+        self.antiwindup = bool(antiwindup)
+        self.set_limits(voltage_min, voltage_max, reference_min, max_force, safe_voltage)
+        if backend == 'auto':
+            backend = 'numba' if _HAVE_NUMBA else 'python'
+        if backend == 'numba' and not _HAVE_NUMBA:
+            raise ValueError('backend numba requested but numba is not importable')
+        if backend not in ('numba', 'python'):
+            raise ValueError(f"backend must be 'auto', 'numba' or 'python', got {backend!r}")
+        self.backend = backend
+        self._kernel = _step_numba if backend == 'numba' else _step_python
+        self._pending: tuple | None = None      # (matrices, name, limits or None)
+        self._swap_lock = threading.Lock()
+        self._init_target: float | None = None  # bumpless (re)initialization pending
+        self._slow = False                      # next step takes the slow path
+        self.invalid_samples = 0                # non-finite force samples seen
+        self.holding = False
+        self.swaps = 0
+
+    # --- status (kept in the kernel's vector) ---------------------------------------
+    @property
+    def antiwindup(self) -> bool:
+        """Anti-windup on (observer form)."""
+        return bool(self._p[P_AW])
+
+    @antiwindup.setter
+    def antiwindup(self, value: bool) -> None:
+        self._p[P_AW] = 1.0 if value else 0.0
+
+    @property
+    def voltage(self) -> float:
+        """Last voltage returned (V)."""
+        return float(self._p[P_V])
+
+    @property
+    def unsaturated_voltage(self) -> float:
+        """Controller output before the voltage clamp at the last step (V)."""
+        return float(self._p[P_U])
+
+    @property
+    def reference(self) -> float:
+        """Last reference after the clamp (N)."""
+        return float(self._p[P_R])
+
+    @property
+    def saturated(self) -> bool:
+        """The last voltage was clamped."""
+        return bool(self._p[P_SAT])
+
+    @property
+    def reference_clamped(self) -> bool:
+        """The last reference was outside [reference_min, max_force]."""
+        return bool(self._p[P_RCLAMP])
+
+    @property
+    def n_steps(self) -> int:
+        """Samples processed (steps and holds)."""
+        return int(self._p[P_STEPS])
+
+    # --- construction helpers -------------------------------------------------------
+    @classmethod
+    def from_statespace(cls, K, **kwargs) -> 'ForceController':
+        """From a discrete python-control StateSpace (``K.dt`` = sample period)."""
+        if not K.dt or K.dt is True:
+            raise ValueError('controller must be discrete with a numeric dt')
+        return cls(K.A, K.B, K.C, K.D, float(K.dt), **kwargs)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], **kwargs) -> 'ForceController':
+        """From :meth:`to_dict` output (plain numbers)."""
+        opts = {k: data[k] for k in ('voltage_min', 'voltage_max', 'reference_min',
+                                     'max_force', 'antiwindup', 'antiwindup_bandwidth',
+                                     'safe_voltage', 'name') if k in data}
+        opts.update(kwargs)
+        return cls(data['A'], data['B'], data['C'], data['D'], data['dt'], **opts)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Matrices and limits as plain numbers (JSON, params files)."""
+        m = self._m
+        return {'name': self.name, 'dt': m.dt, 'A': m.A.tolist(), 'B': m.B.tolist(),
+                'C': m.C.tolist(), 'D': m.D, 'voltage_min': self.voltage_min,
+                'voltage_max': self.voltage_max, 'reference_min': self.reference_min,
+                'max_force': self.max_force, 'antiwindup': self.antiwindup,
+                'antiwindup_bandwidth': self.antiwindup_bandwidth,
+                'safe_voltage': self.safe_voltage}
+
+    # --- configuration -------------------------------------------------------------
+    def set_limits(self, voltage_min: float, voltage_max: float, reference_min: float,
+                   max_force: float, safe_voltage: float | None = None) -> None:
+        """Change the voltage and reference limits (takes effect at the next step)."""
+        values = [voltage_min, voltage_max, reference_min, max_force]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            raise ValueError('limits must be finite numbers')
+        if voltage_max <= voltage_min:
+            raise ValueError('voltage_max must be > voltage_min')
+        if max_force <= reference_min:
+            raise ValueError('max_force must be > reference_min')
+        self.voltage_min, self.voltage_max = float(voltage_min), float(voltage_max)
+        self.reference_min, self.max_force = float(reference_min), float(max_force)
+        self._p[P_VMIN], self._p[P_VMAX] = self.voltage_min, self.voltage_max
+        self._p[P_RMIN], self._p[P_RMAX] = self.reference_min, self.max_force
+        if safe_voltage is not None:
+            self.safe_voltage = float(min(max(safe_voltage, voltage_min), voltage_max))
+
+    @property
+    def dt(self) -> float:
+        """Sample period (s)."""
+        return self._m.dt
+
+    @property
+    def order(self) -> int:
+        """Number of controller states."""
+        return self._m.n
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the controller state."""
+        return self._x[:self._m.n].copy()
+
+    @property
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(A, B, C, D) of the running controller (copies)."""
+        m = self._m
+        return m.A.copy(), m.B.copy(), m.C.copy(), m.D
+
+    @property
+    def swap_pending(self) -> bool:
+        return self._pending is not None
+
+    # --- the loop ------------------------------------------------------------------
+    def step(self, force_measured: float, reference: float) -> float:
+        """One sample: measured force y_k (N) and reference r_k (N) → voltage u_k (V).
+
+        A non-finite ``force_measured`` holds the last voltage (state untouched); a
+        non-finite ``reference`` keeps the last reference.
+        """
+        if self._slow:
+            return self._step_slow(force_measured, reference)
+        v = self._kernel(self._M, self._x, self._p, force_measured, reference)
+        if v != v:
+            return self._invalid()
+        return v
+
+    def _step_slow(self, y: float, r: float) -> float:
+        """Swap, bumpless (re)initialization or resume, then the normal step."""
+        if not math.isfinite(y):
+            self._kernel(self._m.M, self._x, self._p, y, r)     # reference bookkeeping
+            return self._invalid()
+        if math.isfinite(r):
+            r_used = min(max(r, self.reference_min), self.max_force)
+        else:
+            r_used = self.reference
+        e = r_used - y
+        if self._pending is not None:
+            self._apply_swap(e)
+        if self._init_target is not None:
+            m = self._m
+            self._x[:m.n] = bumpless_state(m.A, m.B, m.C, m.D, e, self._init_target)
+            self._init_target = None
+        self.holding = False
+        self._slow = self._pending is not None
+        return self._kernel(self._m.M, self._x, self._p, y, r)
+
+    def _invalid(self) -> float:
+        self.invalid_samples += 1
+        return self.hold(self.voltage)
+
+    def hold(self, voltage: float | None = None) -> float:
+        """Open-loop sample: apply ``voltage`` (default: the safe voltage), clamped.
+
+        The state is not updated; the next valid :meth:`step` resumes bumplessly from the
+        held voltage.
+        """
+        v = self.safe_voltage if voltage is None else float(voltage)
+        v = min(max(v, self.voltage_min), self.voltage_max)
+        self._p[P_V] = v
+        self._p[P_U] = v
+        self._p[P_SAT] = 0.0
+        self._p[P_STEPS] += 1.0
+        self.holding = True
+        self._init_target = v
+        self._slow = True
+        return v
+
+    def reset(self, voltage: float | None = 0.0) -> None:
+        """Forget the state. ``voltage``: the next step starts bumplessly from it
+        (None: zero state, the controller's own output)."""
+        self._x[:] = 0.0
+        self._init_target = None if voltage is None else float(voltage)
+        if voltage is not None:
+            self._p[P_V] = float(voltage)
+        self._p[P_SAT] = 0.0
+        self.holding = False
+        self._slow = self._init_target is not None or self._pending is not None
+
+    def swap(self, new: 'ForceController | Any', take_limits: bool = False,
+             allow_rate_change: bool = False) -> None:
+        """Switch to another controller at the next :meth:`step`, bumplessly.
+
+        Safe to call from another thread than the one calling :meth:`step`.
+
+        Parameters
+        ----------
+        new : ForceController or discrete StateSpace
+            The controller to run from the next sample on.
+        take_limits : bool
+            Also adopt ``new``'s voltage/reference limits (ForceController only).
+        allow_rate_change : bool
+            Accept a different sample period (the caller then steps at the new rate).
+        """
+        limits = None
+        if isinstance(new, ForceController):
+            matrices, name = new._m, new.name
+            if take_limits:
+                limits = (new.voltage_min, new.voltage_max, new.reference_min,
+                          new.max_force, new.safe_voltage)
+        else:
+            if not new.dt or new.dt is True:
+                raise ValueError('controller must be discrete with a numeric dt')
+            matrices = _Matrices(new.A, new.B, new.C, new.D, float(new.dt),
+                                 self.antiwindup_bandwidth)
+            name = getattr(new, 'name', '') or self.name
+        if not allow_rate_change and abs(matrices.dt - self._m.dt) > 1e-9 * self._m.dt:
+            raise ValueError(f'new controller has dt {matrices.dt:g} s, the running one '
+                             f'{self._m.dt:g} s (pass allow_rate_change=True)')
+        with self._swap_lock:
+            self._pending = (matrices, name, limits)
+            self._slow = True
+
+    def _apply_swap(self, e: float) -> None:
+        with self._swap_lock:
+            pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        new, name, limits = pending
+        old = self._m
+        if self._init_target is not None:
+            target = self._init_target
+        else:
+            # the voltage the old controller would apply now
+            u = old.D * e + (float(old.C @ self._x[:old.n]) if old.n else 0.0)
+            target = min(max(u, self.voltage_min), self.voltage_max)
+        if limits is not None:
+            self.set_limits(*limits)
+            target = min(max(target, self.voltage_min), self.voltage_max)
+        self._m = new
+        self._M = new.M
+        self._x = np.zeros(2 * new.n)
+        self._init_target = target
+        self.name = name
+        self.swaps += 1
+
+    def simulate(self, force: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Run :meth:`step` over arrays (open loop on recorded forces); returns volts."""
+        force = np.asarray(force, float)
+        reference = np.broadcast_to(np.asarray(reference, float), force.shape)
+        return np.array([self.step(y, r) for y, r in zip(force, reference)])

@@ -13,6 +13,8 @@ STAMP       := $(VENV)/.installed
 BUILD_STAMP := install/.built
 OUT         ?= demo_out
 PYTEST_ARGS ?=
+# tiny matrices: BLAS threads only cost (see piezo_force_control/__init__.py)
+export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: setup build demo test test-all bench clean distclean
 

@@ -14,4 +14,11 @@ The subpackages hold the core numerics, none of which imports rclpy:
 :mod:`piezo_force_control.cli` the ``piezo-force`` command.
 """
 
+import os as _os
+
+# The matrices here are tiny (2-5 states): OpenBLAS's threads make them 10-1000x slower
+# on a loaded 2-core machine (scipy expm 5x5: 13.8 ms threaded, 0.013 ms single). Set
+# before numpy loads; an explicit setting by the user wins.
+_os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
 __version__ = '0.1.0'

@@ -28,6 +28,7 @@ setup(
             'controller = piezo_force_control.nodes.controller:main',
             'identifier = piezo_force_control.nodes.identifier:main',
             'recorder = piezo_force_control.nodes.recorder:main',
+            'echo = piezo_force_control.nodes.echo:main',
             'piezo-force = piezo_force_control.cli:main',
         ],
     },

@@ -127,3 +127,44 @@ def test_repair_subcommand_recovers_a_cut_bag(tmp_path, capsys):
     topics = read_with_rosbags(bag)
     assert 0 < len(topics['/cantilever/force']) < 20001
     assert main(['repair', str(tmp_path / 'nothing')]) == 2
+
+
+CONTROLLER = str(ROOT / 'config' / 'controller.yaml')
+
+
+def test_closed_loop_simulation_is_the_same_loop_as_in_process(tmp_path):
+    from piezo_force_control.control import design_controller
+    from piezo_force_control.params import load_params_file
+    from piezo_force_control.sim.closed_loop import run_closed_loop
+    csv = write_csv(tmp_path / 'r.csv', 't,force', [(0.0, 0.0), (0.005, 8e-3), (0.04, 8e-3)])
+    bag = tmp_path / 'bag'
+    assert main(['simulate', '--model', MODEL, '--object', 'flexible', '--reference', csv,
+                 '--controller', CONTROLLER, '--out', str(bag), '--seed', '5']) == 0
+    topics = read_with_rosbags(bag)
+    assert '/force/reference' in topics
+    force = np.array([m.wrench.force.x for _, m in topics['/cantilever/force']])
+    n = force.size
+    assert n == 401
+    reference = np.where(np.arange(n) * 1e-4 < 0.005 - 1e-12, 0.0, 8e-3)
+    design = design_controller(load_params_file(CONTROLLER, 'controller'),
+                               emit_warnings=False)
+    plant = CantileverPlant.from_file(MODEL, overrides={'object.preset': 'flexible'}, seed=5)
+    loop = run_closed_loop(plant, design.controller(), reference)
+    assert np.array_equal(force, loop.sim.force)
+    assert np.array_equal([m.data for _, m in topics['/cantilever/voltage']],
+                          loop.voltage_command)
+    assert abs(force[-50:].mean() - 8e-3) < 1e-4
+
+
+def test_closed_loop_needs_a_controller_at_the_plant_rate(tmp_path, capsys):
+    csv = write_csv(tmp_path / 'r.csv', 't,force', [(0.0, 0.0), (0.01, 1e-3)])
+    out = tmp_path / 'bag'
+    assert main(['simulate', '--model', MODEL, '--reference', csv, '--out', str(out)]) == 2
+    assert '--reference: needs --controller' in capsys.readouterr().err
+    slow = tmp_path / 'slow.yaml'
+    slow.write_text(Path(CONTROLLER).read_text().replace('loop_rate: 10000.0',
+                                                         'loop_rate: 5000.0'))
+    assert main(['simulate', '--model', MODEL, '--reference', csv, '--controller', str(slow),
+                 '--out', str(out)]) == 2
+    assert 'loop_rate: 5000 Hz differs' in capsys.readouterr().err
+    assert not out.exists()

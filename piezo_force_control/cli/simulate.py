@@ -12,7 +12,8 @@ from ..sim.recording import write_simulation_bag
 from ..sim.signals import read_signal_csv
 from ._common import write_json
 
-HELP = 'simulate the cantilever open loop for a voltage CSV (t,voltage in s,V) into a bag'
+HELP = ('simulate the cantilever into a bag: open loop for a voltage CSV (t,voltage in s,V), '
+        'or closed loop for a force reference CSV (t,force in s,N) with a controller')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,8 +21,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='simulator params file (its "cantilever" section)')
     parser.add_argument('--object', metavar='NAME',
                         help='micro-object preset: none, flexible, rigid, custom')
-    parser.add_argument('--voltage', metavar='CSV', required=True,
-                        help='voltage signal, columns t,voltage (s, V); held between rows')
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument('--voltage', metavar='CSV',
+                        help='open loop: voltage signal, columns t,voltage (s, V); held '
+                             'between rows')
+    source.add_argument('--reference', metavar='CSV',
+                        help='closed loop: force set-point, columns t,force (s, N); needs '
+                             '--controller')
+    parser.add_argument('--controller', metavar='CONTROLLER.yaml',
+                        help='controller params file (its "controller" section), designed '
+                             'as the controller node does')
     parser.add_argument('--out', required=True, metavar='BAG', help='bag directory to write')
     parser.add_argument('--seed', type=int, help='noise seed (default: the params file\'s)')
     parser.add_argument('--json', metavar='FILE', help='write a summary as JSON')
@@ -39,20 +48,49 @@ def check_output_free(path: str) -> None:
         raise InputError(f'{path}: already exists (choose another --out or remove it)')
 
 
+def load_controller(path: str, sample_period: float):
+    """The controller node's design from its params file, at the plant's rate (lockstep:
+    one voltage per force sample)."""
+    from ..control import design_controller
+    params = load_params_file(path, 'controller')
+    design = design_controller(params, where=path, allow_unknown=True, emit_warnings=False)
+    rate = design.loop_rate
+    if abs(rate * sample_period - 1.0) > 1e-9:
+        raise InputError(f'{path}: loop_rate: {rate:g} Hz differs from the plant\'s '
+                         f'sample_rate {1.0 / sample_period:g} Hz (one voltage per sample)')
+    return design
+
+
 def run(args: argparse.Namespace) -> int:
     plant = load_plant(args.model, args.object, args.seed)
+    if args.reference and not args.controller:
+        raise InputError('--reference: needs --controller CONTROLLER.yaml')
+    if args.voltage and args.controller:
+        raise InputError('--controller: only with --reference (closed loop)')
     check_output_free(args.out)
-    signal = read_signal_csv(args.voltage, 'voltage')
-    t, voltage = signal.zoh(plant.sample_period)
-    result = plant.simulate(voltage)
+    extra = {}
+    if args.voltage:
+        signal = read_signal_csv(args.voltage, 'voltage')
+        t, voltage = signal.zoh(plant.sample_period)
+        result = plant.simulate(voltage)
+    else:
+        from ..sim.closed_loop import run_closed_loop
+        design = load_controller(args.controller, plant.sample_period)
+        signal = read_signal_csv(args.reference, 'force')
+        t, reference = signal.zoh(plant.sample_period)
+        loop = run_closed_loop(plant, design.controller(), reference)
+        result, voltage = loop.sim, loop.voltage_command
+        extra['/force/reference'] = reference
     result.t = t
-    write_simulation_bag(args.out, result, voltage)
+    write_simulation_bag(args.out, result, voltage, extra_float64=extra)
     summary = {'samples': int(t.size), 'duration_s': float(t[-1] - t[0]),
+               'mode': 'open_loop' if args.voltage else 'closed_loop',
                'sample_rate_hz': 1.0 / plant.sample_period, 'seed': plant.seed,
                'object': plant.params['object.preset'],
                'force_max_n': float(result.force.max()),
                'deflection_max_m': float(result.deflection.max()), 'bag': args.out}
-    print(f'simulated {summary["duration_s"]:.3f} s ({t.size} samples at '
+    print(f'simulated {summary["mode"].replace("_", " ")} {summary["duration_s"]:.3f} s '
+          f'({t.size} samples at '
           f'{summary["sample_rate_hz"]:.0f} Hz, object {summary["object"]}, seed {plant.seed}) '
           f'-> {args.out}', file=sys.stderr)
     if args.json:

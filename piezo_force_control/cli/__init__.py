@@ -19,6 +19,7 @@ SUBCOMMANDS = {
     'synthesize': 'synthesize',
     'demo': 'demo',
     'repair': 'repair',
+    'bench': 'bench',
     'identify': 'identify',
     'import': 'import_table',
 }

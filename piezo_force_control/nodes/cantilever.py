@@ -5,6 +5,9 @@ Topics (relative names, so a namespace or remap moves them):
 
 - subscribes ``cantilever/voltage`` (std_msgs/Float64, V) and, with ``finger`` in
   ``lockstep_inputs``, ``finger/position`` (std_msgs/Float64, m);
+- subscribes ``cantilever/tip_load`` (std_msgs/Float64, N): an external load at the tip
+  (the weight test of the identification), latest finite value held, default 0; it is
+  not a lockstep input (send it before the voltage it should accompany);
 - publishes ``cantilever/force`` (geometry_msgs/WrenchStamped: Fm on ``wrench.force.x``,
   N; ``header.stamp`` = sample time), ``cantilever/deflection`` (std_msgs/Float64, m),
   ``/clock`` (rosgraph_msgs/Clock, lockstep only) and ``/diagnostics``.
@@ -136,6 +139,9 @@ class CantileverNode(Node):
         self.published = 0             # samples published
         self.extra_voltages = 0        # voltages after the run ended
         self.skipped_samples = 0       # wall mode: samples not produced in time
+        self.tip_load = 0.0            # N, external tip load (latest finite value)
+        self.tip_loads_received = 0
+        self.tip_loads_rejected = 0
         self.started = False
         self.finished = False
         self._wait_start = 0.0         # monotonic s: when the current sample went out
@@ -157,6 +163,8 @@ class CantileverNode(Node):
                                                     self._on_voltage, DATA_QOS, raw=True)
         self.finger_sub = self.create_subscription(Float64, 'finger/position',
                                                    self._on_finger, DATA_QOS, raw=True)
+        self.tip_load_sub = self.create_subscription(Float64, 'cantilever/tip_load',
+                                                     self._on_tip_load, DATA_QOS, raw=True)
 
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._created = time.monotonic()
@@ -289,6 +297,16 @@ class CantileverNode(Node):
         else:
             item.rejected += 1
 
+    def _on_tip_load(self, data: bytes, info=None) -> None:
+        value = float64_from_cdr(data)
+        self.tip_loads_received += 1
+        if math.isfinite(value):
+            self.tip_load = value
+        else:
+            self.tip_loads_rejected += 1
+            self.get_logger().warning(f'refused non-finite tip load {value!r}; holding '
+                                      f'{self.tip_load!r} N')
+
     def _check_timeout(self) -> None:
         if self.finished or not self.started:
             return
@@ -311,7 +329,8 @@ class CantileverNode(Node):
 
     def _step(self) -> None:
         sample = self.plant.step(self.inputs['voltage'].value,
-                                 finger_position=self.inputs['finger'].value)
+                                 finger_position=self.inputs['finger'].value,
+                                 tip_force=self.tip_load)
         self.steps += 1
         wanted = self._steps_wanted()
         if wanted is not None and self.steps >= wanted:
@@ -350,7 +369,8 @@ class CantileverNode(Node):
         for _ in range(max(0, due)):
             self._publish_sample(self.plant.measure())
             self.plant.step(self.inputs['voltage'].value,
-                            finger_position=self.inputs['finger'].value)
+                            finger_position=self.inputs['finger'].value,
+                            tip_force=self.tip_load)
             self.steps += 1
             wanted = self._steps_wanted()
             if wanted is not None and self.steps >= wanted:
@@ -365,7 +385,9 @@ class CantileverNode(Node):
                'object_preset': self.plant.params['object.preset'],
                'in_contact': self.plant.in_contact,
                'extra_voltages': self.extra_voltages,
-               'skipped_samples': self.skipped_samples}
+               'skipped_samples': self.skipped_samples,
+               'tip_load_N': self.tip_load, 'tip_loads_received': self.tip_loads_received,
+               'tip_loads_rejected': self.tip_loads_rejected}
         elapsed = time.monotonic() - self._wall_start if self.started else 0.0
         out['real_time_factor'] = self.plant.time / elapsed if elapsed > 0 else 0.0
         for item in self.inputs.values():

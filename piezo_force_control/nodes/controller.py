@@ -1,0 +1,553 @@
+"""``controller``: the H-infinity force controller as a ROS 2 node (a thin adapter of
+:func:`~piezo_force_control.control.design_controller` and
+:class:`~piezo_force_control.control.ForceController`).
+
+Topics (relative names, so a namespace or remap moves them):
+
+- subscribes ``cantilever/force`` (geometry_msgs/WrenchStamped, N on ``wrench.force.x``),
+  ``force/reference`` (std_msgs/Float64, N) and, in lockstep while no force sample
+  comes, ``/clock`` (rosgraph_msgs/Clock);
+- publishes ``cantilever/voltage`` (std_msgs/Float64, V) and ``/diagnostics``
+  (diagnostic_msgs/DiagnosticArray: ``<name>: force loop`` and ``<name>: design``);
+- service ``~/enable`` (std_srvs/SetBool): hand ``cantilever/voltage`` over to another
+  node (False: publish nothing) and take it back (True: bumpless from the voltage the
+  other node applied last). Same as setting the ``enabled`` parameter.
+
+Clock modes (``clock_mode``, fixed while running):
+
+``lockstep``
+    Every force sample is answered with exactly one voltage, computed from that sample
+    and the latest reference (``ForceController.step``), so the ``cantilever`` +
+    ``controller`` graph reproduces :func:`~piezo_force_control.sim.closed_loop.run_closed_loop`
+    bit for bit. ``cantilever/voltage`` is advertised only once a force publisher is
+    matched, and the first answer waits (bounded) for ``start_subscribers`` matched
+    voltage subscribers, so that no sample and no voltage is lost at the start.
+``wall``
+    A steady timer at the controller's rate (``loop_rate``) steps on the latest sample
+    (hardware).
+
+Sensor supervision: a NaN force holds the last voltage; no valid sample for
+``sensor_timeout`` (sample/sim time in lockstep, wall time in wall mode) applies
+``safe_voltage`` and reports ERROR on /diagnostics with the reason; the next valid sample
+resumes bumplessly.
+
+Parameters: every controller parameter (:func:`controller_parameter_specs`, from
+``config/controller.yaml``, section ``controller:``) and the node's own
+(:data:`NODE_SPECS`). Changing any of them while running (``ros2 param set``, or a batch
+``set_parameters_atomically`` as a params-file load) is validated first; limits
+(voltage, reference, safe voltage, anti-windup) are swapped in at once, anything else
+(weights, model, specs, loop rate, design, ...) is re-designed in a worker process (off
+the control path: the loop keeps answering in its own thread) and swapped in bumplessly.
+A change that fails (invalid value, synthesis error or time-out, unstable sampled loop)
+is refused with the reason (``SetParametersResult.successful = False``) and the running
+controller stays.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_srvs.srv import SetBool
+
+from ..control.parameters import controller_parameter_specs, resolve_controller_params
+from ..errors import InputError, SynthesisError
+from ..params import ParamSpec, finite, non_negative, one_of, positive
+from ._ros import add_param_validator, declare_params, one_line, run_node, run_nodes
+from .controller_designer import DesignResult, DesignWorker, design_in_process
+from .controller_loop import ControlLoop
+
+__all__ = ['ControllerNode', 'NODE_SPECS', 'RUNTIME_LIMITS', 'SCHEME_ENV', 'SCHEMES', 'main']
+
+CLOCK_MODES = ('lockstep', 'wall')
+#: Environment variable choosing how the fast path and re-designs share the process, for
+#: bench/bench_controller_node.py (the default is the design this node is built for):
+#: ``loop-thread``: fast path in its own thread + EventsExecutor, designs in a worker
+#: process; ``design-in-thread``: the same, but designs in this process (GIL contention);
+#: ``one-executor``: fast path and parameter services in one executor (a design stops it).
+SCHEME_ENV = 'PIEZO_FORCE_CONTROLLER_SCHEME'
+SCHEMES = ('loop-thread', 'design-in-thread', 'one-executor')
+
+
+class _InProcessDesigner:
+    """``design-in-thread`` scheme: :class:`DesignWorker`'s interface, designing here."""
+
+    pid = None
+
+    def design(self, params, where: str = '', timeout: float | None = None):
+        return design_in_process(params, where)
+
+    def close(self) -> None:
+        pass
+
+
+def _scheme() -> str:
+    scheme = os.environ.get(SCHEME_ENV, '').strip() or SCHEMES[0]
+    if scheme not in SCHEMES:
+        raise InputError(f'{SCHEME_ENV}: must be one of {", ".join(SCHEMES)}, got {scheme!r}')
+    return scheme
+
+
+def _int_at_least(low: int):
+    def check(value: Any) -> str | None:
+        return None if value >= low else f'must be >= {low}'
+    return check
+
+
+#: the node's own parameters (beside the controller's)
+NODE_SPECS = (
+    ParamSpec('clock_mode', 'lockstep', '', 'lockstep: answer every force sample with one '
+              'voltage (sim time, reproduces the in-process loop) | wall: a timer at '
+              'loop_rate on the latest sample (hardware); fixed while running',
+              (one_of(*CLOCK_MODES),)),
+    ParamSpec('sensor_timeout', 5e-4, 's', 'no valid force sample for this long (sample '
+              'time in lockstep, wall time in wall mode) applies safe_voltage and reports '
+              'ERROR; 5 periods at 10 kHz', (positive,)),
+    ParamSpec('diagnostics_rate', 1.0, 'Hz', 'rate of /diagnostics (0: only on changes '
+              'and at shutdown)', (non_negative,)),
+    ParamSpec('enabled', True, '', 'publish cantilever/voltage; false hands the piezo '
+              'over to another node (nothing published), true takes it back bumplessly'),
+    ParamSpec('reference', 0.0, 'N', 'force set-point until force/reference publishes '
+              'one (setting it changes the set-point)', (finite,)),
+    ParamSpec('reference_file', '', '', 'CSV with columns t,force (s, N): the set-point '
+              'follows it (zero-order hold; sim time in lockstep, s since the first sample '
+              'in wall mode) and force/reference is ignored; empty: none'),
+    ParamSpec('start_subscribers', 1, '', 'lockstep: matched cantilever/voltage '
+              'subscribers awaited (at most 10 s) before the first answer (2 with a '
+              'recorder)', (_int_at_least(0),)),
+)
+NODE_NAMES = frozenset(spec.name for spec in NODE_SPECS)
+#: controller parameters applied without a new design (the runtime's limits)
+RUNTIME_LIMITS = frozenset({'voltage_min', 'voltage_max', 'reference_min', 'max_force',
+                            'safe_voltage', 'antiwindup.enabled', 'antiwindup.bandwidth'})
+#: shortest interval between two /diagnostics messages, s (changes come in bursts)
+DIAGNOSTICS_MIN_INTERVAL = 0.05
+#: s, Python's GIL switch interval in this process (default 5 ms): the longest the loop
+#: thread waits for the GIL while another thread of the node runs Python code
+GIL_SWITCH_INTERVAL = 2e-4
+
+
+def _load_reference_table(path: str) -> tuple[list[float], list[float]] | None:
+    if not path:
+        return None
+    from ..sim.signals import read_signal_csv
+    signal = read_signal_csv(path, 'force')
+    return [float(t) for t in signal.t], [float(v) for v in signal.values]
+
+
+class ControllerNode(Node):
+    """The force controller (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL)
+        where = self.get_name()
+        self.ctrl_specs = controller_parameter_specs()
+        self.specs = list(NODE_SPECS) + self.ctrl_specs
+        values = declare_params(self, self.specs)
+        self.node_params = {s.name: values[s.name] for s in NODE_SPECS}
+        self.mode = self.node_params['clock_mode']
+        reference_table = _load_reference_table(self.node_params['reference_file'])
+        try:
+            self.design = design_in_process({s.name: values[s.name]
+                                             for s in self.ctrl_specs}, where)
+        except SynthesisError as exc:         # a bad params file: exit 2, one line
+            raise InputError(f'{where}: {one_line(exc)}') from None
+        self.ctrl_params = dict(self.design.params)
+        self.controller = self.design.controller()
+        _warm_up(self.design)
+        self.scheme = _scheme()
+        self.worker = (_InProcessDesigner() if self.scheme == 'design-in-thread'
+                       else DesignWorker())    # warm for the first retune
+        self._retune_lock = threading.Lock()
+        self.retunes_accepted = 0
+        self.retunes_refused = 0
+        self.last_retune = ''
+        self.last_retune_s = 0.0
+        self.retuning = ''
+
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diag_event = threading.Event()
+        self._diag_stop = threading.Event()
+        self._diag_lock = threading.Lock()
+        self._timing_total = (0, 0, 0)         # (steps, step ns, callback ns) at last msg
+
+        topics = {'force': self.resolve_topic_name('cantilever/force'),
+                  'reference': self.resolve_topic_name('force/reference'),
+                  'voltage': self.resolve_topic_name('cantilever/voltage'),
+                  'clock': self.resolve_topic_name('/clock')}
+        self.loop = ControlLoop(
+            name=f'_{self.get_name()}_loop', namespace=self.get_namespace(),
+            topics=topics, controller=self.controller, mode=self.mode,
+            sensor_timeout=self.node_params['sensor_timeout'],
+            reference=self.node_params['reference'], enabled=self.node_params['enabled'],
+            start_subscribers=self.node_params['start_subscribers'],
+            notify=self._diag_event.set, context=self.context)
+        self.loop.reference_table = reference_table
+        inner = add_param_validator(self, self.specs, self._apply_changes)
+        self.remove_on_set_parameters_callback(inner)
+        self.add_on_set_parameters_callback(lambda params: self._count_result(inner(params)))
+        self.enable_srv = self.create_service(SetBool, '~/enable', self._on_enable)
+        self._clock_shared = self.mode == 'lockstep' and self._share_clock_subscription()
+        if self.scheme != 'one-executor':        # else run_nodes spins it with this node
+            self.loop.start()
+        self._diag_thread = threading.Thread(target=self._diagnostics_loop,
+                                             name='controller-diagnostics', daemon=True)
+        self._diag_thread.start()
+        d = self.design
+        self.get_logger().info(
+            f'controller ready: {d.kind}, gamma {d.summary["gamma"]:.4f}, order '
+            f'{d.summary["order_full"]} -> {d.summary["order_implemented"]}, '
+            f'{d.loop_rate:g} Hz, {self.mode}, voltage on {topics["voltage"]}'
+            + ('' if self.scheme == SCHEMES[0] else f' (scheme {self.scheme})'))
+        for message in d.warnings:
+            self.get_logger().warning(message)
+
+    def _share_clock_subscription(self) -> bool:
+        """With ``use_sim_time``, rclpy's TimeSource subscribes this node to /clock and
+        runs a Python callback per sample in the parameter thread, which cost 25-30 % of
+        the lockstep rate (GIL; bench/bench_controller_node.py). The loop already reads
+        /clock: drop the TimeSource's subscription and set this node's clock from the
+        loop's (:meth:`_sync_clock`, with every diagnostics message). Returns whether it
+        did (rclpy internals: on any surprise it keeps rclpy's own subscription)."""
+        source = getattr(self, '_time_source', None)
+        sub = getattr(source, '_clock_sub', None)
+        if sub is None:
+            return False
+        try:
+            self.destroy_subscription(sub)
+            source._clock_sub = None
+        except Exception:  # noqa: BLE001 - keep rclpy's behaviour
+            return False
+        return True
+
+    def _sync_clock(self) -> None:
+        """This node's ROS clock to the latest /clock the loop saw (shared subscription)."""
+        t = self.loop.clock_ns
+        clock = self.get_clock()
+        if not self._clock_shared or t is None or not clock.ros_time_is_active:
+            return
+        from rclpy.clock_type import ClockType
+        from rclpy.time import Time
+        now = Time(nanoseconds=t, clock_type=ClockType.ROS_TIME)
+        self._time_source._last_time_set = now
+        clock.set_ros_time_override(now)
+
+    # --- parameters -------------------------------------------------------------------
+    def _apply_changes(self, changes: dict) -> None:
+        """Validate and apply one batch of parameter changes, all or nothing.
+
+        Runs in the parameter service's thread (the main executor); a re-design blocks
+        it, not the loop thread.
+        """
+        where = self.get_name()
+        node_changes = {k: v for k, v in changes.items()
+                        if k in NODE_NAMES and v != self.node_params[k]}
+        ctrl_changes = {k: v for k, v in changes.items()
+                        if k not in NODE_NAMES and v != self.ctrl_params[k]}
+        if not node_changes and not ctrl_changes:
+            return
+        if 'clock_mode' in node_changes:
+            raise InputError(f'{where}: clock_mode: cannot change while running (restart '
+                             f'the node), got {node_changes["clock_mode"]!r}')
+        table = self.loop.reference_table
+        if 'reference_file' in node_changes:
+            table = _load_reference_table(node_changes['reference_file'])
+        new_design = new_ctrl = None
+        if ctrl_changes:
+            with self._retune_lock:
+                new_design, new_ctrl = self._redesign(ctrl_changes, where)
+        # --- from here on nothing can fail: commit ---------------------------------
+        if new_ctrl is not None:
+            rate_changed = abs(new_design.dt - self.design.dt) > 1e-12 * self.design.dt
+            self.controller.swap(new_ctrl, take_limits=True, allow_rate_change=True)
+            antiwindup = bool(new_design.params['antiwindup.enabled'])
+            self.loop.post(lambda: setattr(self.controller, 'antiwindup', antiwindup))
+            if rate_changed and self.mode == 'wall':
+                dt = new_design.dt
+                self.loop.post(lambda: self.loop.set_period(dt))
+            self.design = new_design
+            self.ctrl_params = dict(new_design.params)
+        loop = self.loop
+        if 'sensor_timeout' in node_changes:
+            loop.sensor_timeout_ns = int(round(node_changes['sensor_timeout'] * 1e9))
+        if 'reference' in node_changes:
+            loop.reference = float(node_changes['reference'])
+        if 'reference_file' in node_changes:
+            loop.reference_table = table
+        if 'start_subscribers' in node_changes:
+            loop.start_subscribers = int(node_changes['start_subscribers'])
+        if 'enabled' in node_changes:
+            enabled = bool(node_changes['enabled'])
+            loop.post(lambda: loop.set_enabled(enabled))
+        self.node_params.update(node_changes)
+        self._diag_event.set()
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k}={v!r}' for k, v in {**node_changes, **ctrl_changes}.items()))
+
+    def _count_result(self, result: SetParametersResult) -> SetParametersResult:
+        """Every refusal (a bad value included) counts and shows on /diagnostics."""
+        if not result.successful:
+            self.retunes_refused += 1
+            self.last_retune = f'refused: {result.reason}'
+            self._diag_event.set()
+        return result
+
+    def _redesign(self, ctrl_changes: dict, where: str):
+        """The new design and controller for ``ctrl_changes`` (or InputError: refused)."""
+        names = ', '.join(sorted(ctrl_changes))
+        merged = {**self.ctrl_params, **ctrl_changes}
+        start = time.perf_counter()
+        self.retuning = names
+        self._diag_event.set()
+        try:
+            params = resolve_controller_params(merged, where)       # or InputError
+            if set(ctrl_changes) <= RUNTIME_LIMITS:
+                old = self.design
+                design = DesignResult(kind=old.kind, params=params, A=old.A, B=old.B,
+                                      C=old.C, D=old.D, dt=old.dt, summary=old.summary,
+                                      warnings=old.warnings, seconds=0.0)
+                how = 'limits'
+            else:
+                try:
+                    design = self.worker.design(params, where='')
+                except SynthesisError as exc:
+                    raise InputError(f'{where}: {names}: {one_line(exc)}') from None
+                except InputError as exc:
+                    raise InputError(f'{where}: {one_line(exc)}') from None
+                how = 're-designed'
+            try:
+                controller = design.controller()
+            except ValueError as exc:       # unstable or non-finite matrices
+                raise InputError(f'{where}: {names}: {exc}') from None
+        except InputError:
+            self.last_retune_s = time.perf_counter() - start
+            raise
+        finally:
+            self.retuning = ''
+        seconds = time.perf_counter() - start
+        self.retunes_accepted += 1
+        self.last_retune_s = seconds
+        summary = design.summary
+        self.last_retune = (f'accepted ({names}): {how}, gamma {summary["gamma"]:.4f}, '
+                            f'{design.loop_rate:g} Hz, in {seconds:.3f} s')
+        self.get_logger().info(f'retune {self.last_retune}; swapping at the next sample')
+        for message in design.warnings:
+            if how == 're-designed':
+                self.get_logger().warning(message)
+        return design, controller
+
+    def _on_enable(self, request, response):
+        """``~/enable``: the ``enabled`` parameter, through the same validation."""
+        result: SetParametersResult = self.set_parameters(
+            [Parameter('enabled', value=bool(request.data))])[0]
+        response.success = bool(result.successful)
+        if result.successful:
+            response.message = ('enabled: publishing cantilever/voltage' if request.data
+                                else 'disabled: cantilever/voltage handed over (nothing '
+                                     'published)')
+        else:
+            response.message = result.reason
+        return response
+
+    # --- diagnostics ------------------------------------------------------------------
+    def _diagnostics_loop(self) -> None:
+        """Own thread: periodic messages, and soon after each change the loop reports."""
+        while not self._diag_stop.is_set():
+            rate = self.node_params['diagnostics_rate']
+            self._diag_event.wait(1.0 / rate if rate > 0 else 1.0)
+            if self._diag_stop.is_set():
+                return
+            if not self._diag_event.is_set() and rate <= 0:
+                continue
+            self._diag_event.clear()
+            try:
+                self.publish_diagnostics()
+            except Exception as exc:  # noqa: BLE001 - context going down at shutdown
+                if self.context.ok():
+                    self.get_logger().error(f'diagnostics failed: {one_line(exc)}')
+            self._diag_stop.wait(DIAGNOSTICS_MIN_INTERVAL)
+
+    def loop_status(self) -> tuple[int, str, dict[str, Any]]:
+        """(level, message, values) of the force loop."""
+        loop, ctrl = self.loop, self.controller
+        timing = loop.timing()
+        with self._diag_lock:
+            steps0, step0, cb0 = self._timing_total
+            steps = timing['timed_steps'] - steps0
+            self._timing_total = (timing['timed_steps'], timing['step_ns_sum'],
+                                  timing['callback_ns_sum'])
+        dt = ctrl.dt
+        period = loop.sample_period_ns * 1e-9
+        mismatch = (self.mode == 'lockstep' and period > 0
+                    and abs(period - dt) > 1e-3 * dt)
+        publishers = self.count_publishers(loop.topics['voltage'])
+        others = publishers - (1 if loop.voltage_pub is not None else 0)
+        values: dict[str, Any] = {
+            'clock_mode': self.mode, 'enabled': loop.enabled,
+            'sensor_status': loop.sensor_state, 'sensor_reason': loop.sensor_reason,
+            'samples': loop.samples, 'voltages_published': loop.answers,
+            'answered_on_clock': loop.clock_answers, 'not_answered_twice': loop.unanswered,
+            'clock_subscribed': loop.clock_sub is not None,
+            'clock_subscriptions': loop.clock_subscriptions,
+            'invalid_samples': loop.nan_samples, 'sensor_timeouts': loop.sensor_timeouts,
+            'sensor_resumes': loop.resumes,
+            'voltage_V': ctrl.voltage, 'unsaturated_voltage_V': ctrl.unsaturated_voltage,
+            'saturated': ctrl.saturated, 'saturated_samples': loop.saturated_samples,
+            'reference_N': ctrl.reference, 'reference_requested_N': loop.reference,
+            'reference_source': 'file' if loop.reference_table is not None else 'topic/param',
+            'reference_clamped': ctrl.reference_clamped,
+            'reference_clamped_samples': loop.clamped_samples,
+            'references_received': loop.references_received,
+            'references_rejected': loop.references_rejected,
+            'max_force_N': ctrl.max_force, 'safe_voltage_V': ctrl.safe_voltage,
+            'voltage_min_V': ctrl.voltage_min, 'voltage_max_V': ctrl.voltage_max,
+            'swaps': ctrl.swaps, 'last_swap_sample': loop.last_swap_sample,
+            'last_swap_stamp_ns': loop.last_swap_stamp_ns,
+            'controller_dt_s': dt, 'sample_period_s': period,
+            'sensor_timeout_s': loop.sensor_timeout_ns * 1e-9,
+            'ticks': loop.ticks, 'voltage_publishers_other': others,
+            'step_us_mean': (timing['step_ns_sum'] - step0) / steps / 1e3 if steps else 0.0,
+            'step_us_max': timing['step_us_max'],
+            'callback_us_mean': ((timing['callback_ns_sum'] - cb0) / steps / 1e3
+                                 if steps else 0.0),
+            'callback_us_max': timing['callback_us_max'],
+            'timed_steps_total': timing['timed_steps'],
+            'step_ns_total': timing['step_ns_sum'],
+            'callback_ns_total': timing['callback_ns_sum'],
+            'publish_ns_total': timing['publish_ns_sum'],
+        }
+        if loop.sensor_state == 'timeout' and loop.enabled:
+            return DiagnosticStatus.ERROR, f'force sensor: {loop.sensor_reason}', values
+        warn = []
+        if not loop.enabled:
+            warn.append('disabled: cantilever/voltage handed over, nothing published')
+        if loop.sensor_state == 'waiting':
+            warn.append('waiting for the first force sample')
+        elif loop.sensor_state == 'invalid':
+            warn.append(f'force sensor: {loop.sensor_reason}')
+        if ctrl.saturated:
+            warn.append(f'voltage saturated at {ctrl.voltage:g} V')
+        if ctrl.reference_clamped:
+            warn.append(f'reference clamped to {ctrl.reference:g} N (max_force '
+                        f'{ctrl.max_force:g} N)')
+        if mismatch:
+            warn.append(f'force samples every {period:g} s, controller designed for '
+                        f'{dt:g} s: set loop_rate to the sample rate')
+        if loop.enabled and others > 0:
+            warn.append(f'{others} other publisher(s) on {loop.topics["voltage"]}: two '
+                        f'nodes drive the piezo')
+        if warn:
+            return DiagnosticStatus.WARN, '; '.join(warn), values
+        return DiagnosticStatus.OK, 'running', values
+
+    def design_status(self) -> tuple[int, str, dict[str, Any]]:
+        """(level, message, values) of the running design and the retunes."""
+        d = self.design
+        s = d.summary
+        step = s.get('step', {})
+        values = {'design': d.kind, 'gamma': s['gamma'], 'gamma_reduced': s['gamma_reduced'],
+                  'order_full': s['order_full'], 'order_reduced': s['order_reduced'],
+                  'order_implemented': s['order_implemented'], 'loop_rate_hz': d.loop_rate,
+                  'settling_time_s': step.get('settling_time_s'),
+                  'overshoot': step.get('overshoot'), 'static_error': step.get('static_error'),
+                  'design_time_s': d.seconds, 'retunes_accepted': self.retunes_accepted,
+                  'retunes_refused': self.retunes_refused, 'last_retune': self.last_retune,
+                  'last_retune_s': self.last_retune_s, 'retuning': self.retuning,
+                  'designer_pid': self.worker.pid, 'warnings': ' | '.join(d.warnings)}
+        message = (f'{d.kind}: gamma {s["gamma"]:.4f}, order {s["order_full"]} -> '
+                   f'{s["order_implemented"]}, {d.loop_rate:g} Hz')
+        if self.retuning:
+            message += f'; re-designing ({self.retuning})'
+        if d.warnings:
+            return DiagnosticStatus.WARN, message + '; ' + d.warnings[0], values
+        return DiagnosticStatus.OK, message, values
+
+    def publish_diagnostics(self) -> None:
+        self._sync_clock()
+        array = DiagnosticArray()
+        stamp = self.loop.last_stamp_ns if self.mode == 'lockstep' else None
+        if stamp is not None:
+            array.header.stamp.sec, array.header.stamp.nanosec = divmod(stamp,
+                                                                        1_000_000_000)
+        else:
+            array.header.stamp = self.get_clock().now().to_msg()
+        for suffix, (level, message, values) in (('force loop', self.loop_status()),
+                                                 ('design', self.design_status())):
+            status = DiagnosticStatus()
+            status.level = level
+            status.name = f'{self.get_name()}: {suffix}'
+            status.message = message
+            status.hardware_id = self.get_fully_qualified_name()
+            status.values = [KeyValue(key=k, value=_text(v)) for k, v in values.items()]
+            array.status.append(status)
+        self.diagnostics_pub.publish(array)
+
+    # --- shutdown ---------------------------------------------------------------------
+    def _stop_threads(self) -> None:
+        self._diag_stop.set()
+        self._diag_event.set()
+        if self._diag_thread.is_alive() and self._diag_thread is not threading.current_thread():
+            self._diag_thread.join(5.0)
+        self.loop.stop()
+
+    def on_shutdown(self) -> None:
+        """Stop the loop, final diagnostics (delivered before exit), a summary line."""
+        self._stop_threads()
+        self.publish_diagnostics()
+        from rclpy.duration import Duration
+        self.diagnostics_pub.wait_for_all_acked(timeout=Duration(seconds=0.5))
+        loop = self.loop
+        self.get_logger().info(
+            f'stopped after {loop.samples} force samples: {loop.answers} voltages '
+            f'published ({loop.clock_answers} on /clock), {loop.nan_samples} invalid '
+            f'samples, {loop.sensor_timeouts} sensor timeouts, {self.controller.swaps} '
+            f'swaps, retunes {self.retunes_accepted} accepted / {self.retunes_refused} '
+            f'refused')
+
+    def destroy_node(self):
+        self._stop_threads()
+        self.worker.close()
+        try:
+            self.loop.destroy_node()
+        except Exception:  # noqa: BLE001 - already destroyed
+            pass
+        return super().destroy_node()
+
+
+def _warm_up(design: DesignResult) -> None:
+    """Run the step kernel's paths once on a scratch controller: the first call of the
+    numba kernel loads it from the cache (~0.1 s), which must not hit sample 0."""
+    scratch = design.controller()
+    for force in (0.0, math.nan, 0.0):
+        scratch.step(force, 0.0)
+    scratch.hold()
+    scratch.step(0.0, 0.0)
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def main(args=None) -> int:
+    if os.environ.get(SCHEME_ENV, '').strip() == 'one-executor':
+        made: list[ControllerNode] = []
+
+        def controller() -> ControllerNode:
+            made.append(ControllerNode())
+            return made[0]
+        return run_nodes([controller, lambda: made[0].loop], args)
+    return run_node(ControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

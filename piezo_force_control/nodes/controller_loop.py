@@ -1,0 +1,565 @@
+"""The fast path of the ``controller`` node: a hidden node with its own executor thread.
+
+:class:`ControlLoop` is the node ``_<controller name>_loop`` (hidden: a leading
+underscore) that owns the control topics and nothing else: no parameter services, no
+global ROS arguments (the ``controller`` node resolves the topic names, with its
+namespace and remappings, and hands them over). It is spun by its own
+``EventsExecutor`` in its own thread (:meth:`ControlLoop.start`), so the ``controller``
+node's parameter services can block for a whole re-design (0.3-1 s, in a worker process)
+while samples keep being answered.
+
+Per sample (lockstep, ``clock_mode = lockstep``): the force message is parsed from its
+serialized bytes, ``ForceController.step(force, reference)`` computes the voltage (about
+2 µs in the callback), and one Float64 goes out, serialized by patching a template; the
+publish call itself (Fast DDS, reliable, to another process) takes 30-60 µs on this
+2-core machine and dominates the callback (bench/bench_controller_node.py). Wall clock
+(``clock_mode = wall``): a steady timer at the controller's rate steps on the latest
+sample. Everything else (enable/disable, timer period changes) is posted with
+:meth:`ControlLoop.post` and run by the loop thread before its next sample, so the
+controller object is only ever stepped, reset or held from one thread
+(``ForceController.swap`` is itself thread-safe and is called directly).
+
+Sensor supervision: a non-finite force holds the last voltage (``ForceController``); no
+valid sample for ``sensor_timeout`` (sample time in lockstep, steady wall time in wall
+mode) applies ``safe_voltage`` (``ForceController.hold``) until valid samples return,
+and the next valid sample resumes bumplessly from the held voltage. In lockstep a silent
+sensor is seen on ``/clock``: a tick ``sensor_timeout`` after the last force sample is
+answered with the safe voltage (and a force sample that then comes for the same tick is
+fed to the controller but not answered twice). ``/clock`` is subscribed only while the
+force samples stop (a 25 ms wall-clock check), because a callback per tick costs 20-30 %
+of the lockstep rate (measured); the tick pending at that moment is stepped by the
+plant's own lockstep timeout.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+import struct
+import threading
+import time
+from collections import deque
+from typing import Callable
+
+from geometry_msgs.msg import WrenchStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64
+
+from ._ros import CdrTemplate, make_executor
+
+__all__ = ['ControlLoop', 'DATA_QOS', 'SENSOR_STATES']
+
+#: the cantilever's data QoS (reliable, keep last 100)
+DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+#: cantilever/voltage: a deeper writer history, so that a recorder lagging by up to 1000
+#: samples (0.1-0.3 s here) loses nothing; KEEP_LAST, so it never blocks the loop
+VOLTAGE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
+REFERENCE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                           history=HistoryPolicy.KEEP_LAST)
+#: sensor states: no sample yet, valid, non-finite (last voltage held), timed out (safe)
+SENSOR_STATES = ('waiting', 'ok', 'invalid', 'timeout')
+#: s, longest wait for ``start_subscribers`` matched voltage subscribers (lockstep start)
+START_WAIT = 10.0
+#: s (wall), lockstep: period of the check for a silent force sensor; /clock is
+#: subscribed when no force sample came during a whole period (each /clock callback
+#: costs 20-30 % of the lockstep rate, measured: so not while samples flow)
+CLOCK_WATCH_PERIOD = 0.025
+#: force samples answered normally after which /clock is unsubscribed again
+CLOCK_UNWATCH_SAMPLES = 1000
+
+_LE_HEADER = struct.Struct('<iII')      # stamp sec, nanosec, frame_id length (CDR LE)
+_BE_HEADER = struct.Struct('>iII')
+_LE_DOUBLE = struct.Struct('<d')
+_BE_DOUBLE = struct.Struct('>d')
+
+
+def _set_data(msg, value) -> None:
+    msg.data = value
+
+
+def _parse_force(data: bytes) -> tuple[int, float]:
+    """(stamp ns, wrench.force.x) of a serialized geometry_msgs/WrenchStamped."""
+    if data[1] == 1:
+        sec, nanosec, length = _LE_HEADER.unpack_from(data, 4)
+        (fx,) = _LE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
+    else:
+        sec, nanosec, length = _BE_HEADER.unpack_from(data, 4)
+        (fx,) = _BE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
+    return sec * 1_000_000_000 + nanosec, fx
+
+
+def _parse_float64(data: bytes) -> float:
+    return (_LE_DOUBLE if data[1] == 1 else _BE_DOUBLE).unpack_from(data, 4)[0]
+
+
+def _parse_clock(data: bytes) -> int:
+    sec, nanosec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+class ControlLoop(Node):
+    """Force samples and references in, voltages out (see the module docstring).
+
+    Parameters
+    ----------
+    name, namespace : str
+        Node name (``_controller_loop``) and namespace (the controller's).
+    topics : dict
+        Fully resolved names for ``force``, ``reference``, ``voltage`` and ``clock``.
+    controller : ForceController
+        The controller to run (``swap`` replaces it bumplessly).
+    mode : {'lockstep', 'wall'}
+    sensor_timeout : float
+        s without a valid force sample before the safe voltage is applied.
+    reference : float
+        Set-point (N) until ``force/reference`` publishes one.
+    enabled : bool
+        Publish voltages (False: hand-over, publish nothing).
+    start_subscribers : int
+        Lockstep: matched voltage subscribers awaited before the first answer.
+    notify : callable
+        Called (from the loop thread) on a change worth a diagnostics message.
+    """
+
+    def __init__(self, *, name: str, namespace: str, topics: dict, controller, mode: str,
+                 sensor_timeout: float, reference: float, enabled: bool,
+                 start_subscribers: int, notify: Callable[[], None], context=None):
+        super().__init__(name, namespace=namespace, context=context,
+                         use_global_arguments=False, start_parameter_services=False,
+                         enable_rosout=False)
+        self.ctrl = controller
+        self.mode = mode
+        self.topics = dict(topics)
+        self.notify = notify
+        self.sensor_timeout_ns = int(round(sensor_timeout * 1e9))
+        self.reference = float(reference)        # N, latest set-point (param or topic)
+        self.reference_table: tuple[list[float], list[float]] | None = None
+        self.enabled = bool(enabled)
+        self.start_subscribers = int(start_subscribers)
+        self._commands: deque = deque()
+
+        # --- counters (read by the diagnostics thread) ----------------------------
+        self.samples = 0                 # force messages received
+        self.answers = 0                 # voltages published
+        self.clock_answers = 0           # of which answered on /clock (silent sensor)
+        self.unanswered = 0              # force samples already answered (not twice)
+        self.nan_samples = 0             # non-finite force samples
+        self.sensor_timeouts = 0         # times the safe voltage was engaged
+        self.resumes = 0                 # returns from a timeout to valid samples
+        self.saturated_samples = 0
+        self.clamped_samples = 0         # references clamped to [reference_min, max_force]
+        self.references_received = 0
+        self.references_rejected = 0     # non-finite, or ignored (reference_file)
+        self.ticks = 0                   # wall mode timer calls
+        self.step_ns_sum = 0             # ForceController.step inside the callback
+        self.step_ns_max = 0
+        self.callback_ns_sum = 0         # whole callback: parse, step, publish
+        self.callback_ns_max = 0
+        self.publish_ns_sum = 0          # lockstep: the publish call alone
+        self.timed_steps = 0
+        self.last_swap_sample = -1       # index of the sample at which the last swap ran
+        self.last_swap_stamp_ns = -1
+        self.sample_period_ns = 0        # between the last two force stamps
+        self.sensor_state = 'waiting'
+        self.sensor_reason = 'no force sample yet'
+        self._timeout_non_finite: bool | None = None
+        self.disabled_since_ns = 0
+        self.observed_voltage: float | None = None   # other publisher's, while disabled
+        self.matched_at_start = -1
+        self.started_wall_ns = time.monotonic_ns()
+
+        # --- state ---------------------------------------------------------------
+        self.last_stamp_ns: int | None = None        # last force sample (any value)
+        self.last_valid_ns: int | None = None        # last finite force sample
+        self.clock_ns: int | None = None
+        self.answered_ns = -1                        # sample time last answered (lockstep)
+        self.latest_force = math.nan                 # wall mode: latest sample
+        self.latest_rx_ns: int | None = None         # wall mode: its arrival (steady)
+        self.valid_rx_ns: int | None = None          # wall mode: last finite arrival
+        self.first_rx_ns: int | None = None          # wall mode: t = 0 of reference_file
+        self._swaps_seen = controller.swaps
+        self._start_checked = False
+
+        self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
+        self.voltage_pub = None
+        self.voltage_sub = None
+        self.force_sub = self.create_subscription(
+            WrenchStamped, self.topics['force'],
+            self._on_force_lockstep if mode == 'lockstep' else self._on_force_wall,
+            DATA_QOS, raw=True)
+        self.reference_sub = self.create_subscription(Float64, self.topics['reference'],
+                                                      self._on_reference, REFERENCE_QOS,
+                                                      raw=True)
+        self.clock_sub = None
+        self.clock_subscriptions = 0     # times /clock was subscribed (silent sensor)
+        self._clock_answer_sample = 0
+        self._timer = None
+        self._start_timer = None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._steady = steady
+        if mode == 'lockstep':
+            # advertise cantilever/voltage only once the force publisher is matched, so
+            # a lockstep plant cannot start before this node hears its first sample
+            self._start_timer = self.create_timer(0.005, self._check_force_matched,
+                                                  clock=steady)
+            # /clock only while the force samples stop (see _watch_clock)
+            self._watch_samples = -1
+            self._watch_from = 0         # samples when /clock was last needed
+            self._watch_timer = self.create_timer(CLOCK_WATCH_PERIOD, self._watch_clock,
+                                                  clock=steady)
+        else:
+            self._create_voltage_pub()
+            self._timer = self.create_timer(self.ctrl.dt, self._on_tick, clock=steady)
+        if not self.enabled:
+            self._on_disable()
+        self._executor = None
+        self._thread: threading.Thread | None = None
+        self._stop = Future()
+
+    # --- thread ---------------------------------------------------------------------
+    def start(self) -> None:
+        """Spin this node in its own EventsExecutor in a daemon thread."""
+        self._executor = make_executor('events', context=self.context)
+        self._executor.add_node(self)
+        self._thread = threading.Thread(target=self._spin, name='controller-loop',
+                                        daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        try:
+            while not self._stop.done() and self.context.ok():
+                # finite spins: EventsExecutor.spin() without timeout hangs (rclpy 7.1.6)
+                self._executor.spin_until_future_complete(self._stop, timeout_sec=1.0)
+        except ExternalShutdownException:
+            pass
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """End the loop thread (bounded) and its executor."""
+        if not self._stop.done():
+            self._stop.set_result(True)
+        if self._executor is not None:
+            try:
+                self._executor.wake()
+            except Exception:  # noqa: BLE001 - already shut down
+                pass
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+        if self._executor is not None:
+            try:
+                self._executor.shutdown()
+            except Exception:  # noqa: BLE001
+                pass
+            self._executor = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def post(self, command: Callable[[], None]) -> None:
+        """Run ``command()`` in the loop thread before its next sample (or tick)."""
+        self._commands.append(command)
+
+    def _run_commands(self) -> None:
+        while self._commands:
+            self._commands.popleft()()
+
+    # --- voltage publisher ----------------------------------------------------------
+    def _create_voltage_pub(self) -> None:
+        if self.voltage_pub is None:
+            self.voltage_pub = self.create_publisher(Float64, self.topics['voltage'],
+                                                     VOLTAGE_QOS)
+
+    def _check_force_matched(self) -> None:
+        if self.force_sub.get_publisher_count() >= 1:
+            self._create_voltage_pub()
+            self._start_timer.cancel()
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
+
+    def _wait_for_subscribers(self) -> None:
+        """Lockstep, before the first answer: ``start_subscribers`` matched (bounded)."""
+        self._start_checked = True
+        self._create_voltage_pub()
+        deadline = time.monotonic() + START_WAIT
+        while self.voltage_pub.get_subscription_count() < self.start_subscribers and \
+                time.monotonic() < deadline:
+            time.sleep(0.002)
+        self.matched_at_start = self.voltage_pub.get_subscription_count()
+
+    def _publish(self, voltage: float) -> None:
+        self.voltage_pub.publish(self._cdr.pack(data=voltage))
+        self.answers += 1
+
+    # --- sensor state -----------------------------------------------------------------
+    def _set_sensor(self, state: str, reason: str) -> None:
+        if state == 'timeout' and self.sensor_state != 'timeout':
+            self.sensor_timeouts += 1
+        elif state == 'ok' and self.sensor_state == 'timeout':
+            self.resumes += 1
+        changed = state != self.sensor_state or reason != self.sensor_reason
+        self.sensor_state = state
+        self.sensor_reason = reason
+        if changed:
+            self.notify()
+
+    def _enter_timeout(self, non_finite: bool) -> None:
+        """Safe voltage from now on; the reason follows what the sensor does (NaN
+        samples or none), also while already timed out."""
+        if self.sensor_state != 'timeout' or self._timeout_non_finite != non_finite:
+            self._timeout_non_finite = non_finite
+            self._set_sensor('timeout', self._timeout_reason(non_finite))
+
+    def _timeout_reason(self, non_finite: bool) -> str:
+        what = 'non-finite force samples' if non_finite else 'no force sample'
+        clock = 'sim' if self.mode == 'lockstep' else 'wall'
+        return (f'{what} for {self.sensor_timeout_ns * 1e-9:g} s ({clock} time): '
+                f'safe_voltage {self.ctrl.safe_voltage:g} V applied')
+
+    def _reference_at(self, t_ns: int) -> float:
+        table = self.reference_table
+        if table is None:
+            return self.reference
+        times, values = table
+        t = t_ns * 1e-9 + 1e-6 * self.ctrl.dt
+        return values[max(bisect.bisect_right(times, t) - 1, 0)]
+
+    def _after_step(self, sample: int, stamp_ns: int) -> None:
+        ctrl = self.ctrl
+        if ctrl.saturated:
+            self.saturated_samples += 1
+        if ctrl.reference_clamped:
+            self.clamped_samples += 1
+        if ctrl.swaps != self._swaps_seen:
+            self._swaps_seen = ctrl.swaps
+            self.last_swap_sample = sample
+            self.last_swap_stamp_ns = stamp_ns
+            self.notify()
+
+    # --- lockstep ---------------------------------------------------------------------
+    def _on_force_lockstep(self, data: bytes) -> None:
+        t0 = time.perf_counter_ns()
+        stamp, fx = _parse_force(data)
+        if self._commands:
+            self._run_commands()
+        k = self.samples
+        self.samples = k + 1
+        if self.last_stamp_ns is not None:
+            self.sample_period_ns = stamp - self.last_stamp_ns
+        self.last_stamp_ns = stamp
+        if self.last_valid_ns is None:
+            self.last_valid_ns = stamp if self.clock_ns is None else self.clock_ns
+        if not self.enabled:
+            self._track_sensor(stamp, fx)
+            return
+        ctrl = self.ctrl
+        if fx - fx == 0.0:                                   # finite
+            self.last_valid_ns = stamp
+            if self.sensor_state != 'ok':
+                self._set_sensor('ok', '')
+            r = self._reference_at(stamp)
+            s0 = time.perf_counter_ns()
+            v = ctrl.step(fx, r)
+            s1 = time.perf_counter_ns()
+        else:
+            self.nan_samples += 1
+            s0 = time.perf_counter_ns()
+            if stamp - self.last_valid_ns >= self.sensor_timeout_ns:
+                self._enter_timeout(True)
+                v = ctrl.hold()
+            else:
+                if self.sensor_state == 'ok' or self.sensor_state == 'waiting':
+                    self._set_sensor('invalid', 'non-finite force sample: last voltage held')
+                v = ctrl.step(fx, self._reference_at(stamp))
+            s1 = time.perf_counter_ns()
+        self._after_step(k, stamp)
+        if stamp > self.answered_ns:
+            if not self._start_checked:
+                self._wait_for_subscribers()
+                t0 = time.perf_counter_ns()          # the start wait is not the loop's
+            p0 = time.perf_counter_ns()
+            self._publish(v)
+            self.answered_ns = stamp
+            t1 = time.perf_counter_ns()
+            self.publish_ns_sum += t1 - p0
+        else:
+            self.unanswered += 1                     # already answered on /clock
+            t1 = time.perf_counter_ns()
+        self._account(s1 - s0, t1 - t0)
+
+    def _account(self, step_ns: int, callback_ns: int) -> None:
+        self.timed_steps += 1
+        self.step_ns_sum += step_ns
+        self.callback_ns_sum += callback_ns
+        if step_ns > self.step_ns_max:
+            self.step_ns_max = step_ns
+        if callback_ns > self.callback_ns_max:
+            self.callback_ns_max = callback_ns
+
+    def _on_clock(self, data: bytes) -> None:
+        t = _parse_clock(data)
+        self.clock_ns = t
+        if self._commands:
+            self._run_commands()
+        if self.last_valid_ns is None:
+            self.last_valid_ns = t
+        last = self.last_stamp_ns if self.last_stamp_ns is not None else self.last_valid_ns
+        if t - last < self.sensor_timeout_ns or t <= self.answered_ns or not self.enabled:
+            return
+        # silent sensor: the tick is answered with the safe voltage
+        self._enter_timeout(False)
+        v = self.ctrl.hold()
+        if not self._start_checked:
+            self._wait_for_subscribers()
+        self._publish(v)
+        self.answered_ns = t
+        self.clock_answers += 1
+        self._clock_answer_sample = self.samples
+
+    def _watch_clock(self) -> None:
+        """Lockstep: subscribe /clock when no force sample came for a whole check period
+        (a silent sensor: its ticks must be answered with the safe voltage), unsubscribe
+        once samples flow again. The tick pending when the sensor fell silent is missed
+        (a late subscriber); the plant steps it after its own lockstep_timeout, and the
+        next ticks are seen."""
+        samples = self.samples
+        if self.clock_sub is None:
+            if samples == self._watch_samples:
+                self.clock_sub = self.create_subscription(
+                    ClockMsg, self.topics['clock'], self._on_clock, DATA_QOS, raw=True)
+                self.clock_subscriptions += 1
+        elif self.sensor_state == 'ok' and \
+                samples - max(self._clock_answer_sample, self._watch_from) >= \
+                CLOCK_UNWATCH_SAMPLES:
+            self.destroy_subscription(self.clock_sub)
+            self.clock_sub = None
+        if self.clock_sub is not None and samples == self._watch_samples:
+            self._watch_from = samples
+        self._watch_samples = samples
+
+    def _track_sensor(self, stamp: int, fx: float) -> None:
+        """Disabled: keep the sensor status current, drive nothing."""
+        if fx - fx == 0.0:
+            self.last_valid_ns = stamp
+            if self.sensor_state != 'ok':
+                self._set_sensor('ok', '')
+        else:
+            self.nan_samples += 1
+
+    # --- wall clock -------------------------------------------------------------------
+    def _on_force_wall(self, data: bytes) -> None:
+        stamp, fx = _parse_force(data)
+        now = time.monotonic_ns()
+        self.samples += 1
+        if self.last_stamp_ns is not None:
+            self.sample_period_ns = stamp - self.last_stamp_ns
+        self.last_stamp_ns = stamp
+        self.latest_force = fx
+        self.latest_rx_ns = now
+        if self.first_rx_ns is None:
+            self.first_rx_ns = now
+        if fx - fx == 0.0:
+            self.valid_rx_ns = now
+        else:
+            self.nan_samples += 1
+
+    def _on_tick(self) -> None:
+        t0 = time.perf_counter_ns()
+        if self._commands:
+            self._run_commands()
+        self.ticks += 1
+        if self.latest_rx_ns is None:
+            return                                      # no sample yet: no loop yet
+        now = time.monotonic_ns()
+        if not self.enabled:
+            if self.valid_rx_ns is not None and now - self.valid_rx_ns < \
+                    self.sensor_timeout_ns and self.sensor_state != 'ok':
+                self._set_sensor('ok', '')
+            return
+        ctrl = self.ctrl
+        valid = self.valid_rx_ns if self.valid_rx_ns is not None else self.first_rx_ns
+        s0 = time.perf_counter_ns()
+        if now - valid >= self.sensor_timeout_ns:
+            self._enter_timeout(now - self.latest_rx_ns < self.sensor_timeout_ns)
+            v = ctrl.hold()
+        else:
+            fx = self.latest_force
+            if fx - fx == 0.0:
+                if self.sensor_state != 'ok':
+                    self._set_sensor('ok', '')
+            elif self.sensor_state in ('ok', 'waiting'):
+                self._set_sensor('invalid', 'non-finite force sample: last voltage held')
+            v = ctrl.step(fx, self._reference_at(now - self.first_rx_ns))
+        s1 = time.perf_counter_ns()
+        self._after_step(self.ticks - 1, now)
+        self._publish(v)
+        self._account(s1 - s0, time.perf_counter_ns() - t0)
+
+    def set_period(self, dt: float) -> None:
+        """Wall mode: a new timer period (s), in the loop thread (use :meth:`post`)."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self.destroy_timer(self._timer)
+            self._timer = self.create_timer(dt, self._on_tick, clock=self._steady)
+
+    # --- reference ------------------------------------------------------------------
+    def _on_reference(self, data: bytes) -> None:
+        value = _parse_float64(data)
+        self.references_received += 1
+        if self.reference_table is not None or not math.isfinite(value):
+            self.references_rejected += 1
+            return
+        self.reference = value
+
+    # --- enable / disable (hand-over) --------------------------------------------------
+    def set_enabled(self, enabled: bool) -> None:
+        """Hand ``cantilever/voltage`` over (False) or take it back (True, bumplessly
+        from the voltage the other publisher applied last, else our own last one).
+        Runs in the loop thread (use :meth:`post`)."""
+        if enabled == self.enabled:
+            return
+        if enabled:
+            start = self.observed_voltage
+            if start is None:
+                start = self.ctrl.voltage
+            if self.voltage_sub is not None:
+                self.destroy_subscription(self.voltage_sub)
+                self.voltage_sub = None
+            self.ctrl.reset(voltage=start)
+            self.enabled = True
+        else:
+            self._on_disable()
+        self.notify()
+
+    def _on_disable(self) -> None:
+        self.enabled = False
+        self.disabled_since_ns = time.monotonic_ns()
+        self.observed_voltage = None
+        if self.voltage_sub is None:       # hear the voltage the other node applies
+            self.voltage_sub = self.create_subscription(
+                Float64, self.topics['voltage'], self._on_voltage_observed, DATA_QOS,
+                raw=True)
+
+    def _on_voltage_observed(self, data: bytes) -> None:
+        value = _parse_float64(data)
+        if math.isfinite(value) and not self.enabled:
+            self.observed_voltage = value
+
+    # --- figures ----------------------------------------------------------------------
+    def timing(self) -> dict:
+        """Cumulative step / callback time (ns) and counts, and the largest ones since
+        the last call (then reset: a max may be lost to a race, never invented)."""
+        out = {'timed_steps': self.timed_steps, 'step_ns_sum': self.step_ns_sum,
+               'callback_ns_sum': self.callback_ns_sum,
+               'publish_ns_sum': self.publish_ns_sum,
+               'step_us_max': self.step_ns_max / 1e3,
+               'callback_us_max': self.callback_ns_max / 1e3}
+        self.step_ns_max = 0
+        self.callback_ns_max = 0
+        return out

@@ -1,0 +1,309 @@
+"""The ``controller`` node (a process) against a force sensor played by the test: NaN
+samples and a silent sensor drive the safe voltage within the sensor timeout, say so on
+/diagnostics (ERROR, with the reason), and the loop resumes bumplessly; in lockstep the
+voltages equal a sample-by-sample model of that policy; in wall-clock mode the same,
+plus the hand-over of ``cantilever/voltage`` through ``~/enable``."""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CANTILEVER = os.path.join(ROOT, 'config', 'cantilever.yaml')
+CONTROLLER = os.path.join(ROOT, 'config', 'controller.yaml')
+READY = r'controller ready'
+T_NS = 100_000                    # sample period, ns (10 kHz)
+TIMEOUT_NS = 500_000              # sensor_timeout 5e-4 s = 5 periods
+LOOP = 'controller: force loop'
+
+
+def spin_rounds(node, until, timeout: float) -> bool:
+    """Spin in 50 ms rounds inside the executor until ``until()`` (bounded)."""
+    from rclpy.task import Future
+    never = Future()
+    deadline = time.monotonic() + timeout
+    while not until():
+        if time.monotonic() >= deadline:
+            return bool(until())
+        node.executor.spin_until_future_complete(never, timeout_sec=0.05)
+    return True
+
+
+class Diagnostics:
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.node = node
+        self.items: list[dict] = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 50)
+
+    def _on(self, msg) -> None:
+        for status in msg.status:
+            level = status.level
+            level = level[0] if isinstance(level, bytes) else int(level)
+            self.items.append({kv.key: kv.value for kv in status.values}
+                              | {'_name': status.name, '_level': level,
+                                 '_message': status.message})
+
+    def find(self, where, name: str = LOOP) -> dict | None:
+        found = [d for d in self.items if d['_name'] == name and where(d)]
+        return found[-1] if found else None
+
+    def wait(self, where, timeout: float = 20.0, name: str = LOOP) -> dict:
+        assert spin_rounds(self.node, lambda: self.find(where, name) is not None, timeout), \
+            self.items[-2:]
+        return self.find(where, name)
+
+
+class FakeLockstepSensor:
+    """Plays the lockstep cantilever: /clock t_k, then the force of an in-process plant
+    (or NaN, or nothing: ``faults[k]`` = 'nan' / 'silent'), then waits for the voltage.
+    Unanswered after ``wait`` s (wall), it steps with the last voltage, as the
+    cantilever node does. ``gates[k]``: publish sample k only once ``gates[k]()``."""
+
+    def __init__(self, node, plant, n, faults, gates, wait=0.2):
+        from geometry_msgs.msg import WrenchStamped
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float64
+        self.node, self.plant, self.n = node, plant, n
+        self.faults, self.gates, self.wait = faults, gates, wait
+        self.k = 0
+        self.u: list[float] = []
+        self.missing: list[int] = []
+        self.voltage = 0.0
+        self.waiting_since = None
+        self.gated = False
+        self.clock_pub = node.create_publisher(Clock, '/clock', 100)
+        self.force_pub = node.create_publisher(WrenchStamped, 'cantilever/force', 100)
+        self.sub = node.create_subscription(Float64, 'cantilever/voltage', self._on_voltage,
+                                            100)
+        self._clock, self._force = Clock(), WrenchStamped()
+
+    def matched(self) -> bool:
+        return self.force_pub.get_subscription_count() >= 1 and \
+            self.sub.get_publisher_count() >= 1
+
+    def _publish(self) -> None:
+        k = self.k
+        sec, nanosec = divmod(k * T_NS, 1_000_000_000)
+        self._clock.clock.sec, self._clock.clock.nanosec = sec, nanosec
+        self.clock_pub.publish(self._clock)
+        fault = self.faults.get(k)
+        if fault != 'silent':
+            self._force.header.stamp.sec, self._force.header.stamp.nanosec = sec, nanosec
+            self._force.wrench.force.x = math.nan if fault == 'nan' else \
+                self.plant.measure().force
+            self.force_pub.publish(self._force)
+        self.waiting_since = time.monotonic()
+
+    def _advance(self, voltage: float) -> None:
+        self.u.append(voltage)
+        self.voltage = voltage
+        self.plant.step(voltage)
+        self.k += 1
+        self.waiting_since = None
+        if self.k < self.n:
+            if self.k in self.gates:
+                self.gated = True
+            else:
+                self._publish()
+
+    def _on_voltage(self, msg) -> None:
+        if self.waiting_since is not None:
+            self._advance(msg.data)
+
+    def poll(self) -> bool:
+        """Between spins: open gates, step on time-outs. True when the run is done."""
+        if self.gated and self.gates[self.k]():
+            self.gated = False
+            self._publish()
+        elif self.waiting_since is not None and \
+                time.monotonic() - self.waiting_since > self.wait:
+            self.missing.append(self.k)
+            self._advance(self.voltage)
+        return self.k >= self.n
+
+
+def _controller():
+    from piezo_force_control.control import design_controller
+    from piezo_force_control.params import load_params_file
+    return design_controller(load_params_file(CONTROLLER, 'controller'),
+                             emit_warnings=False).controller()
+
+
+def _expected(plant, n, faults, reference):
+    """The node's policy, sample by sample (see nodes/controller_loop.py)."""
+    ctrl = _controller()
+    u = []
+    last_valid = last_force = 0
+    answered = -1
+    for k in range(n):
+        t = k * T_NS
+        v = None
+        if t - last_force >= TIMEOUT_NS and t > answered:           # /clock: silent
+            v = ctrl.hold()
+            answered = t
+        fault = faults.get(k)
+        if fault != 'silent':
+            if fault == 'nan':
+                w = ctrl.hold() if t - last_valid >= TIMEOUT_NS else ctrl.step(math.nan,
+                                                                                reference)
+            else:
+                last_valid = t
+                w = ctrl.step(plant.measure().force, reference)
+            last_force = t
+            if t > answered:
+                v, answered = w, t
+        if v is None:                                                # nobody answered
+            v = u[-1] if u else 0.0
+        u.append(v)
+        plant.step(v)
+    return np.array(u)
+
+
+@pytest.mark.ros
+def test_nan_and_silent_sensor_lockstep(launcher, ros_node):
+    from piezo_force_control.physics import CantileverPlant
+    n = 1300
+    faults = {k: 'nan' for k in range(400, 600)} | {k: 'silent' for k in range(900, 1000)}
+    diag = Diagnostics(ros_node)
+
+    def error(text):
+        return lambda: diag.find(lambda d: d['_level'] == 2 and text in d['_message'])
+
+    gates = {450: error('non-finite force samples for 0.0005 s (sim time)'),
+             700: lambda: diag.find(lambda d: d['sensor_status'] == 'ok'
+                                    and d['sensor_resumes'] == '1'),
+             # the controller subscribes /clock once the force samples stop: the next
+             # tick goes out once that subscription is matched
+             901: lambda: sensor.clock_pub.get_subscription_count() >= 1,
+             950: error('no force sample for 0.0005 s (sim time)')}
+    sensor = FakeLockstepSensor(ros_node, CantileverPlant.from_file(CANTILEVER), n, faults,
+                                gates)
+    node = launcher.start('controller', params_file=CONTROLLER, parameters={
+        'reference': 8e-3, 'sensor_timeout': TIMEOUT_NS * 1e-9, 'diagnostics_rate': 20.0})
+    assert node.wait_for_output(READY, 60), node.output()
+    assert spin_rounds(ros_node, sensor.matched, 60), node.output()
+    sensor._publish()
+    assert spin_rounds(ros_node, sensor.poll, 120), (sensor.k, node.output()[-800:])
+
+    expected = _expected(CantileverPlant.from_file(CANTILEVER), n, faults, 8e-3)
+    u = np.array(sensor.u)
+    np.testing.assert_allclose(u, expected, rtol=1e-9, atol=1e-12)
+    assert sensor.missing == [900, 901, 902, 903]       # silent, not yet timed out
+    assert np.all(u[404:600] == 0.0) and np.all(u[904:1001] == 0.0)   # safe within 5 T
+    assert np.all(u[400:404] == u[399]) and u[399] > 20.0    # NaN < timeout: held
+    assert abs(u[600]) < 1e-9                                 # resumed from the held 0 V
+    assert abs(u[601] - u[600]) <= np.max(np.abs(np.diff(u[:100])))   # no kick either
+    final = diag.wait(lambda d: d['samples'] == str(n - 100))
+    assert (final['invalid_samples'], final['sensor_timeouts'], final['sensor_resumes']) \
+        == ('200', '2', '2')
+    assert final['answered_on_clock'] == '97' and final['not_answered_twice'] == '1'
+    assert final['voltages_published'] == str(n - 4) and final['_level'] == 0
+    assert 'safe_voltage 0 V applied' in error('no force sample')()['_message']
+    assert int(final['clock_subscriptions']) >= 1
+
+
+class WallSensor:
+    """A force sensor on the wall clock (500 Hz): ``value`` None = silent."""
+
+    def __init__(self, node):
+        from geometry_msgs.msg import WrenchStamped
+        from std_msgs.msg import Float64
+        self.value: float | None = 4e-3
+        self.pub = node.create_publisher(WrenchStamped, 'cantilever/force', 100)
+        self.msg = WrenchStamped()
+        self.voltages: list[tuple[float, float]] = []       # (monotonic s, V)
+        node.create_subscription(Float64, 'cantilever/voltage', lambda m: self.voltages.append(
+            (time.monotonic(), m.data)), 1000)
+        self.node = node
+        self.other = None            # another node's voltage publisher (hand-over)
+        self.timer = node.create_timer(0.002, self._tick)
+
+    def _tick(self) -> None:
+        if self.value is not None:
+            self.msg.header.stamp = time_msg(time.time())
+            self.msg.wrench.force.x = self.value
+            self.pub.publish(self.msg)
+
+    def since(self, t0: float) -> list[float]:
+        return [v for t, v in self.voltages if t >= t0]
+
+
+def time_msg(seconds: float):
+    from builtin_interfaces.msg import Time
+    sec, nanosec = divmod(int(seconds * 1e9), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+@pytest.mark.ros
+def test_wall_clock_sensor_timeout_and_hand_over(launcher, ros_node):
+    from std_msgs.msg import Float64
+    from std_srvs.srv import SetBool
+
+    from piezo_force_control.nodes._ros import RemoteParameters
+    diag = Diagnostics(ros_node)
+    sensor = WallSensor(ros_node)
+    node = launcher.start('controller', params_file=CONTROLLER, parameters={
+        'clock_mode': 'wall', 'loop_rate': 2000.0, 'reference': 5e-3,
+        'sensor_timeout': 0.2, 'diagnostics_rate': 20.0})
+    assert node.wait_for_output(READY, 60), node.output()
+    running = diag.wait(lambda d: d['sensor_status'] == 'ok' and float(d['voltage_V']) > 1.0,
+                        60)
+    assert running['clock_mode'] == 'wall' and running['controller_dt_s'] == '0.0005'
+
+    # (counts are compared with the previous state: this test's 500 Hz sensor runs in
+    # a Python process on a loaded machine and may itself stall past the timeout)
+    sensor.value = math.nan                                   # NaN samples
+    err = diag.wait(lambda d: d['_level'] == 2 and 'non-finite' in d['_message'])
+    assert 'non-finite force samples for 0.2 s (wall time)' in err['_message']
+    assert err['voltage_V'] == '0.0' and int(err['invalid_samples']) > 0
+    sensor.value = 5e-3                                       # valid: error 0 from now on
+    t_resume = time.monotonic()
+    back = diag.wait(lambda d: d['sensor_status'] == 'ok'
+                     and int(d['sensor_resumes']) > int(err['sensor_resumes']))
+    assert back['_level'] == 0
+    resumed = sensor.since(t_resume)
+    assert resumed and max(abs(v) for v in resumed) < 1e-6   # bumpless from 0 V, e = 0
+
+    sensor.value = None                                       # silent
+    err = diag.wait(lambda d: d['_level'] == 2 and 'no force sample' in d['_message'])
+    assert 'no force sample for 0.2 s (wall time)' in err['_message']
+    assert int(err['sensor_timeouts']) >= 2
+    sensor.value = 5e-3
+    diag.wait(lambda d: d['sensor_status'] == 'ok'
+              and int(d['sensor_resumes']) > int(err['sensor_resumes']))
+    remote = RemoteParameters(ros_node, ros_node.executor, '/controller', timeout=30)
+    (ok,) = remote.set({'sensor_timeout': 5.0})               # a node parameter, live
+    assert ok.successful, ok.reason
+    diag.wait(lambda d: d['sensor_timeout_s'] == '5.0')
+
+    client = ros_node.create_client(SetBool, '/controller/enable')
+    assert client.wait_for_service(timeout_sec=30)
+    future = client.call_async(SetBool.Request(data=False))   # hand over
+    assert spin_rounds(ros_node, future.done, 30) and future.result().success
+    off = diag.wait(lambda d: d['enabled'] == 'False' and d['_level'] == 1)
+    assert 'disabled: cantilever/voltage handed over' in off['_message']
+    sensor.other = ros_node.create_publisher(Float64, 'cantilever/voltage', 100)
+    for _ in range(20):                                       # the other node drives
+        sensor.other.publish(Float64(data=12.5))
+        spin_rounds(ros_node, lambda: False, 0.01)
+    later = diag.wait(lambda d: d['enabled'] == 'False'
+                      and int(d['ticks']) > int(off['ticks']) + 100)
+    assert later['voltages_published'] == off['voltages_published']   # silent meanwhile
+    t_on = time.monotonic()
+    future = client.call_async(SetBool.Request(data=True))    # take it back
+    assert spin_rounds(ros_node, future.done, 30) and future.result().success
+    on = diag.wait(lambda d: d['enabled'] == 'True'
+                   and int(d['voltages_published']) > int(off['voltages_published']) + 50)
+    # bumpless from the 12.5 V the other node applied (not from its own last ~0 V); with
+    # this fake sensor the error stays 0, so the controller then drifts slowly towards
+    # its own e = 0 equilibrium (the leaky integrator), without a step
+    taken = np.array(sensor.since(t_on))
+    assert len(taken) > 50 and abs(taken[0] - 12.5) < 1e-9
+    assert np.max(np.abs(np.diff(taken))) < 0.01 and abs(float(on['voltage_V']) - 12.5) < 0.5
+    result = launcher.stop_process(node)
+    assert result.returncode == 0, node.output()

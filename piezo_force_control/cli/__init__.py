@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     'bench': 'bench',
     'identify': 'identify',
     'import': 'import_table',
+    'diagnose': 'diagnose',
 }
 
 

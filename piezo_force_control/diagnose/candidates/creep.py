@@ -1,0 +1,157 @@
+"""``creep``: the slow drift of the deflection after each voltage change (Fig. 7)."""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+from scipy import signal as sps
+
+from ..candidate import CandidateEffect, CandidateFit, Evidence, bic_delta, static_gains
+from ..context import DiagnosisContext
+
+MAX_TERMS = 4
+
+
+def creep_response(u: np.ndarray, tau: float, period: float) -> np.ndarray:
+    """The kernel's creep term with unit gain: ``1/(tau s + 1)`` of the held voltage,
+    the state at the start of each period (so sample k sees the voltage up to k - 2)."""
+    decay = math.exp(-period / tau)
+    z = sps.lfilter([0.0, 1.0 - decay], [1.0, -decay], u)
+    out = np.empty_like(z)
+    out[0] = 0.0
+    out[1:] = z[:-1]
+    return out
+
+
+class Creep(CandidateEffect):
+    """Linear creep terms ``sum k_i / (tau_i s + 1) U`` added to the piezo deflection.
+
+    Signature: after each voltage step the residual keeps moving in the step's direction
+    and settles over the time since the last step; it lives at low frequency and follows
+    a low-pass of the voltage. Creep acts on psi, whose path to the outputs is static on
+    its time scale, so the low-passed voltage times the static gain is the regressor;
+    the static piezo gain ``dp`` is refitted with it when the model had no creep (an
+    identification without creep puts part of it into ``dp``). Polished on the simulator.
+    """
+
+    name = 'creep'
+    blocks = ('creep',)
+    summary = 'linear creep operator (slow drift after voltage steps)'
+    relative_cost = 1.2
+    min_evidence = 0.01
+
+    def _model(self, ctx: DiagnosisContext) -> tuple[list[float], list[float], float, bool]:
+        p = ctx.replay.params_with(ctx.accepted)
+        gains = list(p['creep.gains']) if p['creep.enabled'] else []
+        taus = list(p['creep.time_constants']) if p['creep.enabled'] else []
+        return gains, taus, float(p['dynamics.dp']), bool(p['creep.enabled'])
+
+    def applicable(self, ctx: DiagnosisContext) -> str | None:
+        gains, _, _, _ = self._model(ctx)
+        if len(gains) >= MAX_TERMS:
+            return f'the model already has {MAX_TERMS} creep terms'
+        if np.ptp(ctx.u) <= 0:
+            return 'the voltage never changes'
+        return None
+
+    def _taus(self, ctx: DiagnosisContext) -> np.ndarray:
+        duration = ctx.n * ctx.T
+        lo = max(0.02, 200 * ctx.T)
+        hi = max(2 * lo, 1.5 * duration)
+        return np.geomspace(lo, hi, 8)
+
+    def evidence(self, ctx: DiagnosisContext) -> Evidence:
+        gains_map = static_gains(ctx)
+        taus = self._taus(ctx)
+        _, _, dp, on = self._model(ctx)
+        u_pre = ctx.replay.voltage            # the whole simulated input
+        cols_tau = []
+        for tau in taus:
+            c = creep_response(u_pre, tau, ctx.T)[ctx.replay.n_pre:]
+            cols_tau.append(c)
+        results = []
+        base_cols = []
+        if not on:
+            base_cols = ['dp']
+        subsets = [(i,) for i in range(taus.size)]
+        if not on:
+            subsets += list(itertools.combinations(range(taus.size), 2))
+        n_est = int(np.count_nonzero(ctx.est)) * len(ctx.signals)
+        for sub in subsets:
+            cols = {}
+            for k in ctx.signals:
+                g = gains_map[k]
+                mat = [cols_tau[i] * g for i in sub]
+                if base_cols:
+                    mat.insert(0, ctx.prediction.outputs[k] / dp)
+                cols[k] = np.column_stack(mat)
+            coef, share = ctx.linear_fit(cols)
+            k_par = len(sub) * 2 + len(base_cols)
+            crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, k_par)
+            results.append((crit, share, sub, coef))
+        crit, share, sub, coef = min(results, key=lambda r: r[0])
+        dp_rel = float(coef[0]) if base_cols else 0.0
+        ks = [float(c) for c in coef[len(base_cols):]]
+        tau_best = [float(taus[i]) for i in sub]
+        # time since the last step: where the residual energy sits
+        reg = ctx.regimes
+        k = ctx.primary
+        r2 = ctx.residual[k] ** 2
+        since = reg.time_since_step
+        early = np.isfinite(since) & (since < 3 * max(tau_best))
+        steps_txt = ''
+        if reg.step_index.size and np.count_nonzero(early):
+            e_share = float(r2[early].sum() / max(r2.sum(), 1e-300))
+            t_share = float(np.count_nonzero(early) / ctx.n)
+            steps_txt = (f'{100 * e_share:.0f} % of the residual energy within '
+                         f'{3 * max(tau_best):.2g} s after a voltage step '
+                         f'({100 * t_share:.0f} % of the time); ')
+        spec = ctx.spectra(k)
+        f, prr = spec['f'], spec['residual']
+        f_low = max(1.0, float(f[min(2, f.size - 1)]))
+        low = float(prr[f <= f_low].sum() / max(prr.sum(), 1e-300))
+        terms = ', '.join(f'{kk * 1e9:.3g} nm/V at {tt:.3g} s' for kk, tt in zip(ks, tau_best))
+        text = (f'{steps_txt}{100 * low:.0f} % of the residual power below {f_low:.2g} Hz; '
+                f'creep terms ({terms}) explain {100 * share:.0f} %')
+        return Evidence(score=share, text=text,
+                        statistics={'time_constants_s': tau_best, 'gains_m_per_v': ks,
+                                    'dp_relative_change': dp_rel, 'low_frequency_share': low},
+                        hint={'taus': tau_best, 'gains': ks, 'dp_rel': dp_rel})
+
+    def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
+        gains0, taus0, dp, on = self._model(ctx)
+        taus = list(evidence.hint['taus'])
+        ks = list(evidence.hint['gains'])
+        dp_rel = evidence.hint['dp_rel']
+        m = len(taus)
+        refit_dp = not on
+        duration = ctx.n * ctx.T
+
+        def changes(x):
+            new_k = [float(v) * dp for v in x[:m]]
+            new_tau = [float(math.exp(v)) for v in x[m:2 * m]]
+            ch = {'creep.enabled': True, 'creep.gains': gains0 + new_k,
+                  'creep.time_constants': taus0 + new_tau}
+            if refit_dp:
+                ch['dynamics.dp'] = float(dp * (1.0 + x[2 * m]))
+            return ch
+
+        x0 = [kk / dp for kk in ks] + [math.log(t) for t in taus]
+        lo = [-1.0] * m + [math.log(max(10 * ctx.T, 1e-3))] * m
+        hi = [1.0] * m + [math.log(10 * duration + 1.0)] * m
+        steps = [2e-3] * m + [0.05] * m
+        if refit_dp:
+            x0.append(dp_rel)
+            lo.append(-0.8)
+            hi.append(0.8)
+            steps.append(1e-3)
+        x, _, pred = self.least_squares(ctx, changes, x0, lo, hi, steps, max_nfev=6)
+        ch = changes(x)
+        params = {'creep.gains': ch['creep.gains'], 'creep.time_constants':
+                  ch['creep.time_constants']}
+        if refit_dp:
+            params['dynamics.dp'] = ch['dynamics.dp']
+        return self.finish(ctx, ch, params, 2 * m + int(refit_dp),
+                           variant=f'{m} term{"s" if m > 1 else ""}', evidence=evidence,
+                           prediction=pred)

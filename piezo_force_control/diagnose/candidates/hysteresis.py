@@ -1,0 +1,153 @@
+"""``hysteresis``: the rate-independent Bouc-Wen loop between voltage and deflection."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..candidate import CandidateEffect, CandidateFit, Evidence
+from ..context import DiagnosisContext
+
+
+def direction_statistic(ctx: DiagnosisContext, k: str) -> dict:
+    """How much of the residual depends on the direction of motion at equal voltage.
+
+    The direction is that of the last voltage change (a hold after an up-step sits on the
+    rising branch). The residual is regressed on the voltage level (1, U, U^2) and on the
+    direction (d, d U); ``share`` is the part of the residual energy the direction terms
+    explain beyond the level terms, ``rising``/``falling`` the mean residual on each
+    branch (signal unit). Works for sines (both branches at every level) and for steps
+    (levels approached from below or above).
+    """
+    reg = ctx.regimes
+    known = reg.last_direction != 0
+    idx = np.flatnonzero(known)
+    idx = idx[::max(1, idx.size // 60_000)]
+    if idx.size < 50:
+        return {'share': 0.0, 'with_level': 0.0, 'rising': 0.0, 'falling': 0.0}
+    r = ctx.residual[k][idx]
+    u = ctx.u[idx]
+    d = reg.last_direction[idx].astype(float)
+    span = max(float(np.ptp(u)), 1e-12)
+    x = (u - u.mean()) / span
+    level = np.column_stack([np.ones_like(x), x, x * x])
+    both = np.column_stack([level, d, d * x])
+    e0 = r - level @ np.linalg.lstsq(level, r, rcond=None)[0]
+    e1 = r - both @ np.linalg.lstsq(both, r, rcond=None)[0]
+    s0, s1 = float(e0 @ e0), float(e1 @ e1)
+    total = float(np.dot(r - r.mean(), r - r.mean()))
+    share = (s0 - s1) / total if total > 0 else 0.0
+    return {'share': max(0.0, share), 'with_level': max(0.0, 1.0 - s1 / total) if total > 0
+            else 0.0,
+            'rising': float(r[d > 0].mean()) if np.any(d > 0) else 0.0,
+            'falling': float(r[d < 0].mean()) if np.any(d < 0) else 0.0}
+
+
+class Hysteresis(CandidateEffect):
+    """Bouc-Wen hysteresis ``psi = dp (U - h)`` (``hysteresis.alpha``, ``beta``, ``gamma``).
+
+    Signature: at equal voltage the residual differs between rising and falling voltage,
+    whatever the rate (a rate-dependent lag such as creep or a filter also splits the
+    branches, but by an amount that scales with the rate). ``h`` is proportional to
+    ``alpha`` for fixed ``beta``, ``gamma``, so for a grid of loop shapes ``alpha`` and the
+    piezo gain ``dp`` are solved linearly from two simulations each, then all four are
+    polished on the simulator. A model that already has hysteresis gets it re-fitted.
+    """
+
+    name = 'hysteresis'
+    blocks = ('hysteresis',)
+    summary = 'rate-independent Bouc-Wen hysteresis'
+    relative_cost = 2.0
+    min_evidence = 0.01       # only when re-fitting a hysteresis the model has
+
+    def _model(self, ctx: DiagnosisContext) -> dict:
+        p = ctx.replay.params_with(ctx.accepted)
+        return {'on': bool(p['hysteresis.enabled']), 'alpha': float(p['hysteresis.alpha']),
+                'beta': float(p['hysteresis.beta']), 'gamma': float(p['hysteresis.gamma']),
+                'dp': float(p['dynamics.dp'])}
+
+    def gate(self, ctx: DiagnosisContext) -> float | None:
+        return self.min_evidence if self._model(ctx)['on'] else None
+
+    def applicable(self, ctx: DiagnosisContext) -> str | None:
+        du = np.diff(ctx.u)
+        moves = du[np.abs(du) > 1e-6 * max(float(np.ptp(ctx.u)), 1e-12)]
+        reversals = int(np.count_nonzero(np.diff(np.sign(moves)) != 0))
+        if reversals < 2:
+            return 'the voltage never reverses its direction'
+        return None
+
+    def evidence(self, ctx: DiagnosisContext) -> Evidence:
+        stats = {k: direction_statistic(ctx, k) for k in ctx.signals}
+        k = ctx.primary
+        s = stats[k]
+        unit = 'N' if k == 'force' else 'm'
+        text = (f'at equal voltage the {k} residual depends on the direction of the last '
+                f'voltage change: mean {s["rising"]:+.3g} {unit} on rising, '
+                f'{s["falling"]:+.3g} {unit} on falling branches; direction explains '
+                f'{100 * s["share"]:.0f} % of the residual beyond the voltage level')
+        # added with a re-fitted dp it also takes up a gain error; re-fitted, only the loop
+        key = 'share' if self._model(ctx)['on'] else 'with_level'
+        score = float(np.mean([v[key] for v in stats.values()]))
+        return Evidence(score=score, text=text, statistics=stats)
+
+    def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
+        m = self._model(ctx)
+        dp = m['dp']
+        amp = max(float(np.max(np.abs(ctx.u - np.median(ctx.u)))), 1e-6)
+        if m['on']:
+            # re-fit the loop's shape only: a gain error is not hysteresis
+            x0 = [0.0, m['alpha'], math.log(m['beta'] + 1e-9), m['gamma'] / max(m['beta'],
+                                                                                 1e-12)]
+        else:
+            # grid of loop shapes: beta * amplitude (saturation) and gamma / beta
+            base = ctx.prediction
+            pred_dp = ctx.simulate({'dynamics.dp': dp * 1.01})
+            col_dp = {k: (pred_dp.outputs[k] - base.outputs[k]) / 0.01 for k in ctx.signals}
+            best = None
+            alpha_unit = 0.05
+            for bu in (0.3, 1.0, 3.0):
+                beta = bu / amp
+                for ratio in (0.5, -0.5):
+                    pred = ctx.simulate({'hysteresis.enabled': True,
+                                         'hysteresis.alpha': alpha_unit,
+                                         'hysteresis.beta': beta,
+                                         'hysteresis.gamma': ratio * beta})
+                    cols = {k: np.column_stack([col_dp[k], (pred.outputs[k] - base.outputs[k])
+                                                / alpha_unit]) for k in ctx.signals}
+                    coef, share = ctx.linear_fit(cols)
+                    if best is None or share > best[0]:
+                        best = (share, beta, ratio, coef)
+            _, beta, ratio, coef = best
+            a_rel = float(coef[0])
+            alpha = float(coef[1]) / (1.0 + a_rel)
+            x0 = [a_rel, max(alpha, 1e-4), math.log(beta), ratio]
+
+        refit_dp = not m['on']
+
+        def changes(x):
+            beta = math.exp(x[2])
+            ch = {'hysteresis.enabled': True, 'hysteresis.alpha': float(x[1]),
+                  'hysteresis.beta': float(beta), 'hysteresis.gamma': float(x[3] * beta)}
+            if refit_dp:
+                ch['dynamics.dp'] = float(dp * (1.0 + x[0]))
+            return ch
+
+        lo = [-0.8, 0.0, math.log(1e-4 / amp), -1.0]
+        hi = [2.0, 3.0, math.log(100.0 / amp), 1.0]
+        steps = [1e-3, 2e-3, 0.05, 0.05]
+        if not refit_dp:
+            # dp fixed: optimize (alpha, log beta, gamma/beta) only
+            def changes3(x3):
+                return changes(np.concatenate(([0.0], x3)))
+            x3, _, pred = self.least_squares(ctx, changes3, x0[1:], lo[1:], hi[1:],
+                                             steps=steps[1:], max_nfev=6)
+            ch = changes3(x3)
+        else:
+            x, _, pred = self.least_squares(ctx, changes, x0, lo, hi, steps=steps,
+                                            max_nfev=6)
+            ch = changes(x)
+        params = {k: v for k, v in ch.items() if k != 'hysteresis.enabled'}
+        return self.finish(ctx, ch, params, 3 + int(refit_dp),
+                           variant='re-fitted' if m['on'] else 'added',
+                           evidence=evidence, prediction=pred)

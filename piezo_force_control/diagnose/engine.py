@@ -1,0 +1,571 @@
+"""The diagnosis: replay, locate, name, model, repeat while an added block pays for itself.
+
+:func:`diagnose` runs the whole procedure on a :class:`~.recording.Recording` and a model
+(flat ``cantilever`` parameters) and returns a :class:`Diagnosis`:
+
+1. replay the recording's voltage through the model (noise-free) and form the residual of
+   every output the recording has (a constant sensor offset fitted per output);
+2. locate the mismatch: time windows, frequency bands, operating regimes;
+3. for every applicable candidate effect of the library: its signature statistic
+   (evidence) and a fit of the simulator with that block switched on, on the estimation
+   part (in parallel processes);
+4. rank them on the held-out part (BIC of the held-out residual), and accept the best if
+   it pays for itself: it must remove at least ``min_gain`` of the held-out residual
+   energy and lower the information criterion on both parts;
+5. with that block in the model, repeat from 3 (so two missing effects are both found),
+   re-fitting earlier blocks once the later ones are in; stop when nothing pays.
+
+Confidence of a finding: the share of the held-out excess residual (above the noise
+floor) it removes, times its separation from the competing candidates, ``p_c / sum p``
+with ``p_c = explained_c / max(1 - explained_c, resolution)`` (the resolution: three
+standard deviations of the noise floor's own energy, relative to the excess): close to 1
+when one block explains the mismatch and the others leave a significant part, about 1/2
+each for two that are indistinguishable in this recording.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..errors import InputError
+from .candidate import CandidateFit, Evidence
+from .candidates import CANDIDATES
+from .context import DiagnosisContext
+from .localize import mismatch_bands, mismatch_windows, regimes
+from .metrics import residual_tests
+from .recording import Recording
+from .replay import Replay
+from ._threads import single_threaded_blas
+
+#: an added block must remove at least this share of the held-out residual energy
+MIN_GAIN = 0.05
+
+
+@dataclass
+class CandidateResult:
+    """One candidate in one iteration: its evidence, fit and score (or why not)."""
+
+    effect: str
+    evidence: Evidence | None = None
+    fit: CandidateFit | None = None
+    score: dict | None = None
+    confidence: float = 0.0
+    skipped: str = ''
+    seconds: float = 0.0
+    simulations: int = 0
+
+
+@dataclass
+class Finding:
+    """One named effect (or ``none``), as the JSON lists it."""
+
+    effect: str
+    evidence: str
+    confidence: float
+    parameters: dict
+    fit_gain: float
+    accepted: bool = False
+    variant: str = ''
+
+    def to_json(self) -> dict:
+        return {'effect': self.effect, 'evidence': self.evidence,
+                'confidence': round(float(self.confidence), 4),
+                'parameters': self.parameters, 'fit_gain': round(float(self.fit_gain), 4)}
+
+
+@dataclass
+class Diagnosis:
+    """Everything the diagnosis found (see :func:`diagnose`)."""
+
+    recording: Recording
+    replay: Replay
+    signals: list[str]
+    fit_before: dict[str, float]
+    fit_after: dict[str, float]
+    windows: list[dict]
+    windows_after: list[dict]
+    bands: list[dict]
+    bands_after: list[dict]
+    regimes: list[dict]
+    findings: list[Finding]
+    verdict: list[str]
+    changes: dict[str, Any]
+    baseline: DiagnosisContext
+    final: DiagnosisContext
+    iterations: list[list[CandidateResult]]
+    tests_before: dict[str, dict]
+    tests_after: dict[str, dict]
+    seconds: float = 0.0
+    simulations: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        """The contract's JSON (exactly these keys)."""
+        return {'fit_before': {k: round(v, 4) for k, v in self.fit_before.items()},
+                'fit_after': {k: round(v, 4) for k, v in self.fit_after.items()},
+                'mismatch_windows': [{'t_start': round(w['t_start'], 6),
+                                      't_end': round(w['t_end'], 6),
+                                      'share': round(w['share'], 4)} for w in self.windows],
+                'findings': [f.to_json() for f in self.findings],
+                'verdict': list(self.verdict)}
+
+    def augmented_params(self) -> dict[str, Any]:
+        """The model's parameters with the accepted blocks (noise as in the model)."""
+        return self.replay.model_with(self.changes)
+
+
+# ---------------------------------------------------------------- parallel fits
+_CTX: DiagnosisContext | None = None
+
+
+def _evaluate_candidate(name: str) -> CandidateResult:
+    ctx = _CTX
+    cand = CANDIDATES[name]()
+    t0 = time.perf_counter()
+    sims0 = ctx.simulations
+    result = CandidateResult(effect=name)
+    try:
+        result.evidence = cand.evidence(ctx)
+        gate = cand.gate(ctx)
+        if gate is not None and result.evidence.score < gate:
+            result.skipped = (f'signature absent (explains {100 * result.evidence.score:.1f} '
+                              f'% of the residual)')
+            result.fit = None
+        else:
+            result.fit = cand.fit(ctx, result.evidence)
+            if result.fit is not None:
+                result.score = cand.score(ctx, result.fit)
+            else:
+                result.skipped = 'nothing to fit'
+    except Exception as exc:     # noqa: BLE001 - one candidate must not end the diagnosis
+        # e.g. parameters that leave the plant's valid range, or a diverging simulation:
+        # that candidate cannot explain the recording; the reason goes into the report
+        text = str(exc).splitlines()[0] if str(exc) else ''
+        result.skipped = f'fit failed: {type(exc).__name__}: {text}'[:300]
+        result.fit = None
+        result.score = None
+    result.seconds = time.perf_counter() - t0
+    result.simulations = ctx.simulations - sims0
+    return result
+
+
+def _run_candidates(ctx: DiagnosisContext, names: list[str], workers: int,
+                    report: Callable[[int, int, str], None]) -> list[CandidateResult]:
+    global _CTX
+    _CTX = ctx
+    order = sorted(names, key=lambda n: -CANDIDATES[n].relative_cost)
+    results: dict[str, CandidateResult] = {}
+    try:
+        if workers <= 1 or len(order) <= 1:
+            for i, name in enumerate(order):
+                results[name] = _evaluate_candidate(name)
+                report(i + 1, len(order), name)
+        else:
+            context = multiprocessing.get_context('fork')
+            with ProcessPoolExecutor(max_workers=min(workers, len(order)),
+                                     mp_context=context) as pool:
+                futures = {pool.submit(_evaluate_candidate, n): n for n in order}
+                for i, fut in enumerate(as_completed(futures)):
+                    name = futures[fut]
+                    results[name] = fut.result()
+                    report(i + 1, len(order), name)
+    finally:
+        _CTX = None
+    ctx.simulations += sum(r.simulations for r in results.values())
+    return [results[n] for n in names]
+
+
+# ---------------------------------------------------------------- ranking
+#: an added block must also explain this share of the held-out mismatch above the noise
+MIN_EXPLAINED = 0.10
+
+
+def _pays(score: dict, min_gain: float) -> bool:
+    return (score['gain'] >= min_gain and score['explained'] >= MIN_EXPLAINED
+            and score['dbic_est'] < 0 and score['dbic_val'] < 0 and score['fit_gain'] > 0)
+
+
+def _confidences(ctx: DiagnosisContext, results: list[CandidateResult],
+                 min_gain: float) -> None:
+    scored = [r for r in results if r.score is not None]
+    # the resolution of the held-out residual energy: the noise floor's own spread
+    # (3 sigma of a chi-square with N_val degrees of freedom), relative to the excess
+    n_val = max(int(np.count_nonzero(ctx.val)) * len(ctx.signals), 1)
+    floor = 3.0 * math.sqrt(2.0 / n_val) * ctx.noise_energy[1] / ctx.excess_val()
+    floor = min(max(floor, 1e-4), 0.5)
+    p = {}
+    for r in scored:
+        e = r.score['explained']
+        if e > 0:
+            p[r.effect] = e / max(1.0 - e, floor)
+    total = sum(p.values())
+    for r in scored:
+        if r.effect in p and total > 0:
+            strength = min(1.0, max(r.score['gain'], 0.0) / min_gain)
+            r.confidence = float(r.score['explained'] * p[r.effect] / total * strength)
+        else:
+            r.confidence = 0.0
+
+
+def _pair_search(ctx: DiagnosisContext, results: list[CandidateResult], min_gain: float,
+                 workers: int, fixed: dict, recording, replay) -> list | None:
+    """Two effects that hide each other: where they partly cancel (a saturation and a
+    rising gain at the same peaks), neither alone improves the held-out part, though
+    each improves the estimation part. The three candidates with the largest estimation
+    gain are tried in pairs (the second fitted with the first in the model); the best
+    pair that pays for itself on the held-out part is returned, first effect first."""
+    base = ctx.baseline
+    n_est = int(np.count_nonzero(ctx.est)) * len(ctx.signals)
+    n_val = int(np.count_nonzero(ctx.val)) * len(ctx.signals)
+    scored = []
+    for r in results:
+        if r.score is None or r.fit is None:
+            continue
+        est_gain = (base.sse_est - r.fit.evaluation.sse_est) / base.sse_est
+        if est_gain >= min_gain and r.score['dbic_est'] < 0:
+            scored.append((est_gain, r))
+    scored.sort(key=lambda x: -x[0])
+    top = [r for _, r in scored[:3]]
+    best = None
+    for i, a in enumerate(top):
+        sub = DiagnosisContext(recording, replay, accepted={**ctx.accepted, **a.fit.changes},
+                               **fixed)
+        others = [b.effect for b in top if b.effect != a.effect]
+        for b in _run_candidates(sub, others, workers, lambda *x: None):
+            if b.fit is None:
+                continue
+            ev = b.fit.evaluation
+            k = a.fit.n_params + b.fit.n_params
+            gain = (base.sse_val - ev.sse_val) / base.sse_val
+            dbic_v = n_val * math.log(max(ev.sse_val, 1e-300) / base.sse_val) + k * math.log(n_val)
+            dbic_e = n_est * math.log(max(ev.sse_est, 1e-300) / base.sse_est) + k * math.log(n_est)
+            explained = (base.sse_val - ev.sse_val) / ctx.excess_val()
+            if (gain >= 2 * min_gain and dbic_v < 0 and dbic_e < 0 and explained >= 0.2
+                    and (best is None or dbic_v < best[0])):
+                # the pair's confidence: its share of the mismatch (each re-scored later)
+                a.confidence = b.confidence = float(min(max(explained, 0.0), 1.0))
+                b.score = dict(b.score or {}, gain=gain, explained=min(explained, 1.0))
+                best = (dbic_v, [a, b])
+    return None if best is None else best[1]
+
+
+def _rank_key(r: CandidateResult) -> float:
+    return r.score['dbic_val'] if r.score is not None else math.inf
+
+
+def _evidence_text(r: CandidateResult) -> str:
+    parts = []
+    if r.evidence is not None and r.evidence.text:
+        parts.append(r.evidence.text)
+    if r.score is not None:
+        variant = f' ({r.fit.variant})' if r.fit is not None and r.fit.variant else ''
+        parts.append(f'fitted block{variant} removes {100 * r.score["explained"]:.0f} % of '
+                     f'the held-out mismatch ({100 * r.score["gain"]:.0f} % of the residual '
+                     f'energy), held-out fit {r.score["fit_gain"]:+.2f} points')
+    elif r.skipped:
+        parts.append(r.skipped)
+    return '; '.join(parts)
+
+
+def _held_out_tests(ctx: DiagnosisContext, outputs: Mapping[str, np.ndarray],
+                    offsets: Mapping[str, float]) -> dict[str, dict]:
+    out = {}
+    for k in ctx.signals:
+        r = (ctx.y[k] - outputs[k] - offsets[k])[ctx.val]
+        out[k] = residual_tests(r, ctx.u[ctx.val])
+    return out
+
+
+def diagnose(recording: Recording, model: Mapping[str, Any], *,
+             candidates: list[str] | None = None, max_effects: int = 3,
+             min_gain: float = MIN_GAIN, blocks: int = 16, workers: int | None = None,
+             preroll_s: float | None = None, skip_s: float = 0.0,
+             progress: Callable[[float, str], None] | None = None,
+             where: str = '') -> Diagnosis:
+    """Diagnose why ``model`` does not match ``recording`` (see module docstring).
+
+    Parameters
+    ----------
+    recording : Recording
+        Voltage (V) and measured force (N) and/or deflection (m).
+    model : mapping
+        Flat ``cantilever`` parameters (a params file's section).
+    candidates : list of str, optional
+        Vocabulary words to consider (default: the whole library).
+    max_effects : int
+        At most this many blocks are added.
+    min_gain : float
+        Share of the held-out residual energy a block must remove to be added.
+    blocks : int
+        Interleaved estimation/held-out blocks.
+    workers : int, optional
+        Processes for the candidate fits (default: the CPU count, at most 2).
+    preroll_s : float, optional
+        Hold the first voltage this long before the recording (default: 0 when it starts
+        near 0 V, else 2 s).
+    skip_s : float
+        Simulate but do not score the first ``skip_s`` seconds (burn-in).
+    progress : callable, optional
+        ``progress(fraction, message)``.
+    """
+    with single_threaded_blas():
+        return _diagnose(recording, model, candidates=candidates, max_effects=max_effects,
+                         min_gain=min_gain, blocks=blocks, workers=workers,
+                         preroll_s=preroll_s, skip_s=skip_s, progress=progress, where=where)
+
+
+def _gain_note(ctx: DiagnosisContext) -> str | None:
+    """A note when the model's output is far off the recording's scale (a mis-identified
+    gain is not a missing effect; the findings are then relative to that model)."""
+    k = ctx.primary
+    p = ctx.prediction.outputs[k][ctx.est]
+    y = ctx.y[k][ctx.est]
+    p = p - p.mean()
+    den = float(np.dot(p, p))
+    if den <= 0:
+        return None
+    g = float(np.dot(p, y - y.mean()) / den)
+    if 0.8 <= g <= 1.25:
+        return None
+    return (f'the recording\'s {k} is {g:.3g} x the model\'s (least squares): the model\'s '
+            f'gain (dynamics.dp, the object) looks mis-identified; the findings are relative '
+            f'to the model as given')
+
+
+def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, workers,
+              preroll_s, skip_s, progress, where) -> Diagnosis:
+    t0 = time.perf_counter()
+    say = progress or (lambda fraction, message: None)
+    names = list(candidates or CANDIDATES)
+    unknown = [n for n in names if n not in CANDIDATES]
+    if unknown:
+        raise InputError(f'candidates: unknown effect {unknown[0]!r} '
+                         f'(known: {", ".join(CANDIDATES)})')
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    say(0.0, f'replaying {recording.duration:.3g} s ({len(recording)} samples) through '
+             f'the model')
+    replay = Replay(model, recording, preroll_s=preroll_s, where=where, skip_s=skip_s)
+    recording = replay.scored(recording)
+    base_ctx = DiagnosisContext(recording, replay, blocks=blocks)
+    fixed = {'signals': base_ctx.signals, 'scales': base_ctx.scales, 'noise': base_ctx.noise,
+             'blocks': blocks}
+    say(0.05, f'comparing {", ".join(base_ctx.signals)}; locating the mismatch')
+    windows = mismatch_windows(base_ctx)
+    bands = mismatch_bands(base_ctx)
+    regime_rows = regimes(base_ctx)
+
+    ctx = base_ctx
+    accepted: list[CandidateResult] = []
+    accepted_changes: dict[str, dict] = {}
+    iterations: list[list[CandidateResult]] = []
+    n_iter = max_effects + 1
+    for it in range(n_iter):
+        lo = 0.1 + 0.8 * it / n_iter
+        hi = 0.1 + 0.8 * (it + 1) / n_iter
+        todo, results = [], []
+        for name in names:
+            if name in accepted_changes:
+                continue
+            reason = CANDIDATES[name]().applicable(ctx)
+            if reason:
+                results.append(CandidateResult(effect=name, skipped=f'not applicable: {reason}'))
+                continue
+            todo.append(name)
+        if not todo:
+            iterations.append(results)
+            break
+
+        def report(done, total, name, lo=lo, hi=hi, it=it):
+            say(lo + (hi - lo) * done / total,
+                f'iteration {it + 1}: {done}/{total} candidates fitted ({name})')
+
+        say(lo, f'iteration {it + 1}: fitting {len(todo)} candidate blocks '
+                f'({", ".join(todo)})')
+        results.extend(_run_candidates(ctx, todo, workers, report))
+        _confidences(ctx, results, min_gain)
+        iterations.append(results)
+        paying = [r for r in results if r.score is not None and _pays(r.score, min_gain)]
+        if len(accepted) >= max_effects:
+            break
+        if not paying:
+            if len(accepted) + 2 > max_effects:
+                break
+            say(hi, f'iteration {it + 1}: no single block pays; trying pairs')
+            pair = _pair_search(ctx, results, min_gain, workers, fixed, recording, replay)
+            if pair is None:
+                break
+            for r in pair:
+                accepted.append(r)
+                accepted_changes[r.effect] = dict(r.fit.changes)
+            merged = {}
+            for ch in accepted_changes.values():
+                merged.update(ch)
+            ctx = DiagnosisContext(recording, replay, accepted=merged, **fixed)
+            continue
+        best = min(paying, key=_rank_key)
+        accepted.append(best)
+        accepted_changes[best.effect] = dict(best.fit.changes)
+        # re-fit the earlier blocks with the new one in place (once)
+        if len(accepted) > 1:
+            for prev in accepted[:-1]:
+                others = {}
+                for name, ch in accepted_changes.items():
+                    if name != prev.effect:
+                        others.update(ch)
+                sub = DiagnosisContext(recording, replay, accepted=others, **fixed)
+                redo = _run_candidates(sub, [prev.effect], 1, lambda *a: None)[0]
+                if redo.fit is not None and redo.fit.evaluation.sse_est < \
+                        prev.fit.evaluation.sse_est * 10:
+                    accepted_changes[prev.effect] = dict(redo.fit.changes)
+                    prev.fit.parameters = dict(redo.fit.parameters)
+                    prev.fit.changes = dict(redo.fit.changes)
+        merged = {}
+        for ch in accepted_changes.values():
+            merged.update(ch)
+        ctx = DiagnosisContext(recording, replay, accepted=merged, **fixed)
+
+    # ------------------------------------------------------------ backward elimination
+    # a block accepted early may stop paying once later ones are in: drop it
+    def merge(changes_by_effect):
+        out = {}
+        for ch in changes_by_effect.values():
+            out.update(ch)
+        return out
+
+    dropped_effects = []
+
+    def eliminate(ctx):
+        while len(accepted) > 1:
+            full_sse = ctx.baseline.sse_val
+            worst = None
+            for r in accepted:
+                others = merge({n: c for n, c in accepted_changes.items() if n != r.effect})
+                without = ctx.evaluate(replay.run(others).outputs).sse_val
+                worth = (without - full_sse) / without if without > 0 else 0.0
+                if worst is None or worth < worst[0]:
+                    worst = (worth, r)
+            if worst[0] >= min_gain:
+                break
+            r = worst[1]
+            accepted.remove(r)
+            del accepted_changes[r.effect]
+            dropped_effects.append(r.effect)
+            ctx = DiagnosisContext(recording, replay, accepted=merge(accepted_changes),
+                                   **fixed)
+        return ctx
+
+    # ------------------------------------------------------------ leave-one-out
+    # with several blocks, each one's evidence, fit and confidence come from a last
+    # competition for its slot, with the other blocks in the model (their parameters
+    # re-fitted there); then the elimination once more
+    def leave_one_out():
+        for i, r in enumerate(list(accepted)):
+            others = merge({n: c for n, c in accepted_changes.items() if n != r.effect})
+            sub = DiagnosisContext(recording, replay, accepted=others, **fixed)
+            names_sub = [n for n in names if n == r.effect or n not in accepted_changes]
+            names_sub = [n for n in names_sub if not CANDIDATES[n]().applicable(sub)]
+            say(0.9, f'leave-one-out check of {r.effect} ({len(names_sub)} candidates)')
+            res = _run_candidates(sub, names_sub, workers, lambda *a: None)
+            _confidences(sub, res, min_gain)
+            paying = [c for c in res if c.score is not None and _pays(c.score, min_gain)]
+            if not paying:
+                continue
+            mine = [c for c in paying if c.effect == r.effect]
+            # the incumbent keeps its slot while it still pays (re-fitted here, with its
+            # confidence against the others); it is replaced only when it no longer does
+            best = mine[0] if mine else min(paying, key=_rank_key)
+            del accepted_changes[r.effect]
+            accepted_changes[best.effect] = dict(best.fit.changes)
+            accepted[i] = best
+        return DiagnosisContext(recording, replay, accepted=merge(accepted_changes), **fixed)
+
+    ctx = eliminate(ctx)
+    for _ in range(2):
+        if len(accepted) < 2:
+            break
+        ctx = leave_one_out()
+        n_before = len(accepted)
+        ctx = eliminate(ctx)
+        if len(accepted) == n_before:
+            break
+
+    # ------------------------------------------------------------ final comparison
+    say(0.92, 'scoring the augmented model on the held-out part')
+    merged = merge(accepted_changes)
+    final = ctx if accepted else base_ctx
+    before_tests = _held_out_tests(base_ctx, base_ctx.prediction.outputs,
+                                   base_ctx.baseline.offsets)
+    after_tests = _held_out_tests(final, final.prediction.outputs, final.baseline.offsets)
+    windows_after = mismatch_windows(final) if accepted else windows
+    bands_after = mismatch_bands(final) if accepted else bands
+
+    findings: list[Finding] = []
+    for r in accepted:
+        findings.append(Finding(effect=r.effect, evidence=_evidence_text(r),
+                                confidence=min(max(r.confidence, 0.0), 1.0),
+                                parameters=dict(r.fit.parameters),
+                                fit_gain=r.score['fit_gain'], accepted=True,
+                                variant=r.fit.variant))
+    first = iterations[0] if iterations else []
+    others = [r for r in first if r.effect not in accepted_changes]
+    others.sort(key=lambda r: (-r.confidence, _rank_key(r)))
+    best_gain = max([r.score['gain'] for r in first if r.score is not None] or [0.0])
+    if accepted:
+        remaining = max(final.baseline.sse_val - final.noise_energy[1], 0.0)
+        conf_none = float(min(0.5 * remaining / base_ctx.excess_val(), 0.5))
+        none_text = (f'with {", ".join(r.effect for r in accepted)} added, '
+                     f'{100 * remaining / base_ctx.excess_val():.0f} % of the held-out '
+                     f'mismatch remains')
+    else:
+        conf_none = float(min(max(1.0 - best_gain / (2.0 * min_gain), 0.05), 1.0))
+        excess_share = base_ctx.excess_val() / max(base_ctx.baseline.sse_val, 1e-300)
+        t = before_tests[base_ctx.primary]
+        none_text = (f'no candidate block removes {100 * min_gain:.0f} % of the held-out '
+                     f'residual (best {100 * best_gain:.1f} %); residual '
+                     f'{100 * max(excess_share, 0):.1f} % above the sensor noise floor, '
+                     f'whiteness max |acf| {t["whiteness"]["max_abs"]:.3g} '
+                     f'(bound {t["bound"]:.3g})')
+    none_finding = Finding(effect='none', evidence=none_text, confidence=conf_none,
+                           parameters={}, fit_gain=0.0, accepted=not accepted)
+    rest = [Finding(effect=r.effect, evidence=_evidence_text(r), confidence=r.confidence,
+                    parameters=dict(r.fit.parameters) if r.fit else {},
+                    fit_gain=r.score['fit_gain'] if r.score else 0.0,
+                    variant=r.fit.variant if r.fit else '') for r in others]
+    if accepted:
+        ordered = findings + sorted(rest + [none_finding], key=lambda f: -f.confidence)
+    else:
+        ordered = [none_finding] + rest
+    verdict = [r.effect for r in accepted] or ['none']
+    fit_before = dict(base_ctx.baseline.fit_val)
+    fit_after = dict(final.baseline.fit_val)
+    sims = base_ctx.simulations + sum(c.simulations for it_ in iterations for c in it_)
+    notes = list(recording.notes) + list(replay.notes)
+    gain_note = _gain_note(base_ctx)
+    if gain_note:
+        notes.append(gain_note)
+    dropped = [k for k in recording.outputs if k not in base_ctx.signals]
+    for k in dropped:
+        notes.append(f'{k} not compared: neither the model nor the recording moves it above '
+                     f'the noise')
+    for name in dropped_effects:
+        notes.append(f'{name} was added, then dropped: with the other blocks in it no longer '
+                     f'removed {100 * min_gain:.0f} % of the held-out residual')
+    say(1.0, f'done: verdict {", ".join(verdict)}')
+    return Diagnosis(recording=recording, replay=replay, signals=list(base_ctx.signals),
+                     fit_before=fit_before, fit_after=fit_after, windows=windows,
+                     windows_after=windows_after, bands=bands, bands_after=bands_after,
+                     regimes=regime_rows, findings=ordered, verdict=verdict, changes=merged,
+                     baseline=base_ctx, final=final, iterations=iterations,
+                     tests_before=before_tests, tests_after=after_tests,
+                     seconds=time.perf_counter() - t0, simulations=sims, notes=notes)
+
+
+__all__ = ['CandidateResult', 'Diagnosis', 'Finding', 'MIN_EXPLAINED', 'MIN_GAIN', 'diagnose']

@@ -1,0 +1,441 @@
+"""``finger``: the gripper's position-controlled finger as a ROS 2 node (a thin adapter of
+:class:`~piezo_force_control.sim.gripper.Finger`: its own piezo cantilever, the position
+loop of :mod:`piezo_force_control.control.position_loop`, the object's reaction).
+
+Topics (relative names, so a namespace or remap moves them):
+
+- subscribes ``cantilever/force`` (geometry_msgs/WrenchStamped, N: the reaction and the
+  load feedforward), ``cantilever/deflection`` (std_msgs/Float64, m: where the object
+  is before the first touch), ``finger/position_reference`` (std_msgs/Float64, m) and
+  ``force/reference`` (std_msgs/Float64, N: > 0 while the force loop squeezes);
+- publishes ``finger/position`` (std_msgs/Float64, m: the tip position, the simulator's
+  true value, which the force cantilever's object touches) and ``/diagnostics``.
+
+Clock modes (``clock_mode``, fixed while running):
+
+``lockstep``
+    The finger at t_k answers the force sample k (stamp t_k) with its tip position q_k,
+    then steps over [t_k, t_k + T) once it holds, for sample k, the force and deflection
+    and (if in ``lockstep_inputs``) the position reference and force reference, the
+    k-th message of each topic. The ``cantilever`` node (``lockstep_inputs: [voltage,
+    finger]``) steps once it has u_k and q_k, the controller answers sample k with u_k
+    (and, running the grasp sequence, p_k and r_k). Nobody waits for a value that
+    depends on its own answer, so the exchange cannot deadlock, and every value is
+    matched to its sample by order (and the force by its stamp: a mismatch is counted
+    as ``stamp_mismatch``), so arrival order between topics does not matter. The result
+    is the in-process :func:`~piezo_force_control.sim.gripper.run_gripper`, sample for
+    sample. A reference that does not come within ``lockstep_timeout`` (wall s) is
+    replaced by the last one (``*_missing``).
+``wall``
+    A steady timer (ticks of at least 1 ms) steps the finger at ``sample_rate`` with the
+    latest values; the latest position is published every tick (hardware-like).
+
+Parameters: the finger's (``config/finger.yaml``, section ``finger:``) and the node's own
+(:data:`~piezo_force_control.sim.gripper.FINGER_NODE_SPECS`); changes while running are
+validated (refused with the reason) and applied keeping the state.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import deque
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+from ..errors import InputError
+from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
+from ._ros import CdrTemplate, add_param_validator, declare_params, request_shutdown, run_node
+
+__all__ = ['FingerNode', 'main', 'LOCKSTEP_INPUTS']
+
+CLOCK_MODES = ('lockstep', 'wall')
+LOCKSTEP_INPUTS = ('force', 'deflection', 'position_reference', 'force_reference')
+WALL_TICK = 1e-3
+WALL_MAX_CATCH_UP = 200
+START_WAIT = 10.0          # s, longest wait for matched finger/position subscribers
+
+DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+
+_LE_HEADER = struct.Struct('<iII')
+_BE_HEADER = struct.Struct('>iII')
+_LE_DOUBLE = struct.Struct('<d')
+_BE_DOUBLE = struct.Struct('>d')
+
+
+def _parse_force(data: bytes) -> tuple[int, float]:
+    """(stamp ns, wrench.force.x) of a serialized geometry_msgs/WrenchStamped."""
+    if data[1] == 1:
+        sec, nanosec, length = _LE_HEADER.unpack_from(data, 4)
+        (fx,) = _LE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
+    else:
+        sec, nanosec, length = _BE_HEADER.unpack_from(data, 4)
+        (fx,) = _BE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
+    return sec * 1_000_000_000 + nanosec, fx
+
+
+def _parse_float64(data: bytes) -> float:
+    return (_LE_DOUBLE if data[1] == 1 else _BE_DOUBLE).unpack_from(data, 4)[0]
+
+
+def _set_data(msg, value) -> None:
+    msg.data = value
+
+
+class _Stream:
+    """One lockstep input: values queued in order, the latest value, counters."""
+
+    def __init__(self, name: str, initial: float, hold_nan: bool = True):
+        self.name = name
+        self.hold_nan = hold_nan     # references: a NaN is replaced by the last value
+        self.queue: deque = deque()
+        self.latest = initial
+        self.received = 0
+        self.rejected = 0          # non-finite
+        self.missing = 0           # steps taken without it (timeout)
+
+    def push(self, value: float) -> None:
+        self.received += 1
+        if not math.isfinite(value):
+            self.rejected += 1
+            if self.hold_nan:
+                value = self.latest     # a NaN reference: the last one
+        else:
+            self.latest = value
+        self.queue.append(value)        # a NaN force/deflection: Finger.step handles it
+
+
+class FingerNode(Node):
+    """The position-controlled finger (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('finger', **kwargs)
+        self.node_specs = list(FINGER_NODE_SPECS)
+        self.finger_specs = finger_parameter_specs()
+        self.specs = self.node_specs + self.finger_specs
+        values = declare_params(self, self.specs)
+        self.node_params = {s.name: values[s.name] for s in self.node_specs}
+        self._check_node_params(self.node_params, initial=True)
+        self.finger = Finger({s.name: values[s.name] for s in self.finger_specs},
+                             where=self.get_name())
+        add_param_validator(self, self.specs, self._apply_changes)
+        self.mode = self.node_params['clock_mode']
+
+        reference = self.node_params['reference']
+        self.streams = {'force': _Stream('force', 0.0, hold_nan=False),
+                        'deflection': _Stream('deflection', 0.0, hold_nan=False),
+                        'position_reference': _Stream('position_reference', reference),
+                        'force_reference': _Stream('force_reference', 0.0)}
+        self._refresh_awaited()
+        self.stamps: deque = deque()
+        self.steps = 0
+        self.published = 0
+        self.stamp_mismatch = 0
+        self.extra_samples = 0
+        self.skipped_samples = 0
+        self.finished = False
+        self._answered = False          # q_k published for the current sample k
+        self._start_checked = False
+        self._wait_since = None         # monotonic s: since when a reference is awaited
+        self._wall_start = 0.0
+        self._last_force_stamp = -1
+        self._first_rx = None           # monotonic s: the first force sample (run span)
+        self._last_step = None          # monotonic s: the last step
+
+        self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
+        self.position_pub = self.create_publisher(Float64, 'finger/position', DATA_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.force_sub = self.create_subscription(WrenchStamped, 'cantilever/force',
+                                                  self._on_force, DATA_QOS, raw=True)
+        self.deflection_sub = self.create_subscription(
+            Float64, 'cantilever/deflection',
+            self._on_deflection, DATA_QOS, raw=True)
+        self.reference_sub = self.create_subscription(
+            Float64, 'finger/position_reference',
+            self._on_position_reference, DATA_QOS, raw=True)
+        self.force_reference_sub = self.create_subscription(
+            Float64, 'force/reference',
+            self._on_force_reference, DATA_QOS, raw=True)
+
+        self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        if self.mode == 'lockstep':
+            period = min(max(self.node_params['lockstep_timeout'] / 4.0, 1e-3), 0.05)
+            self._timer = self.create_timer(period, self._check_timeout, clock=self._steady)
+        else:
+            self._wall_start = time.monotonic()
+            self._timer = self.create_timer(max(self.finger.sample_period, WALL_TICK),
+                                            self._on_wall_tick, clock=self._steady)
+        self._diag_timer = self.create_timer(1.0, self.publish_diagnostics,
+                                             clock=self._steady)
+        loop = self.finger.loop
+        self.get_logger().info(
+            f'finger ready: {self.mode}, {1 / self.finger.sample_period:g} Hz, position '
+            f'loop {loop.crossover_hz:g} Hz, contact stiffness '
+            f'{self.finger.contact["contact.stiffness"]:g} N/m, awaiting '
+            f'{", ".join(self._awaited_names())}')
+
+    # --- parameters -------------------------------------------------------------------
+    def _check_node_params(self, params: dict, initial: bool = False) -> None:
+        where = self.get_name()
+        if params['clock_mode'] not in CLOCK_MODES:
+            raise InputError(f'{where}: clock_mode: must be one of '
+                             f'{", ".join(CLOCK_MODES)}, got {params["clock_mode"]!r}')
+        if not initial and params['clock_mode'] != self.mode:
+            raise InputError(f'{where}: clock_mode: cannot change while running (restart '
+                             f'the node), got {params["clock_mode"]!r}')
+        inputs = params['lockstep_inputs']
+        if any(name not in LOCKSTEP_INPUTS for name in inputs) or \
+                not {'force', 'deflection'} <= set(inputs):
+            raise InputError(f'{where}: lockstep_inputs: must contain force and deflection '
+                             f'and only names of {", ".join(LOCKSTEP_INPUTS)}, got {inputs!r}')
+        if not math.isfinite(params['reference']):
+            raise InputError(f'{where}: reference: must be finite, got '
+                             f'{params["reference"]!r}')
+
+    def _apply_changes(self, changes: dict) -> None:
+        node_names = {s.name for s in self.node_specs}
+        node_changes = {k: v for k, v in changes.items() if k in node_names}
+        finger_changes = {k: v for k, v in changes.items() if k not in node_names}
+        merged = {**self.node_params, **node_changes}
+        self._check_node_params(merged)
+        if finger_changes:
+            self.finger.reconfigure(finger_changes, where=self.get_name())   # or InputError
+        if 'reference' in node_changes:
+            self.streams['position_reference'].latest = float(node_changes['reference'])
+        self.node_params = merged
+        self._refresh_awaited()
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k}={v!r}' for k, v in changes.items()))
+
+    def _awaited_names(self) -> list[str]:
+        return [n for n in LOCKSTEP_INPUTS if n in self.node_params['lockstep_inputs']]
+
+    def _refresh_awaited(self) -> None:
+        """The reference streams each lockstep step waits for (after a change)."""
+        self._awaited_refs = [self.streams[n] for n in self._awaited_names()
+                              if n in ('position_reference', 'force_reference')]
+
+    # --- inputs -----------------------------------------------------------------------
+    def _on_force(self, data: bytes) -> None:
+        stamp, fx = _parse_force(data)
+        if self.finished:
+            self.extra_samples += 1
+            return
+        if stamp <= self._last_force_stamp:
+            self.stamp_mismatch += 1            # duplicated or reordered sample
+        self._last_force_stamp = stamp
+        if self._first_rx is None:
+            self._first_rx = time.monotonic()
+        if self.mode == 'wall':
+            self.streams['force'].received += 1
+            if math.isfinite(fx):
+                self.streams['force'].latest = fx
+            return
+        self.streams['force'].push(fx)
+        self.stamps.append(stamp)
+        self._advance()
+
+    def _on_deflection(self, data: bytes) -> None:
+        self._on_value('deflection', data)
+
+    def _on_position_reference(self, data: bytes) -> None:
+        self._on_value('position_reference', data)
+
+    def _on_force_reference(self, data: bytes) -> None:
+        self._on_value('force_reference', data)
+
+    def _on_value(self, name: str, data: bytes) -> None:
+        value = _parse_float64(data)
+        stream = self.streams[name]
+        if self.mode == 'wall' or name not in self.node_params['lockstep_inputs']:
+            stream.received += 1
+            if math.isfinite(value):
+                stream.latest = value
+            else:
+                stream.rejected += 1
+            return
+        if self.finished:
+            self.extra_samples += 1
+            return
+        stream.push(value)
+        self._advance()
+
+    # --- lockstep ---------------------------------------------------------------------
+    def _wait_for_subscribers(self) -> None:
+        self._start_checked = True
+        wanted = self.node_params['start_subscribers']
+        deadline = time.monotonic() + START_WAIT
+        while self.position_pub.get_subscription_count() < wanted and \
+                time.monotonic() < deadline:
+            time.sleep(0.002)
+
+    def _publish(self, value: float) -> None:
+        self.position_pub.publish(self._cdr.pack(data=value))
+        self.published += 1
+
+    def _advance(self) -> None:
+        """Answer and step as far as the queued inputs allow (see the module docstring)."""
+        streams = self.streams
+        force, deflection = streams['force'], streams['deflection']
+        awaited = self._awaited_refs
+        while not self.finished:
+            if not self._answered:
+                if not force.queue:
+                    return
+                if not self._start_checked:
+                    self._wait_for_subscribers()
+                self._publish(self.finger.position)
+                self._answered = True
+                self._wait_since = time.monotonic()
+            if not (force.queue and deflection.queue and all(s.queue for s in awaited)):
+                return
+            self._step_with([s.queue.popleft() for s in awaited], awaited)
+
+    def _step_with(self, values: list, awaited: list) -> None:
+        streams = self.streams
+        stamp = self.stamps.popleft()
+        expected = int(round(self.finger.time * 1e9))
+        if stamp != expected:
+            self.stamp_mismatch += 1
+        F = streams['force'].queue.popleft()
+        dc = streams['deflection'].queue.popleft()
+        p = streams['position_reference'].latest
+        r = streams['force_reference'].latest
+        for stream, value in zip(awaited, values):
+            if stream.name == 'position_reference':
+                p = value
+            else:
+                r = value
+        self.finger.step(p, F, dc, r)
+        self.steps += 1
+        self._last_step = time.monotonic()
+        self._answered = False
+        self._wait_since = None
+        wanted = self._steps_wanted()
+        if wanted is not None and self.steps >= wanted:
+            self._finish()
+
+    def _check_timeout(self) -> None:
+        """A reference that did not come in time: step with the last one (counted)."""
+        if self.finished or self._wait_since is None or not self._answered:
+            return
+        if time.monotonic() - self._wait_since < self.node_params['lockstep_timeout']:
+            return
+        streams = self.streams
+        if not (streams['force'].queue and streams['deflection'].queue):
+            return                              # nothing to step on: the plant is silent
+        awaited = self._awaited_refs
+        values = []
+        for stream in awaited:
+            if stream.queue:
+                values.append(stream.queue.popleft())
+            else:
+                stream.missing += 1
+                values.append(stream.latest)
+                if stream.missing <= 5 or stream.missing % 1000 == 0:
+                    self.get_logger().warning(
+                        f'no {stream.name} for t = {self.finger.time:.6f} s within '
+                        f'lockstep_timeout; using {stream.latest!r} ({stream.missing} '
+                        f'missing so far)')
+        self._step_with(values, awaited)
+        self._advance()
+
+    def _steps_wanted(self) -> int | None:
+        duration = self.node_params['duration']
+        if duration <= 0:
+            return None
+        return max(1, int(round(duration / self.finger.sample_period)))
+
+    def _finish(self) -> None:
+        self.finished = True
+        self.get_logger().info(f'duration {self.node_params["duration"]:g} s reached')
+        request_shutdown(self, 0, 'duration reached')
+
+    # --- wall clock -------------------------------------------------------------------
+    def _on_wall_tick(self) -> None:
+        period = self.finger.sample_period
+        behind = time.monotonic() - self._wall_start - self.finger.time
+        due = int(math.floor(behind / period + 1e-9)) + 1 if behind >= 0 else 0
+        if due > WALL_MAX_CATCH_UP:
+            skip = due - WALL_MAX_CATCH_UP
+            self.skipped_samples += skip
+            self._wall_start += skip * period
+            due = WALL_MAX_CATCH_UP
+        s = self.streams
+        for _ in range(max(0, due)):
+            self.finger.step(s['position_reference'].latest, s['force'].latest,
+                             s['deflection'].latest, s['force_reference'].latest)
+            self.steps += 1
+            wanted = self._steps_wanted()
+            if wanted is not None and self.steps >= wanted:
+                self._finish()
+                break
+        if due > 0:
+            self._publish(self.finger.position)
+
+    # --- diagnostics ------------------------------------------------------------------
+    def counters(self) -> dict:
+        out = {'steps': self.steps, 'positions_published': self.published,
+               'sim_time_s': self.finger.time, 'clock_mode': self.mode,
+               'position_m': self.finger.position,
+               'voltage_V': self.finger.loop.voltage,
+               'saturated_samples': self.finger.loop.saturated_samples,
+               'stamp_mismatch': self.stamp_mismatch, 'extra_samples': self.extra_samples,
+               'skipped_samples': self.skipped_samples,
+               'run_wall_s': (self._last_step - self._first_rx
+                              if self._last_step is not None and self._first_rx is not None
+                              else 0.0)}
+        for stream in self.streams.values():
+            for counter in ('received', 'rejected', 'missing'):
+                out[f'{stream.name}_{counter}'] = getattr(stream, counter)
+            out[f'{stream.name}_queued'] = len(stream.queue)
+        return out
+
+    def publish_diagnostics(self) -> None:
+        c = self.counters()
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: finger'
+        status.hardware_id = self.get_fully_qualified_name()
+        trouble = [k for k in c if (k.endswith(('_rejected', '_missing')) or k in (
+            'stamp_mismatch', 'skipped_samples')) and c[k]]
+        if trouble:
+            status.level = DiagnosticStatus.WARN
+            status.message = ', '.join(f'{k} {c[k]}' for k in trouble)
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'running' if self.steps else 'waiting for the first force sample'
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
+        array = DiagnosticArray()
+        array.header.stamp.sec, array.header.stamp.nanosec = divmod(
+            int(round(self.finger.time * 1e9)), 1_000_000_000)
+        array.status = [status]
+        self.diagnostics_pub.publish(array)
+
+    def on_shutdown(self) -> None:
+        """Final diagnostics and a summary line in the log."""
+        self.publish_diagnostics()
+        from rclpy.duration import Duration
+        self.diagnostics_pub.wait_for_all_acked(timeout=Duration(seconds=0.5))
+        c = self.counters()
+        missing = c['position_reference_missing'] + c['force_reference_missing']
+        self.get_logger().info(
+            f'stopped after {c["steps"]} steps, sim time {c["sim_time_s"]:.6f} s, '
+            f'{c["run_wall_s"]:.6f} s wall from the first force sample; forces '
+            f'{c["force_received"]} received, stamp mismatches {c["stamp_mismatch"]}, '
+            f'references missing {missing}')
+
+
+def main(args=None) -> int:
+    return run_node(FingerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,72 @@
+"""``piezo-force diagnose`` on measured recordings (data/real/, none made by this project):
+import -> identify -> diagnose, as a user's lab data would go. Slow (a few seconds each,
+but the identification fits the simulator)."""
+import json
+import os
+
+import pytest
+
+from piezo_force_control.cli import main
+from piezo_force_control.params import dump_params_file, load_params_sections
+
+REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA', os.path.join(
+    os.path.dirname(__file__), '..', '..', 'shared', 'data', 'real')))
+
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(not os.path.isdir(REAL), reason=f'no real data at {REAL}')]
+
+
+def identified_models(tmp_path, bag):
+    """The identified model (free tip) and the paper's nominal one (Eq. 18: alpha_o U)."""
+    ident = tmp_path / 'ident.yaml'
+    assert main(['identify', str(bag), '--out', str(ident)]) == 0
+    sections = load_params_sections(ident)
+    cant = dict(sections['cantilever'], **{'object.preset': 'none'})
+    model = tmp_path / 'model.yaml'
+    dump_params_file(model, {'cantilever': cant})
+    nominal = dict(cant, **{'hysteresis.enabled': False, 'creep.enabled': False,
+                            'delay.enabled': False,
+                            'dynamics.dp': float(sections['controller']['model.alpha_o'])})
+    nominal_path = tmp_path / 'nominal.yaml'
+    dump_params_file(nominal_path, {'cantilever': nominal})
+    return model, nominal_path
+
+
+def diagnose(tmp_path, bag, model, name, skip):
+    js = tmp_path / f'{name}.json'
+    aug = tmp_path / f'{name}_augmented.yaml'
+    assert main(['diagnose', str(bag), '--model', str(model), '--skip', str(skip), '--json',
+                 str(js), '--out', str(aug), '--report', str(tmp_path / name),
+                 '--quiet']) == 0
+    return json.loads(js.read_text())
+
+
+def test_actuator_150v_nominal_model_misses_the_hysteresis(tmp_path):
+    bag = tmp_path / 'act'
+    assert main(['import', os.path.join(REAL, 'piezo-actuator-150V-1Hz',
+                                        'hysteresis_v_150_1hz.csv'), '--out', str(bag),
+                 '--time', '2', '--deflection', '3', '--deflection-unit', 'um',
+                 '--voltage', '4']) == 0
+    model, nominal = identified_models(tmp_path, bag)
+    d = diagnose(tmp_path, bag, nominal, 'nominal', 4.3)
+    assert d['verdict'][0] == 'hysteresis'
+    assert d['fit_before']['deflection'] < 90 < 99 < d['fit_after']['deflection']
+    # the identified simulator (Bouc-Wen + delay) leaves little: at most a small re-fit
+    d = diagnose(tmp_path, bag, model, 'identified', 4.3)
+    assert d['fit_before']['deflection'] > 99
+    assert d['fit_after']['deflection'] >= d['fit_before']['deflection']
+
+
+def test_micromanipulator_model_from_one_run_diagnosed_on_another(tmp_path):
+    flags = ['--rate', '200', '--voltage', '1', '--deflection', '5', '--deflection-unit', 'um']
+    bags = {}
+    for name, table in (('model_run', 'Model_Vi_Do.dat'), ('test_run', 'Test_Vi_Do_Di.dat')):
+        bags[name] = tmp_path / name
+        assert main(['import', os.path.join(REAL, 'piezo-micromanipulator', table),
+                     '--out', str(bags[name]), *flags]) == 0
+    model, nominal = identified_models(tmp_path, bags['model_run'])
+    d = diagnose(tmp_path, bags['test_run'], nominal, 'nominal', 2.0)
+    assert d['verdict'][0] == 'hysteresis'
+    assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 10
+    d = diagnose(tmp_path, bags['test_run'], model, 'identified', 2.0)
+    assert d['fit_after']['deflection'] >= d['fit_before']['deflection']

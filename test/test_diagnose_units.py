@@ -1,0 +1,264 @@
+"""Units of the mismatch diagnosis: metrics, localization, candidate signatures, JSON."""
+import math
+
+import numpy as np
+import pytest
+
+from piezo_force_control.diagnose import (CANDIDATES, VOCABULARY, DiagnosisContext,
+                                          Recording, Replay, diagnose, nrmse_fit,
+                                          residual_tests)
+from piezo_force_control.diagnose.localize import (mismatch_bands, mismatch_windows,
+                                                   regimes)
+from piezo_force_control.diagnose.metrics import noise_std, split_masks
+from piezo_force_control.diagnose.suite import (CaseSpec, _noise_free, generate_case,
+                                                simulate)
+from piezo_force_control.errors import InputError
+from piezo_force_control.physics import CantileverPlant
+
+FS = 10_000.0
+
+
+def free_model(**changes):
+    params = CantileverPlant({'object.preset': 'none'}).params
+    params.update(changes)
+    return params
+
+
+def steps(seconds=3.0, seed=0, lo=-40.0, hi=50.0, hold=(0.2, 0.6)):
+    rng = np.random.default_rng(seed)
+    n = int(seconds * FS)
+    u = np.zeros(n)
+    i = int(0.1 * FS)
+    while i < n:
+        h = int(rng.uniform(*hold) * FS)
+        u[i:i + h] = rng.uniform(lo, hi)
+        i += h
+    return u
+
+
+def recording_of(truth, u, noise=2e-8, seed=1):
+    truth = dict(truth)
+    truth['deflection_sensor.noise_std'] = noise
+    truth['deflection_sensor.resolution'] = 0.0
+    out = simulate(truth, u, seed=seed)
+    return Recording.from_arrays(u, FS, force=out['force'], deflection=out['deflection'])
+
+
+def context(truth, model, u, **kw):
+    rec = recording_of(truth, u, **kw)
+    return DiagnosisContext(rec, Replay(model, rec))
+
+
+# ---------------------------------------------------------------- metrics
+def test_nrmse_fit_matches_matlab_definition():
+    y = np.array([1.0, 2.0, 3.0, 4.0])
+    assert nrmse_fit(y, y) == 100.0
+    assert nrmse_fit(y, np.full(4, y.mean())) == pytest.approx(0.0)
+    yhat = y + np.array([0.1, -0.1, 0.1, -0.1])
+    assert nrmse_fit(y, yhat) == pytest.approx(100 * (1 - 0.2 / math.sqrt(5.0)))
+
+
+def test_noise_std_is_unbiased_on_white_noise_and_robust_to_a_burst():
+    rng = np.random.default_rng(0)
+    r = 3e-3 * rng.standard_normal(200_000)
+    assert noise_std(r, FS) == pytest.approx(3e-3, rel=0.03)
+    r[50_000:50_500] += 0.5 * np.sin(np.arange(500))       # a large local mismatch
+    assert noise_std(r, FS) == pytest.approx(3e-3, rel=0.05)
+
+
+def test_residual_tests_pass_white_and_fail_coloured_or_input_driven():
+    rng = np.random.default_rng(1)
+    u = rng.standard_normal(50_000)
+    white = rng.standard_normal(50_000)
+    t = residual_tests(white, u)
+    assert t['whiteness']['passed'] and t['input_correlation']['passed']
+    coloured = np.convolve(white, np.ones(8) / 8, mode='same')
+    assert not residual_tests(coloured, u)['whiteness']['passed']
+    driven = white + 0.3 * np.roll(u, 3)
+    t = residual_tests(driven, u)
+    assert not t['input_correlation']['passed']
+    assert t['input_correlation']['lag_of_max'] == 3
+
+
+def test_split_is_interleaved_and_complementary():
+    est, val = split_masks(1600, 16)
+    assert np.all(est ^ val)
+    assert est[:100].all() and val[100:200].all() and est.sum() == 800
+
+
+# ---------------------------------------------------------------- localization
+def test_windows_locate_a_burst_and_stay_empty_on_noise():
+    u = steps(3.0)
+    model = free_model()
+    clean = context(model, model, u)
+    assert mismatch_windows(clean) == []
+    assert mismatch_bands(clean) == []
+    # the same recording with a mismatch only between 1.20 and 1.35 s
+    rec = clean.recording
+    y = rec.outputs['deflection'].copy()
+    t = rec.t
+    burst = (t >= 1.20) & (t < 1.35)
+    y[burst] += 2e-7 * np.sin(2 * np.pi * 300 * t[burst])
+    rec2 = Recording(t=t, voltage=rec.voltage, outputs={'deflection': y})
+    ctx = DiagnosisContext(rec2, Replay(model, rec2))
+    windows = mismatch_windows(ctx)
+    assert windows and windows[0]['share'] > 0.8
+    assert 1.17 <= windows[0]['t_start'] <= 1.21 and 1.34 <= windows[0]['t_end'] <= 1.38
+    bands = mismatch_bands(ctx)
+    assert bands and bands[0]['f_lo'] <= 300.0 <= bands[0]['f_hi']
+
+
+def test_uniform_mismatch_is_reported_as_the_whole_recording():
+    u = 40 * np.sin(2 * np.pi * 2.0 * np.arange(int(2 * FS)) / FS)
+    model = free_model()
+    truth = dict(model, **{'dynamics.dp': 1.04 * model['dynamics.dp']})
+    windows = mismatch_windows(context(truth, model, u))
+    assert len(windows) == 1 and windows[0]['share'] == 1.0
+    assert windows[0]['t_end'] == pytest.approx(2.0, abs=1e-3)
+
+
+def test_regimes_show_a_mismatch_that_lives_in_contact():
+    """Steps that push an object and let go: an object stiffer than modelled shows in
+    contact only."""
+    u = steps(4.0, lo=-30.0, hi=50.0)
+    model = CantileverPlant({'object.preset': 'flexible'}).params
+    truth = dict(model, **{'object.preset': 'custom', 'object.stiffness': 6000.0,
+                           'object.damping': 0.2, 'object.mass': 1e-6})
+    truth['force_sensor.noise_std'] = 1e-5
+    rows = regimes(context(truth, model, u))
+    contact = {r['bin']: r for r in rows if r['regime'] == 'contact'}
+    assert contact['in contact']['energy_share'] > 0.6
+    assert contact['in contact']['ratio'] > 1.3 > 2 * contact['free']['ratio']
+    since = {r['bin']: r for r in rows if r['regime'] == 'time since step'}
+    assert since['< 2 ms']['ratio'] > 20          # the impacts at each step
+
+
+# ---------------------------------------------------------------- signatures
+def test_delay_signature_finds_the_lag():
+    u = steps(3.0)
+    model = free_model()
+    truth = dict(model, **{'delay.enabled': True, 'delay.time': 3e-4})
+    ev = CANDIDATES['delay']().evidence(context(truth, model, u))
+    assert ev.hint['lag'] == 3 and ev.score > 0.9
+    assert 'lags the model by 0.3 ms' in ev.text
+
+
+def test_sensor_drift_signature_finds_the_rate_and_not_a_filter():
+    u = steps(3.0)
+    model = free_model()
+    truth = dict(model, **{'sensor_dynamics.enabled': True,
+                           'deflection_sensor.bandwidth': 1e9,
+                           'deflection_sensor.offset_drift': 2e-7})
+    ev = CANDIDATES['sensor_dynamics']().evidence(context(truth, model, u))
+    stat = ev.statistics['deflection']
+    assert stat['variant'] == 'drift'
+    assert stat['offset_drift'] == pytest.approx(2e-7, rel=0.05)
+
+
+def test_second_mode_signature_finds_the_frequency():
+    t = np.arange(int(3 * FS)) / FS
+    k = math.log(3000 / 2.0) / 3.0
+    u = 10 * np.sin(2 * np.pi * 2.0 * (np.exp(k * t) - 1) / k)
+    model = free_model()
+    truth = dict(model, **{'second_mode.enabled': True, 'second_mode.frequency': 2500.0,
+                           'second_mode.damping': 0.02, 'second_mode.weight': 0.02})
+    ev = CANDIDATES['second_mode']().evidence(context(truth, model, u))
+    assert ev.hint['f2'] == pytest.approx(2500.0, rel=0.03)
+    assert ev.hint['w'] == pytest.approx(0.02, rel=0.2)
+
+
+def test_thermal_signature_grows_with_time_and_creep_follows_steps():
+    u = steps(6.0, hold=(0.5, 1.5))
+    model = free_model()
+    thermal = dict(model, **{'thermal_drift.enabled': True, 'thermal_drift.amplitude': 0.05,
+                             'thermal_drift.time_constant': 5.0})
+    ctx = context(thermal, model, u)
+    ev_t = CANDIDATES['thermal_drift']().evidence(ctx)
+    ev_c = CANDIDATES['creep']().evidence(ctx)
+    assert ev_t.score > 0.95 > ev_c.score
+    assert abs(ev_t.statistics['gain_error_end']) > 1.3 * abs(ev_t.statistics['gain_error_start'])
+    creep_model = dict(model, **{'creep.enabled': False})
+    creep = dict(model)
+    ctx = context(creep, creep_model, u)
+    ev_c = CANDIDATES['creep']().evidence(ctx)
+    ev_t = CANDIDATES['thermal_drift']().evidence(ctx)
+    assert ev_c.score > 0.9 > ev_t.score
+
+
+def test_hysteresis_signature_is_the_direction_of_motion():
+    u = 45 * np.sin(2 * np.pi * 0.5 * np.arange(int(4 * FS)) / FS)
+    model = free_model(**{'hysteresis.enabled': False})
+    truth = free_model()
+    ev = CANDIDATES['hysteresis']().evidence(context(truth, model, u))
+    assert ev.score > 0.5
+    assert ev.statistics['deflection']['rising'] * ev.statistics['deflection']['falling'] < 0
+    clean = CANDIDATES['hysteresis']().evidence(context(truth, truth, u))
+    assert clean.score < 0.02
+
+
+def test_amplifier_saturation_signature_finds_the_limits():
+    u = 50 * np.sin(2 * np.pi * 1.0 * np.arange(int(3 * FS)) / FS)
+    model = free_model()
+    truth = dict(model, **{'amplifier.voltage_max': 40.0, 'amplifier.voltage_min': -42.0})
+    ctx = context(truth, model, u)
+    ev = CANDIDATES['amplifier']().evidence(ctx)
+    lim = ev.hint['sat']['limits']
+    assert lim['amplifier.voltage_max'] == pytest.approx(40.0, abs=2.5)
+    assert lim['amplifier.voltage_min'] == pytest.approx(-42.0, abs=2.5)
+    fit = CANDIDATES['amplifier']().fit(ctx, ev)
+    assert fit.parameters['amplifier.voltage_max'] == pytest.approx(40.0, abs=0.3)
+    assert fit.parameters['amplifier.voltage_min'] == pytest.approx(-42.0, abs=0.3)
+
+
+def test_contact_candidates_are_not_applicable_without_an_object():
+    u = steps(1.0)
+    ctx = context(free_model(), free_model(), u)
+    for name in ('object_dynamics', 'contact_nonlinearity'):
+        assert 'no object' in CANDIDATES[name]().applicable(ctx)
+    assert set(CANDIDATES) | {'none'} == set(VOCABULARY)
+
+
+# ---------------------------------------------------------------- JSON and recording
+def test_json_has_exactly_the_contract_schema():
+    case = generate_case(CaseSpec(7, ('delay',), 'steps', 'free', seed=3))
+    d = diagnose(case.recording, case.model, workers=1)
+    js = d.to_json()
+    assert list(js) == ['fit_before', 'fit_after', 'mismatch_windows', 'findings', 'verdict']
+    assert set(js['fit_before']) == set(js['fit_after']) == {'deflection'}
+    assert js['fit_after']['deflection'] > js['fit_before']['deflection']
+    assert js['verdict'] == ['delay']
+    for w in js['mismatch_windows']:
+        assert list(w) == ['t_start', 't_end', 'share']
+        assert 0 <= w['t_start'] < w['t_end'] and 0 < w['share'] <= 1
+    names = [f['effect'] for f in js['findings']]
+    assert names[0] == 'delay' and 'none' in names
+    assert set(names) == set(VOCABULARY)
+    for f in js['findings']:
+        assert list(f) == ['effect', 'evidence', 'confidence', 'parameters', 'fit_gain']
+        assert 0.0 <= f['confidence'] <= 1.0 and isinstance(f['evidence'], str)
+    first = js['findings'][0]
+    assert first['parameters']['delay.time'] == pytest.approx(
+        case.truth['delay.time'], abs=0.6 / FS)
+    assert first['confidence'] > 0.5 and first['fit_gain'] > 0.5
+
+
+def test_recording_rejects_bad_arrays():
+    with pytest.raises(InputError, match='only 10 samples'):
+        Recording.from_arrays(np.zeros(10), FS, deflection=np.zeros(10))
+    with pytest.raises(InputError, match='no measured output'):
+        Recording.from_arrays(np.zeros(500), FS)
+    with pytest.raises(InputError, match='non-finite'):
+        y = np.zeros(500)
+        y[3] = np.nan
+        Recording.from_arrays(np.zeros(500), FS, deflection=y)
+    t = np.cumsum(np.r_[0, np.full(499, 1e-4)])
+    t[300:] += 5e-4
+    with pytest.raises(InputError, match='not uniform'):
+        Recording(t=t, voltage=np.zeros(500), outputs={'deflection': np.zeros(500)})
+
+
+def test_unknown_candidate_is_an_input_error():
+    u = steps(1.0)
+    rec = recording_of(free_model(), u)
+    with pytest.raises(InputError, match="unknown effect 'gravity'"):
+        diagnose(rec, free_model(), candidates=['gravity'])

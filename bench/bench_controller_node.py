@@ -19,8 +19,8 @@ Measured in one run, alternately (the machine is shared: single runs vary by 2x)
   process; ``one-executor``: fast path and parameter services in one executor);
 - ``lockstep``: ``cantilever`` + ``controller`` processes (config files, hysteresis and
   creep on, 8 mN hold) in steps/s, as a ratio to the ceiling and to the cantilever driven
-  by a bare raw-message driver (``bench_ros.cantilever_lockstep``), with
-  ``use_sim_time`` true (as a bringup sets it) and false.
+  by a bare raw-message driver (``bench_ros.cantilever_lockstep``), with the
+  controller's ``use_sim_time`` true (as a bringup sets it) and false.
 """
 from __future__ import annotations
 
@@ -257,8 +257,10 @@ def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
             executor = make_executor('events', context=context)
             executor.add_node(node)
             diag = _Diagnostics(node)
+            # use_sim_time on the controller only: the cantilever owns /clock (with it
+            # set, its own TimeSource would subscribe to its own /clock)
             plant = launch.start('cantilever', params_file=CANTILEVER, parameters={
-                'duration': steps / RATE, 'use_sim_time': use_sim_time})
+                'duration': steps / RATE})
             code = None
             deadline = time.monotonic() + 180
             while code is None and time.monotonic() < deadline:
@@ -285,6 +287,18 @@ def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
     return {'steps': steps, 'steps_per_s': rate, 'use_sim_time': use_sim_time,
             'voltage_missing': int(cant['voltage_missing']),
             'voltage_late': int(cant['voltage_late']), 'node': _node_timing(loop_diag)}
+
+
+def _retry(fn, *args, attempts: int = 2, **kwargs):
+    """``fn(*args, **kwargs)``, once more if it raises (a lost first message of a ping-pong
+    chain on a loaded machine stalls that measurement, not the benchmark)."""
+    for attempt in range(attempts):
+        try:
+            return fn(*args, **kwargs)
+        except RuntimeError as exc:
+            if attempt == attempts - 1:
+                raise
+            print(f'[bench_controller_node] retrying {fn.__name__}: {exc}', file=sys.stderr)
 
 
 def _median(values):
@@ -317,11 +331,11 @@ def run(quick: bool = False) -> dict:
                      'repeats': repeats, 'in_process_step': in_process_step()}
     ceilings, pings, pairs, pairs_wall, raw = [], [], [], [], []
     for _ in range(repeats):
-        ceilings.append(bench_ros.two_process('events', round_trips, work))
-        pings.append(controller_ping_pong(work, round_trips))
-        pairs.append(lockstep_pair(work, steps, use_sim_time=True))
-        pairs_wall.append(lockstep_pair(work, steps, use_sim_time=False))
-        raw.append(bench_ros.cantilever_lockstep(steps, work, raw_driver=True))
+        ceilings.append(_retry(bench_ros.two_process, 'events', round_trips, work))
+        pings.append(_retry(controller_ping_pong, work, round_trips))
+        pairs.append(_retry(lockstep_pair, work, steps, use_sim_time=True))
+        pairs_wall.append(_retry(lockstep_pair, work, steps, use_sim_time=False))
+        raw.append(_retry(bench_ros.cantilever_lockstep, steps, work, raw_driver=True))
     ceiling = _median(r['round_trips_per_s'] for r in ceilings)
     results['ceiling_round_trips_per_s'] = ceiling
     results['ceiling_median_us'] = _median(r['median_us'] for r in ceilings)
@@ -353,8 +367,8 @@ def run(quick: bool = False) -> dict:
     retune_runs: dict[str, list] = {scheme: [] for scheme in schemes}
     for _ in range(repeats if quick else 2):
         for scheme in schemes:                    # alternately: the same machine load
-            retune_runs[scheme].append(controller_ping_pong(work, round_trips, scheme,
-                                                            retunes=2 if quick else 3))
+            retune_runs[scheme].append(_retry(controller_ping_pong, work, round_trips,
+                                              scheme, retunes=2 if quick else 3))
     results['retune'] = {scheme: _retune_summary(runs) for scheme, runs in
                          retune_runs.items()}
     shutil.rmtree(work, ignore_errors=True)

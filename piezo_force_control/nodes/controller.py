@@ -59,6 +59,8 @@ from std_srvs.srv import SetBool
 
 from ..control.parameters import controller_parameter_specs, resolve_controller_params
 from ..errors import InputError, SynthesisError
+from ..sim.grasp import PREFIX as GRASP_PREFIX
+from ..sim.grasp import GraspSequencer, grasp_parameter_specs
 from ..params import ParamSpec, finite, non_negative, one_of, positive
 from ._ros import add_param_validator, declare_params, one_line, run_node, run_nodes
 from .controller_designer import DesignResult, DesignWorker, design_in_process
@@ -119,9 +121,14 @@ NODE_SPECS = (
     ParamSpec('reference_file', '', '', 'CSV with columns t,force (s, N): the set-point '
               'follows it (zero-order hold; sim time in lockstep, s since the first sample '
               'in wall mode) and force/reference is ignored; empty: none'),
-    ParamSpec('start_subscribers', 1, '', 'lockstep: matched cantilever/voltage '
-              'subscribers awaited (at most 10 s) before the first answer (2 with a '
-              'recorder)', (_int_at_least(0),)),
+    ParamSpec('start_subscribers', 1, '', 'lockstep: matched subscribers of each output '
+              '(cantilever/voltage; with the grasp sequence also force/reference and '
+              'finger/position_reference) awaited (at most 10 s) before the first answer '
+              '(2 with a recorder)', (_int_at_least(0),)),
+    ParamSpec('start_force_subscribers', 0, '', 'lockstep: cantilever/voltage (which lets '
+              'the plant start) is advertised only once cantilever/force has this many '
+              'subscribers on the graph (this node, a finger, a recorder), so that none '
+              'misses sample 0', (_int_at_least(0),)),
 )
 NODE_NAMES = frozenset(spec.name for spec in NODE_SPECS)
 #: controller parameters applied without a new design (the runtime's limits)
@@ -150,9 +157,11 @@ class ControllerNode(Node):
         sys.setswitchinterval(GIL_SWITCH_INTERVAL)
         where = self.get_name()
         self.ctrl_specs = controller_parameter_specs()
-        self.specs = list(NODE_SPECS) + self.ctrl_specs
+        self.grasp_specs = grasp_parameter_specs()
+        self.specs = list(NODE_SPECS) + self.ctrl_specs + self.grasp_specs
         values = declare_params(self, self.specs)
         self.node_params = {s.name: values[s.name] for s in NODE_SPECS}
+        self.grasp_params = {s.name: values[s.name] for s in self.grasp_specs}
         self.mode = self.node_params['clock_mode']
         reference_table = _load_reference_table(self.node_params['reference_file'])
         try:
@@ -161,6 +170,7 @@ class ControllerNode(Node):
         except SynthesisError as exc:         # a bad params file: exit 2, one line
             raise InputError(f'{where}: {one_line(exc)}') from None
         self.ctrl_params = dict(self.design.params)
+        self.sequencer = self._make_sequencer(self.grasp_params, self.design.dt)
         self.controller = self.design.controller()
         _warm_up(self.design)
         self.scheme = _scheme()
@@ -182,14 +192,17 @@ class ControllerNode(Node):
         topics = {'force': self.resolve_topic_name('cantilever/force'),
                   'reference': self.resolve_topic_name('force/reference'),
                   'voltage': self.resolve_topic_name('cantilever/voltage'),
-                  'clock': self.resolve_topic_name('/clock')}
+                  'clock': self.resolve_topic_name('/clock'),
+                  'finger_reference': self.resolve_topic_name('finger/position_reference'),
+                  'phase': self.resolve_topic_name('grasp/phase')}
         self.loop = ControlLoop(
             name=f'_{self.get_name()}_loop', namespace=self.get_namespace(),
             topics=topics, controller=self.controller, mode=self.mode,
             sensor_timeout=self.node_params['sensor_timeout'],
             reference=self.node_params['reference'], enabled=self.node_params['enabled'],
             start_subscribers=self.node_params['start_subscribers'],
-            notify=self._diag_event.set, context=self.context)
+            start_force_subscribers=self.node_params['start_force_subscribers'],
+            sequencer=self.sequencer, notify=self._diag_event.set, context=self.context)
         self.loop.reference_table = reference_table
         inner = add_param_validator(self, self.specs, self._apply_changes)
         self.remove_on_set_parameters_callback(inner)
@@ -209,6 +222,15 @@ class ControllerNode(Node):
             + ('' if self.scheme == SCHEMES[0] else f' (scheme {self.scheme})'))
         for message in d.warnings:
             self.get_logger().warning(message)
+
+    def _make_sequencer(self, grasp: dict, dt: float) -> GraspSequencer | None:
+        """The grasp sequence (``grasp.enabled``), at the controller's sample period."""
+        if not grasp[GRASP_PREFIX + 'enabled']:
+            return None
+        if self.mode != 'lockstep':
+            raise InputError(f'{self.get_name()}: grasp.enabled: the grasp sequence runs in '
+                             f'lockstep only (clock_mode is {self.mode!r})')
+        return GraspSequencer(grasp, dt, where=self.get_name())
 
     def _share_clock_subscription(self) -> bool:
         """With ``use_sim_time``, rclpy's TimeSource subscribes this node to /clock and
@@ -250,10 +272,18 @@ class ControllerNode(Node):
         where = self.get_name()
         node_changes = {k: v for k, v in changes.items()
                         if k in NODE_NAMES and v != self.node_params[k]}
+        grasp_changes = {k: v for k, v in changes.items()
+                         if k.startswith(GRASP_PREFIX) and v != self.grasp_params[k]}
         ctrl_changes = {k: v for k, v in changes.items()
-                        if k not in NODE_NAMES and v != self.ctrl_params[k]}
-        if not node_changes and not ctrl_changes:
+                        if k not in NODE_NAMES and not k.startswith(GRASP_PREFIX)
+                        and v != self.ctrl_params[k]}
+        if not node_changes and not ctrl_changes and not grasp_changes:
             return
+        if grasp_changes:
+            name = sorted(grasp_changes)[0]
+            raise InputError(f'{where}: {name}: the grasp sequence is fixed while the node '
+                             f'runs (restart it with the new params file), got '
+                             f'{grasp_changes[name]!r}')
         if 'clock_mode' in node_changes:
             raise InputError(f'{where}: clock_mode: cannot change while running (restart '
                              f'the node), got {node_changes["clock_mode"]!r}')
@@ -402,7 +432,8 @@ class ControllerNode(Node):
             'voltage_V': ctrl.voltage, 'unsaturated_voltage_V': ctrl.unsaturated_voltage,
             'saturated': ctrl.saturated, 'saturated_samples': loop.saturated_samples,
             'reference_N': ctrl.reference, 'reference_requested_N': loop.reference,
-            'reference_source': 'file' if loop.reference_table is not None else 'topic/param',
+            'reference_source': ('grasp' if self.sequencer is not None else 'file'
+                                 if loop.reference_table is not None else 'topic/param'),
             'reference_clamped': ctrl.reference_clamped,
             'reference_clamped_samples': loop.clamped_samples,
             'references_received': loop.references_received,
@@ -414,6 +445,8 @@ class ControllerNode(Node):
             'controller_dt_s': dt, 'sample_period_s': period,
             'sensor_timeout_s': loop.sensor_timeout_ns * 1e-9,
             'ticks': loop.ticks, 'voltage_publishers_other': others,
+            'grasp_phase': loop.grasp_phase or 'off',
+            'grasp_reason': self.sequencer.reason if self.sequencer is not None else '',
             'step_us_mean': (timing['step_ns_sum'] - step0) / steps / 1e3 if steps else 0.0,
             'step_us_max': timing['step_us_max'],
             'callback_us_mean': ((timing['callback_ns_sum'] - cb0) / steps / 1e3

@@ -43,28 +43,41 @@ from typing import Callable
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
 
 from ._ros import CdrTemplate, make_executor
 
-__all__ = ['ControlLoop', 'DATA_QOS', 'SENSOR_STATES']
+__all__ = ['ControlLoop', 'DATA_QOS', 'VOLTAGE_QOS', 'PHASE_QOS', 'SENSOR_STATES']
 
 #: the cantilever's data QoS (reliable, keep last 100)
 DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
-#: cantilever/voltage: a deeper writer history, so that a recorder lagging by up to 1000
-#: samples (0.1-0.3 s here) loses nothing; KEEP_LAST, so it never blocks the loop
-VOLTAGE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+#: the outputs (cantilever/voltage, the grasp references): a deep writer history, so that
+#: a recorder or monitor lagging by up to 10000 samples (1 s at 10 kHz; lags of 0.3 s
+#: lost samples with 1000 on this loaded machine, measured) loses nothing; KEEP_LAST, so
+#: a slow reader never blocks the loop
+VOLTAGE_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
+#: ``grasp/phase`` (std_msgs/String): reliable, transient local (a late subscriber gets
+#: the current phase), as nodes/gripper_graph.py's PhaseWatcher listens
+PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 REFERENCE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST)
 #: sensor states: no sample yet, valid, non-finite (last voltage held), timed out (safe)
 SENSOR_STATES = ('waiting', 'ok', 'invalid', 'timeout')
 #: s, longest wait for ``start_subscribers`` matched voltage subscribers (lockstep start)
 START_WAIT = 10.0
+#: s (wall), lockstep: cantilever/voltage is advertised this long after the force
+#: publisher and ``start_force_subscribers`` subscribers are seen. The plant starts when it
+#: sees this publisher and any force subscriber; the grace lets it learn of the other
+#: subscribers first (discovery messages of a descheduled process can come late on a
+#: loaded machine: a finger then missed sample 0, measured)
+START_GRACE = 0.5
 #: s (wall), lockstep: period of the check for a silent force sensor; /clock is
 #: subscribed when no force sample came during a whole period (each /clock callback
 #: costs 20-30 % of the lockstep rate, measured: so not while samples flow)
@@ -121,14 +134,24 @@ class ControlLoop(Node):
     enabled : bool
         Publish voltages (False: hand-over, publish nothing).
     start_subscribers : int
-        Lockstep: matched voltage subscribers awaited before the first answer.
+        Lockstep: matched subscribers of each output awaited before the first answer.
     notify : callable
         Called (from the loop thread) on a change worth a diagnostics message.
+    start_force_subscribers : int
+        Lockstep: ``cantilever/voltage`` (which lets the plant start) is advertised only
+        once ``cantilever/force`` has this many subscribers on the graph.
+    sequencer : GraspSequencer, optional
+        The grasp script (:mod:`piezo_force_control.sim.grasp`): one step per force
+        sample gives the set-point, the finger's reference and hold/regulate, as
+        :func:`~piezo_force_control.sim.gripper.run_gripper` does; ``force/reference``
+        and ``finger/position_reference`` are then published (one each per sample)
+        instead of the reference being subscribed, and ``grasp/phase`` on changes.
     """
 
     def __init__(self, *, name: str, namespace: str, topics: dict, controller, mode: str,
                  sensor_timeout: float, reference: float, enabled: bool,
-                 start_subscribers: int, notify: Callable[[], None], context=None):
+                 start_subscribers: int, notify: Callable[[], None], context=None,
+                 start_force_subscribers: int = 0, sequencer=None):
         super().__init__(name, namespace=namespace, context=context,
                          use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
@@ -141,6 +164,8 @@ class ControlLoop(Node):
         self.reference_table: tuple[list[float], list[float]] | None = None
         self.enabled = bool(enabled)
         self.start_subscribers = int(start_subscribers)
+        self.start_force_subscribers = int(start_force_subscribers)
+        self.sequencer = sequencer
         self._commands: deque = deque()
 
         # --- counters (read by the diagnostics thread) ----------------------------
@@ -188,13 +213,29 @@ class ControlLoop(Node):
         self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
         self.voltage_pub = None
         self.voltage_sub = None
-        self.force_sub = self.create_subscription(
-            WrenchStamped, self.topics['force'],
-            self._on_force_lockstep if mode == 'lockstep' else self._on_force_wall,
-            DATA_QOS, raw=True)
-        self.reference_sub = self.create_subscription(Float64, self.topics['reference'],
-                                                      self._on_reference, REFERENCE_QOS,
-                                                      raw=True)
+        self.reference_pub = self.finger_pub = self.phase_pub = None
+        self.reference_sub = None
+        self.grasp_phase = ''
+        self.grasp_force_reference = 0.0
+        self.grasp_finger_reference = 0.0
+        if sequencer is not None:
+            if mode != 'lockstep':
+                raise ValueError('the grasp sequence runs in lockstep only')
+            on_force = self._on_force_grasp
+            self.reference_pub = self.create_publisher(Float64, self.topics['reference'],
+                                                       VOLTAGE_QOS)
+            self.finger_pub = self.create_publisher(Float64, self.topics['finger_reference'],
+                                                    VOLTAGE_QOS)
+            self.phase_pub = self.create_publisher(String, self.topics['phase'], PHASE_QOS)
+            self.grasp_finger_reference = sequencer.finger_reference
+        else:
+            on_force = (self._on_force_lockstep if mode == 'lockstep'
+                        else self._on_force_wall)
+            self.reference_sub = self.create_subscription(
+                Float64, self.topics['reference'], self._on_reference, REFERENCE_QOS,
+                raw=True)
+        self.force_sub = self.create_subscription(WrenchStamped, self.topics['force'],
+                                                  on_force, DATA_QOS, raw=True)
         self.clock_sub = None
         self.clock_subscriptions = 0     # times /clock was subscribed (silent sensor)
         self._clock_answer_sample = 0
@@ -205,6 +246,7 @@ class ControlLoop(Node):
         if mode == 'lockstep':
             # advertise cantilever/voltage only once the force publisher is matched, so
             # a lockstep plant cannot start before this node hears its first sample
+            self._ready_since: float | None = None
             self._start_timer = self.create_timer(0.005, self._check_force_matched,
                                                   clock=steady)
             # /clock only while the force samples stop (see _watch_clock)
@@ -277,7 +319,15 @@ class ControlLoop(Node):
                                                      VOLTAGE_QOS)
 
     def _check_force_matched(self) -> None:
-        if self.force_sub.get_publisher_count() >= 1:
+        ready = (self.force_sub.get_publisher_count() >= 1 and
+                 self.count_subscribers(self.topics['force']) >= self.start_force_subscribers)
+        if not ready:
+            self._ready_since = None
+            return
+        now = time.monotonic()
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since >= START_GRACE:
             self._create_voltage_pub()
             self._start_timer.cancel()
             self.destroy_timer(self._start_timer)
@@ -287,11 +337,17 @@ class ControlLoop(Node):
         """Lockstep, before the first answer: ``start_subscribers`` matched (bounded)."""
         self._start_checked = True
         self._create_voltage_pub()
+        outputs = [pub for pub in (self.voltage_pub, self.reference_pub, self.finger_pub)
+                   if pub is not None]
         deadline = time.monotonic() + START_WAIT
-        while self.voltage_pub.get_subscription_count() < self.start_subscribers and \
-                time.monotonic() < deadline:
+        while any(pub.get_subscription_count() < self.start_subscribers for pub in outputs) \
+                and time.monotonic() < deadline:
             time.sleep(0.002)
-        self.matched_at_start = self.voltage_pub.get_subscription_count()
+        self.matched_at_start = min(pub.get_subscription_count() for pub in outputs)
+        if self.phase_pub is not None and not self.grasp_phase:
+            # the first phase once the others listen (transient local keeps it for late
+            # transient-local subscribers; a volatile recorder needs it after matching)
+            self._publish_phase()
 
     def _publish(self, voltage: float) -> None:
         self.voltage_pub.publish(self._cdr.pack(data=voltage))
@@ -393,6 +449,71 @@ class ControlLoop(Node):
             t1 = time.perf_counter_ns()
         self._account(s1 - s0, t1 - t0)
 
+    def _on_force_grasp(self, data: bytes) -> None:
+        """Lockstep with the grasp sequence: as run_gripper, sample for sample."""
+        t0 = time.perf_counter_ns()
+        stamp, fx = _parse_force(data)
+        if self._commands:
+            self._run_commands()
+        k = self.samples
+        self.samples = k + 1
+        if self.last_stamp_ns is not None:
+            self.sample_period_ns = stamp - self.last_stamp_ns
+        self.last_stamp_ns = stamp
+        if self.last_valid_ns is None:
+            self.last_valid_ns = stamp if self.clock_ns is None else self.clock_ns
+        if not self.enabled:
+            self._track_sensor(stamp, fx)
+            return
+        ctrl = self.ctrl
+        s0 = time.perf_counter_ns()
+        cmd = self.sequencer.step(fx)
+        r, p = cmd.force_reference, cmd.finger_reference
+        if fx - fx == 0.0:
+            self.last_valid_ns = stamp
+            if self.sensor_state != 'ok':
+                self._set_sensor('ok', '')
+            v = ctrl.hold() if cmd.hold else ctrl.step(fx, r)
+        else:
+            self.nan_samples += 1
+            if stamp - self.last_valid_ns >= self.sensor_timeout_ns:
+                self._enter_timeout(True)
+                v = ctrl.hold()
+            else:
+                if self.sensor_state in ('ok', 'waiting'):
+                    self._set_sensor('invalid', 'non-finite force sample: last voltage held')
+                v = ctrl.hold() if cmd.hold else ctrl.step(fx, r)
+        s1 = time.perf_counter_ns()
+        self.grasp_force_reference, self.grasp_finger_reference = r, p
+        self._after_step(k, stamp)
+        if stamp > self.answered_ns:
+            if not self._start_checked:
+                self._wait_for_subscribers()
+                t0 = time.perf_counter_ns()
+            p0 = time.perf_counter_ns()
+            self._publish_references(r, p)   # first: the finger's answer is the longer path
+            self._publish(v)
+            self.answered_ns = stamp
+            t1 = time.perf_counter_ns()
+            self.publish_ns_sum += t1 - p0
+        else:
+            self.unanswered += 1
+            t1 = time.perf_counter_ns()
+        self._account(s1 - s0, t1 - t0)
+        if self.sequencer.phase != self.grasp_phase:
+            self._publish_phase()              # after this sample's answer went out
+
+    def _publish_references(self, force_reference: float, finger_reference: float) -> None:
+        self.reference_pub.publish(self._cdr.pack(data=force_reference))
+        self.finger_pub.publish(self._cdr.pack(data=finger_reference))
+
+    def _publish_phase(self) -> None:
+        seq = self.sequencer
+        self.grasp_phase = seq.phase
+        text = f'{seq.phase}: {seq.reason}' if seq.reason else seq.phase
+        self.phase_pub.publish(String(data=text))
+        self.notify()
+
     def _account(self, step_ns: int, callback_ns: int) -> None:
         self.timed_steps += 1
         self.step_ns_sum += step_ns
@@ -417,6 +538,8 @@ class ControlLoop(Node):
         v = self.ctrl.hold()
         if not self._start_checked:
             self._wait_for_subscribers()
+        if self.sequencer is not None:           # one of each output per tick
+            self._publish_references(self.grasp_force_reference, self.grasp_finger_reference)
         self._publish(v)
         self.answered_ns = t
         self.clock_answers += 1

@@ -55,13 +55,13 @@ import numpy as np
 from ..control.position_loop import PREFIX as LOOP_PREFIX
 from ..control.position_loop import PositionLoop, position_loop_parameter_specs
 from ..errors import InputError
-from ..params import ParamSpec, load_params_file, non_negative, positive, resolve_params
+from ..params import ParamSpec, non_negative, positive, resolve_params
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
 from ..physics import OBJECT_PRESETS, CantileverPlant, SimResult
 from .grasp import PHASE_CODES, GraspSequencer, grasp_figures
 
 __all__ = ['Finger', 'FINGER_NODE_SPECS', 'CONTACT_SPECS', 'finger_parameter_specs',
-           'contact_from_cantilever', 'GripperResult', 'run_gripper', 'load_section']
+           'contact_from_cantilever', 'GripperResult', 'run_gripper', 'PHASE_NAMES']
 
 #: virtual gap of the finger plant's contact block, m (keeps it out of contact at reset)
 _OFFSET = 1e-3
@@ -101,11 +101,6 @@ def finger_parameter_specs() -> list[ParamSpec]:
     """The finger's physics (the plant's blocks minus ``object.*``), contact and loop."""
     plant = [s for s in CantileverPlant.parameter_specs() if not s.name.startswith('object.')]
     return plant + list(CONTACT_SPECS) + position_loop_parameter_specs()
-
-
-def load_section(path, node: str) -> dict[str, Any]:
-    """A node's flat parameters from a params file."""
-    return load_params_file(path, node)
 
 
 def contact_from_cantilever(cantilever_params: Mapping[str, Any]) -> dict[str, float]:

@@ -1,0 +1,132 @@
+"""The gripper graph's lockstep rate, against the bare rclpy ping-pong ceiling of the same run.
+
+Measured (``run() -> dict``), alternately so that all see the same machine load:
+
+- the ceilings: a Float64 ping-pong between two processes and between two nodes of one
+  process, both on the EventsExecutor (:mod:`bench.bench_ros`);
+- the gripper graph (cantilever, finger, controller in lockstep, grasp sequence running)
+  as separate processes, without and with the recorder, and composed (the same node
+  classes in one process), without and with the recorder: steps/s over the run, its
+  ratio to the ceiling of its kind (processes: two-process ping-pong; composed:
+  one-process ping-pong), and the real-time factor at the 10 kHz loop;
+- the recorder: messages written per second during the grasp run, and its CPU share
+  (utime + stime of its process over the run's wall time; composed: not separable).
+
+One lockstep step of the graph is one force sample answered by the controller (voltage,
+finger reference, force reference) and the finger (position), i.e. at least one round
+trip like the ping-pong's, with 7 messages instead of 2.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+
+try:
+    import bench  # noqa: F401
+except ImportError:                                    # run as a script from bench/
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+#: a grasp script of about 0.45 s sim time (approach, 8 mN, multisine, release)
+SCRIPT = {'grasp.start_delay': 0.002, 'grasp.settle_time': 0.01,
+          'grasp.regulate_time': 0.03, 'grasp.hold_time': 0.01,
+          'grasp.analysis.frequencies': [10.0, 40.0, 160.0], 'grasp.analysis.duration': 0.3,
+          'grasp.analysis.run_in': 0.05, 'grasp.release_time': 0.005,
+          'grasp.open_settle': 0.002, 'grasp.open_speed': 5e-3, 'grasp.approach_speed': 5e-4}
+
+
+def _cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (and its reaped children), s."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+            fields = stream.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return float('nan')
+    ticks = os.sysconf('SC_CLK_TCK')
+    return (int(fields[11]) + int(fields[12])) / ticks
+
+
+def graph_rate(work: str, composed: bool, record: bool, name: str) -> dict:
+    """One grasp run of the graph: steps/s, and the recorder's figures."""
+    from piezo_force_control.sim.bringup import GripperSetup, run_graph
+    bag = os.path.join(work, f'bag_{name}') if record else None
+    setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
+                                 overrides={'controller': SCRIPT}, bag=bag)
+    cpu = {}
+
+    def started(launcher, processes):
+        recorder = processes.get('recorder')
+        if recorder is not None:
+            cpu.update(pid=recorder.pid, start=_cpu_seconds(recorder.pid),
+                       t0=time.monotonic())
+
+    def stopping(launcher, processes):
+        if 'pid' in cpu:
+            cpu.update(end=_cpu_seconds(cpu['pid']), t1=time.monotonic())
+
+    result = run_graph(setup, composed=composed, log_dir=os.path.join(work, name),
+                       fault=started, on_stop=stopping)
+    if not result.ok:
+        raise RuntimeError(f'{name}: {result.error}')
+    out = {'steps': result.steps, 'wall_s': result.wall_s,
+           'steps_per_s': result.steps_per_s, 'startup_s': result.startup_s,
+           'phase': result.phase,
+           'real_time_factor_10khz': result.steps_per_s * setup.sample_period()}
+    if record:
+        from piezo_force_control.bag import read_bag
+        rec = read_bag(bag)
+        total = sum(rec.counts.values())
+        out['recorded_messages'] = total
+        out['recorder_msgs_per_s'] = total / result.wall_s if result.wall_s else None
+        if 'end' in cpu:
+            out['recorder_cpu_share'] = (cpu['end'] - cpu['start']) / (cpu['t1'] - cpu['t0'])
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    """Ceilings and graph rates, alternated ``repeats`` times; medians compared."""
+    from bench.bench_ros import one_process, two_process
+    round_trips = 1000 if quick else 3000
+    repeats = 1 if quick else 2
+    work = tempfile.mkdtemp(prefix='bench_graph_')
+    runs: dict[str, list] = {k: [] for k in ('ceiling_two_process', 'ceiling_one_process',
+                                             'processes', 'processes_recorder',
+                                             'composed', 'composed_recorder')}
+    for i in range(repeats):
+        runs['ceiling_two_process'].append(two_process('events', round_trips, work))
+        runs['processes'].append(graph_rate(work, False, False, f'proc_{i}'))
+        runs['processes_recorder'].append(graph_rate(work, False, True, f'proc_rec_{i}'))
+        runs['ceiling_one_process'].append(one_process('events', round_trips))
+        runs['composed'].append(graph_rate(work, True, False, f'comp_{i}'))
+        runs['composed_recorder'].append(graph_rate(work, True, True, f'comp_rec_{i}'))
+
+    def median(name: str, key: str) -> float:
+        values = [r[key] for r in runs[name] if r.get(key) is not None]
+        return statistics.median(values) if values else float('nan')
+
+    two = median('ceiling_two_process', 'round_trips_per_s')
+    one = median('ceiling_one_process', 'round_trips_per_s')
+    results = {'repeats': repeats, 'round_trips': round_trips, 'runs': runs,
+               'ceiling_two_process_round_trips_per_s': two,
+               'ceiling_one_process_round_trips_per_s': one}
+    for name, ceiling in (('processes', two), ('processes_recorder', two),
+                          ('composed', one), ('composed_recorder', one)):
+        rate = median(name, 'steps_per_s')
+        results[f'{name}_steps_per_s'] = rate
+        results[f'{name}_ratio_to_ceiling'] = rate / ceiling
+        results[f'{name}_real_time_factor_10khz'] = rate / 10_000.0
+    results['composed_ratio_to_two_process_ceiling'] = median('composed', 'steps_per_s') / two
+    results['recorder_msgs_per_s'] = median('processes_recorder', 'recorder_msgs_per_s')
+    results['recorder_cpu_share'] = median('processes_recorder', 'recorder_cpu_share')
+    results['goal'] = ('lockstep rate / ping-pong ceiling >= 0.8; composed real-time factor '
+                       'at 10 kHz >= 1')
+    shutil.rmtree(work, ignore_errors=True)
+    return results
+
+
+if __name__ == '__main__':
+    import json
+    print(json.dumps(run(quick='--quick' in sys.argv), indent=2, default=str))

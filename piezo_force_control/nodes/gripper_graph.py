@@ -1,0 +1,184 @@
+"""The gripper graph's ROS side for ``piezo-force bringup``: a graph probe and the composed
+mode (every node of the gripper in one process, one EventsExecutor).
+
+- :class:`GraphProbe`: a small rclpy node of the bringup process itself, in the graph's
+  domain: counts publishers and subscribers per topic (bounded waits) and follows the
+  grasp sequence's ``grasp/phase`` (std_msgs/String: the phase, ``aborted: <reason>``).
+- :func:`main` (``python -m piezo_force_control.nodes.gripper_graph SPEC.json``): the same
+  node classes as the separate executables (cantilever, finger, controller, recorder),
+  each with its own ROS arguments (params files, ``-p``, namespace, remaps), spun by
+  :func:`~piezo_force_control.nodes._ros.run_nodes`; ends when the cantilever's
+  ``duration`` is reached, the grasp sequence finishes, or on SIGINT/SIGTERM.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Callable
+
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from ..errors import InputError
+from ._ros import make_executor, request_shutdown, run_nodes
+
+__all__ = ['GraphProbe', 'PhaseWatcher', 'PHASE_QOS', 'main', 'NODE_CLASSES']
+
+#: ``grasp/phase``: reliable, transient local (a late subscriber gets the current phase)
+PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _node_class(kind: str):
+    if kind == 'cantilever':
+        from .cantilever import CantileverNode
+        return CantileverNode
+    if kind == 'finger':
+        from .finger import FingerNode
+        return FingerNode
+    if kind == 'controller':
+        from .controller import ControllerNode
+        return ControllerNode
+    if kind == 'recorder':
+        from .recorder import RecorderNode
+        return RecorderNode
+    raise InputError(f'unknown node kind {kind!r}')
+
+
+NODE_CLASSES = ('cantilever', 'finger', 'controller', 'recorder')
+
+
+class PhaseWatcher:
+    """Follows ``grasp/phase`` on ``node`` (latest phase, reason, all phases seen)."""
+
+    def __init__(self, node: Node, topic: str, on_finished: Callable[[str], None] | None = None):
+        self.phase = ''
+        self.reason = ''
+        self.history: list[str] = []
+        self.on_finished = on_finished
+        self.sub = node.create_subscription(String, topic, self._on_phase, PHASE_QOS)
+
+    def _on_phase(self, msg: String) -> None:
+        text = msg.data
+        phase, _, reason = text.partition(':')
+        self.phase = phase.strip()
+        self.reason = reason.strip()
+        self.history.append(text)
+        if self.finished and self.on_finished is not None:
+            self.on_finished(text)
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in ('done', 'aborted')
+
+
+class GraphProbe:
+    """An rclpy node in domain ``domain_id`` to watch the gripper graph (bounded waits).
+
+    Parameters
+    ----------
+    domain_id : int
+    namespace : str
+        The gripper's namespace ('' or '/ns'); topics given relative resolve in it.
+    """
+
+    def __init__(self, domain_id: int, namespace: str = ''):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=int(domain_id))
+        self.namespace = namespace.rstrip('/')
+        self.node = rclpy.create_node('_bringup_probe', context=self.context,
+                                      enable_rosout=False, start_parameter_services=False)
+        try:
+            self.executor = make_executor('events', context=self.context)
+        except (OSError, ValueError):      # EventsExecutor's faulthandler needs a real
+            self.executor = make_executor('single', context=self.context)   # stderr fd
+        self.executor.add_node(self.node)
+        self.phase = PhaseWatcher(self.node, self.topic('grasp/phase'))
+
+    def topic(self, name: str) -> str:
+        return name if name.startswith('/') else f'{self.namespace}/{name}'
+
+    def counts(self, topic: str) -> tuple[int, int]:
+        """(publishers, subscribers) of ``topic`` in the graph now."""
+        name = self.topic(topic)
+        return self.node.count_publishers(name), self.node.count_subscribers(name)
+
+    def wait_for(self, wanted: dict[str, tuple[int, int]], timeout: float,
+                 alive: Callable[[], bool] | None = None) -> tuple[bool, dict]:
+        """Wait until every ``topic: (publishers, subscribers)`` count is reached (at
+        least); ``alive()`` false ends the wait early. Returns (ok, counts seen)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            seen = {topic: self.counts(topic) for topic in wanted}
+            if all(seen[t][0] >= p and seen[t][1] >= s for t, (p, s) in wanted.items()):
+                return True, seen
+            if time.monotonic() >= deadline or (alive is not None and not alive()):
+                return False, seen
+            self.spin(0.05)
+
+    def spin(self, seconds: float) -> None:
+        self.executor.spin_once(timeout_sec=seconds)
+
+    def close(self) -> None:
+        try:
+            self.executor.shutdown()
+            self.node.destroy_node()
+        finally:
+            self.context.try_shutdown()
+
+
+class _StopOnPhase(Node):
+    """Composed mode: ends the run when the grasp sequence reports done/aborted."""
+
+    def __init__(self, topic: str, **kwargs):
+        super().__init__('_bringup_watch', enable_rosout=False,
+                         start_parameter_services=False, **kwargs)
+        self.watcher = PhaseWatcher(self, topic, self._finished)
+
+    def _finished(self, text: str) -> None:
+        self.get_logger().info(f'grasp finished: {text}')
+        request_shutdown(self, 0, f'grasp {text}')
+
+
+def main(args=None) -> int:
+    """``python -m piezo_force_control.nodes.gripper_graph SPEC.json``: the composed mode.
+
+    SPEC: ``{"nodes": [{"kind": "cantilever", "args": ["--ros-args", ...]}, ...],
+    "phase_topic": "/ns/grasp/phase" or null}``.
+    """
+    argv = list(sys.argv[1:] if args is None else args)
+    if len(argv) != 1:
+        print('usage: python -m piezo_force_control.nodes.gripper_graph SPEC.json',
+              file=sys.stderr)
+        return 2
+    with open(argv[0], encoding='utf-8') as stream:
+        spec = json.load(stream)
+    import os
+    factories = []
+    made: dict[str, Node] = {}
+    for entry in spec['nodes']:
+        kind = entry['kind']
+        cls = _node_class(kind)
+        cli = list(entry.get('args', []))
+
+        def factory(cls=cls, cli=cli, kind=kind):
+            made[kind] = cls(cli_args=cli)
+            return made[kind]
+        factories.append(factory)
+        if kind == 'controller':
+            from .controller import SCHEME_ENV
+            if os.environ.get(SCHEME_ENV, '').strip() == 'one-executor':
+                # the controller's fast path on this process's one executor (no thread)
+                factories.append(lambda: made['controller'].loop)
+    if spec.get('phase_topic'):
+        topic = spec['phase_topic']
+        factories.append(lambda: _StopOnPhase(topic))
+    return run_nodes(factories, [])
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -208,6 +208,12 @@ def test_two_domains_do_not_see_each_other(tmp_path):
             assert set(ping_a.replies) == {1.0} and set(ping_b.replies) == {10.0, 20.0}
             assert node_a.count_publishers('pong') == 1
             assert node_b.count_publishers('pong') == 1
+            # node names travel on their own discovery topic and can lag the matched
+            # endpoints under load: wait (bounded) for the graph to list them
+            deadline = time.monotonic() + 15.0
+            while ('echo' not in [n for n, _ in node_a.get_node_names_and_namespaces()]
+                   and time.monotonic() < deadline):
+                time.sleep(0.05)
             assert [n for n, _ in node_a.get_node_names_and_namespaces()].count('echo') == 1
         finally:
             for context, executor, node, _ in probes:

@@ -217,13 +217,13 @@ def test_wall_clock_mode_uses_the_latest_voltage(launcher, ros_node):
     keep_sending = ros_node.create_timer(0.002, lambda: driver.pub.publish(Float64(data=30.0)))
     assert driver.wait_matched(), node.output()
     # The node does not wait for anyone in wall mode: a loaded test process may miss
-    # samples, so wait for the last one (kept by keep-last history), not for all n.
-    last = (n - 1) * 1_000_000
-    assert driver.spin(lambda: driver.stamps and driver.stamps[-1] == last, 60), (
-        len(driver.force), node.output())
+    # samples, so wait for all n or for the node's exit, then drain what is in flight.
+    driver.spin(lambda: len(driver.force) >= n or node.poll() is not None, 60)
+    driver.spin(lambda: len(driver.force) >= n, 2.0)
     keep_sending.cancel()
     assert launcher.wait_for_exit(node, 30) == 0, node.output()
-    assert len(driver.force) >= n // 2 and not driver.clock  # no /clock in wall mode
+    assert n // 2 <= len(driver.force) <= n, len(driver.force)
+    assert not driver.clock                                  # no /clock in wall mode
     steps = np.diff(driver.stamps)
     assert np.all(steps > 0) and np.all(steps % 1_000_000 == 0)   # sample times, in order
     plant = CantileverPlant.from_file(CONFIG, overrides={

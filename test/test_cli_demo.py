@@ -1,29 +1,57 @@
-"""`piezo-force demo`: the paper's experiments, bags, plots and the summary table."""
+"""`piezo-force demo`: the main job, whole: the paper's open-loop experiments in-process and
+the closed-loop grasps on the gripper graph (4 processes in lockstep), bags, plots, table."""
 import json
 
 import pytest
 
 from piezo_force_control.cli import main
 
+pytestmark = pytest.mark.ros
 
-def test_demo_reproduces_the_papers_identified_values(tmp_path, capsys):
+
+def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
     out = tmp_path / 'demo'
     assert main(['demo', '--out', str(out)]) == 0
     summary = json.loads((out / 'summary.json').read_text())
     rows = {r['quantity']: r for r in summary['rows']}
+    # open loop (Section III): the identified values
     for name, rel in (('alpha_o [nm/V]', 0.05), ('alpha_e [nm/V]', 0.10),
                       ('sp [um/mN]', 0.01)):
         assert rows[name]['simulated'] == pytest.approx(rows[name]['paper'], rel=rel)
     assert 3.0 < rows['creep over 60 s [% of step]']['simulated'] < 7.0
-    for png in ('slow_sine', 'weight_test', 'step_response', 'creep', 'harmonic'):
+    for png in ('slow_sine', 'weight_test', 'step_response', 'creep', 'harmonic',
+                'grasp_fig15', 'grasp_fig16'):
         data = (out / 'plots' / f'{png}.png').read_bytes()
-        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10_000
-    for bag in ('slow_sine', 'weight_test', 'step_response', 'creep'):
-        assert (out / 'bags' / bag / 'metadata.yaml').exists()
-    table = capsys.readouterr().out
+        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10_000, png
+    for bag in ('slow_sine', 'weight_test', 'step_response', 'creep',
+                'grasp_flexible', 'grasp_rigid'):
+        assert (out / 'bags' / bag / 'metadata.yaml').exists(), bag
+    # closed loop on the graph (Section V): both objects grasped like the paper's Fig. 15/16
+    objects = summary['gripper']['objects']
+    for preset in ('flexible', 'rigid'):
+        obj = objects[preset]
+        fig = obj['figures']
+        assert obj['phase'] == 'done'
+        assert obj['graph']['mode'] == 'processes'
+        # the graph in lockstep is the in-process gripper, sample for sample
+        assert obj['reproduction_max_relative_difference'] <= 1e-9
+        # ~10 ms, no overshoot (rigid: < 1.5 %: the tips ring after touching it)
+        assert fig['response_time_s'] < 0.012
+        assert fig['overshoot'] < (0.002 if preset == 'flexible' else 0.015)
+        assert fig['static_error'] < 0.001
+        # flat at low frequencies, rolling off beyond the loop's bandwidth
+        mag = {float(f): m for f, m in fig['magnitude'].items()}
+        assert abs(mag[5.0] - 1.0) < 0.02 and mag[640.0] < 0.1
+        counts = obj['bag_counts']
+        assert counts['/cantilever/force'] >= obj['samples'] > 5000
+        assert counts['/clock'] >= obj['samples']
+    table = capfd.readouterr().out
     assert 'alpha_o' in table and 'paper' in table
+    assert 'flexible: response time' in table and 'rigid: overshoot' in table
+    assert summary['elapsed_s'] < 600
     # a second run replaces its own folder, but never someone else's
-    assert main(['demo', '--out', str(out)]) == 0
+    assert main(['demo', '--out', str(out), '--parts', 'open-loop']) == 0
+    assert not (out / 'bags' / 'grasp_rigid').exists()
     other = tmp_path / 'mine'
     other.mkdir()
     (other / 'data.txt').write_text('x')

@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     'identify': 'identify',
     'import': 'import_table',
     'diagnose': 'diagnose',
+    'bringup': 'bringup',
 }
 
 

@@ -1,7 +1,15 @@
 """``piezo-force demo``: the simulated gripper through the paper's experiments.
 
-Open loop (Section III, Fig. 6, 7, 10-12) on the simulated cantilever: each experiment is
-written as a bag, plotted, and summarized beside the paper's numbers.
+1. Open loop (Section III, Fig. 6, 7, 10-12) on the simulated cantilever, in-process: each
+   experiment is written as a bag, plotted, and summarized beside the paper's numbers.
+2. Closed loop on the gripper graph (Section V, Fig. 15, 16): the ``cantilever``,
+   ``finger``, ``controller`` and ``recorder`` nodes as separate processes, in lockstep
+   sim time (``piezo-force bringup``), through the grasp script of
+   ``config/gripper.yaml``: approach a very flexible object, detect the contact, squeeze
+   it at 8 mN with the H-infinity loop (Fig. 15), a multisine around the set-point
+   (Fig. 16), release, open; then the same on a very rigid object. Each run's bag is read
+   back for the figures and checked against the in-process gripper (same seed: the
+   graph reproduces it sample for sample).
 """
 from __future__ import annotations
 
@@ -30,6 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--model', default=None, metavar='MODEL.yaml',
                         help='simulator params file (default: the package\'s cantilever.yaml)')
     parser.add_argument('--json', metavar='FILE', help='also write the summary here')
+    parser.add_argument('--parts', choices=('all', 'open-loop', 'graph'), default='all',
+                        help='open-loop: the in-process experiments only; graph: the '
+                             'gripper graph only (default: all)')
 
 
 def default_model() -> str:
@@ -58,7 +69,7 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def run_open_loop(params: dict, out: str) -> list[dict]:
+def run_open_loop(params: dict, out: str, total: int | None = None) -> list[dict]:
     """The open-loop experiments; returns summary rows (quantity, simulated, paper)."""
     rows = []
     steps = [('slow sine 0.1 Hz, +-50 V (Fig. 10)', experiments.slow_sine),
@@ -67,7 +78,7 @@ def run_open_loop(params: dict, out: str) -> list[dict]:
              ('creep, 30 V step on the rigid object, 60 s (Fig. 7)', experiments.creep)]
     for i, (title, fn) in enumerate(steps, start=1):
         start = time.monotonic()
-        _say(f'[demo] {i}/{len(steps) + 1} {title} ...')
+        _say(f'[demo] {i}/{total or len(steps) + 1} {title} ...')
         exp = fn(params)
         extra = {'cantilever/tip_load': exp.tip_load} if exp.tip_load is not None else None
         write_simulation_bag(os.path.join(out, 'bags', exp.name), exp.result, exp.voltage,
@@ -91,7 +102,8 @@ def run_open_loop(params: dict, out: str) -> list[dict]:
                               quantity='force')
             rows.append(('creep over 60 s [% of step]', 100 * f['creep_fraction'], None))
         _say(f'[demo]     done in {time.monotonic() - start:.1f} s -> {png}')
-    _say(f'[demo] {len(steps) + 1}/{len(steps) + 1} harmonic analysis, flexible and rigid '
+    _say(f'[demo] {len(steps) + 1}/{total or len(steps) + 1} harmonic analysis, flexible '
+         f'and rigid '
          f'(Fig. 6) ...')
     data = experiments.harmonic(params)
     plots.harmonic(data, os.path.join(out, 'plots', 'harmonic.png'))
@@ -100,6 +112,139 @@ def run_open_loop(params: dict, out: str) -> list[dict]:
         rows.append((f'{preset}: gain at 1 Hz, +-5 V around 30 V [mN/V]', mag[0] * 1e3,
                      None))
     return rows
+
+
+class _GraphFailed(Exception):
+    pass
+
+
+def _bag_arrays(path: str) -> dict:
+    """The grasp run's samples from its bag, in sample order (force by its stamp)."""
+    import numpy as np
+
+    from ..bag import read_bag
+    rec = read_bag(path, strict=True)
+    force = rec['cantilever/force']
+    order = np.argsort(force.stamp_ns, kind='stable')
+    out = {'t': force.stamp_ns[order] * 1e-9, 'force': force.values[order]}
+    for key, topic in (('finger', 'finger/position'),
+                       ('finger_reference', 'finger/position_reference'),
+                       ('force_reference', 'force/reference'),
+                       ('voltage', 'cantilever/voltage')):
+        out[key] = rec[topic].values
+    n = min(v.size for v in out.values())
+    out = {k: v[:n] for k, v in out.items()}
+    out['counts'] = dict(rec.counts)
+    return out
+
+
+def _relative_difference(a, b) -> float:
+    """max |a - b| / max |b| over the common samples."""
+    import numpy as np
+    n = min(len(a), len(b))
+    a, b = np.asarray(a[:n], float), np.asarray(b[:n], float)
+    scale = float(np.max(np.abs(b))) if n else 0.0
+    diff = float(np.max(np.abs(a - b))) if n else 0.0
+    return diff / scale if scale > 0 else diff
+
+
+def run_graph_part(out: str, first: int, total: int) -> tuple[list, dict]:
+    """The grasp script on the gripper graph, flexible then rigid object."""
+    import numpy as np
+
+    from ..sim.bringup import GripperSetup, run_graph, run_in_process
+    from ..sim.grasp import grasp_figures, multisine_magnitude
+    rows, summary = [], {'objects': {}}
+    fig15, fig16 = {}, {}
+    frequencies = None
+    for i, preset in enumerate(('flexible', 'rigid')):
+        start = time.monotonic()
+        _say(f'[demo] {first + i}/{total} gripper graph, {preset} object: grasp at 8 mN '
+             f'(Fig. 15) + multisine (Fig. 16), 4 processes in lockstep ...')
+        bag = os.path.join(out, 'bags', f'grasp_{preset}')
+        setup = GripperSetup.default(object_preset=preset, bag=bag)
+        graph = run_graph(setup, log_dir=os.path.join(out, 'logs', f'grasp_{preset}'),
+                          progress=lambda m: _say(f'[demo]     {m}'))
+        if not graph.ok:
+            raise _GraphFailed(f'{preset} grasp: {graph.error} (logs in {graph.log_dir})')
+        data = _bag_arrays(bag)
+        n = data['t'].size
+        ref, seq = run_in_process(setup, steps=n)
+        repro = max(_relative_difference(data['force'], ref.force),
+                    _relative_difference(data['finger'], ref.finger_position),
+                    _relative_difference(data['voltage'], ref.voltage_command))
+        events = {p: k for k, p in seq.events}
+        k0 = seq.step_sample
+        if seq.phase == 'aborted' or k0 is None:
+            raise _GraphFailed(f'{preset} grasp aborted: {seq.reason}')
+        k1 = events.get('analysis', events.get('release', n))
+        fig = grasp_figures(data['t'], data['force'], k0, k1, seq.setpoint)
+        fig['peak_force_grasp_n'] = float(np.max(data['force']))
+        if 'analysis' in events:
+            a0 = events['analysis'] + seq.n_run_in
+            w = slice(a0, a0 + seq.n_analysis)
+            frequencies = seq.frequencies
+            mag = multisine_magnitude(data['t'][w], data['force'][w],
+                                      data['force_reference'][w], frequencies)
+            fig16[f'{preset} object'] = mag
+            fig['magnitude'] = dict(zip(map(float, frequencies), map(float, mag)))
+        fig15[preset] = (data, k0, seq.contact_sample)
+        summary['objects'][preset] = {
+            'figures': fig, 'reproduction_max_relative_difference': repro,
+            'samples': n, 'phase': seq.phase, 'graph': graph.as_dict(),
+            'events_s': {p: k * seq.T for k, p in seq.events},
+            'bag_counts': data['counts']}
+        rows += [(f'{preset}: response time (5 %) [ms]', fig['response_time_s'] * 1e3, 10.0),
+                 (f'{preset}: overshoot [%]', fig['overshoot'] * 100, 0.0),
+                 (f'{preset}: static error [%]', fig['static_error'] * 100, None),
+                 (f'{preset}: peak force of the step [mN]', fig['peak_force_n'] * 1e3, None),
+                 (f'{preset}: graph vs in-process, max rel. diff', repro, None),
+                 (f'{preset}: graph lockstep rate [steps/s]', graph.steps_per_s, None)]
+        _say(f'[demo]     {preset}: {graph.steps} steps in {graph.wall_s:.1f} s '
+             f'({graph.steps_per_s:.0f} steps/s), response '
+             f'{fig["response_time_s"] * 1e3:.1f} ms, overshoot {fig["overshoot"] * 100:.3f} '
+             f'%, reproduction {repro:.1e}; {time.monotonic() - start:.1f} s -> {bag}')
+    _plot_grasps(fig15, os.path.join(out, 'plots', 'grasp_fig15.png'))
+    if fig16:
+        plots.closed_loop_magnitude(frequencies, fig16,
+                                    os.path.join(out, 'plots', 'grasp_fig16.png'),
+                                    title='Fig. 16: |Fm/Fmc| on the gripper graph '
+                                          '(multisine around 8 mN)')
+    return rows, summary
+
+
+def _plot_grasps(runs: dict, path: str) -> str:
+    """Fig. 15 on the gripper: the force step and the finger, both objects."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, len(runs), figsize=(5.5 * len(runs), 6.5), sharex='col',
+                             squeeze=False)
+    for col, (preset, (data, k0, kc)) in enumerate(runs.items()):
+        t = data['t']
+        t0 = t[k0]
+        w = (t >= t[kc] - 0.02) & (t <= t0 + 0.08)
+        ax = axes[0, col]
+        ax.plot((t[w] - t0) * 1e3, data['force'][w] * 1e3, lw=1, label='force Fm (measured)')
+        ax.plot((t[w] - t0) * 1e3, data['force_reference'][w] * 1e3, 'k:', lw=1,
+                label='set-point')
+        ax.set_ylabel('force [mN]')
+        ax.set_title(f'Fig. 15, {preset} object: 8 mN step after contact')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc='lower right')
+        ax = axes[1, col]
+        ax.plot((t[w] - t0) * 1e3, data['finger'][w] * 1e6, lw=1, label='finger position')
+        ax.plot((t[w] - t0) * 1e3, data['finger_reference'][w] * 1e6, 'k:', lw=1,
+                label='finger reference')
+        ax.set_xlabel('time from the force step [ms]')
+        ax.set_ylabel('finger [um]')
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc='lower right')
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def print_table(rows) -> None:
@@ -117,13 +262,26 @@ def run(args: argparse.Namespace) -> int:
     CantileverPlant(params, where=model)           # validate before writing anything
     prepare_output(args.out)
     started = time.monotonic()
-    rows = run_open_loop(params, args.out)
-    print_table(rows)
+    rows = []
+    extra = {}
+    if args.parts in ('all', 'open-loop'):
+        rows += run_open_loop(params, args.out, 7 if args.parts == 'all' else None)
+    code = 0
+    if args.parts in ('all', 'graph'):
+        total, first = (7, 6) if args.parts == 'all' else (2, 1)
+        try:
+            graph_rows, extra = run_graph_part(args.out, first, total)
+            rows += graph_rows
+        except _GraphFailed as exc:
+            print(f'piezo-force demo: error: {exc}', file=sys.stderr, flush=True)
+            code = 1
+    if rows:
+        print_table(rows)
     summary = {'model': model, 'rows': [{'quantity': n, 'simulated': v, 'paper': p}
                                         for n, v, p in rows],
-               'elapsed_s': time.monotonic() - started}
+               'gripper': extra, 'elapsed_s': time.monotonic() - started}
     write_json(os.path.join(args.out, 'summary.json'), summary)
     if args.json:
         write_json(args.json, summary)
     _say(f'[demo] finished in {summary["elapsed_s"]:.1f} s; bags and plots in {args.out}/')
-    return 0
+    return code

@@ -1,0 +1,194 @@
+"""The gripper in-process: position loop, grasp sequence, object between the tips (no ROS)."""
+
+import numpy as np
+import pytest
+
+from piezo_force_control.control.position_loop import PositionLoop
+from piezo_force_control.errors import InputError
+from piezo_force_control.physics import CantileverPlant
+from piezo_force_control.sim.bringup import GripperSetup, run_in_process
+from piezo_force_control.sim.grasp import PHASE_CODES, GraspSequencer
+from piezo_force_control.sim.gripper import Finger, run_gripper
+
+T = 1e-4
+
+
+@pytest.fixture(scope='module')
+def controller_factory():
+    from piezo_force_control.nodes.controller_designer import design_in_process
+    design = design_in_process(GripperSetup.default().controller_design_params())
+    return design.controller
+
+
+def _grasp(preset, controller_factory, **grasp):
+    overrides = {'controller': {f'grasp.{k}': v for k, v in grasp.items()}}
+    setup = GripperSetup.default(object_preset=preset, overrides=overrides)
+    result, seq = run_in_process(setup, controller_factory(), stop_when_finished=True)
+    return setup, result, seq
+
+
+# --- position loop ------------------------------------------------------------------------
+
+def test_position_loop_margins_and_limits():
+    loop = PositionLoop(T)
+    m = loop.margins()
+    assert 95 < m['crossover_hz'] < 105
+    assert m['phase_margin_deg'] > 70 and m['gain_margin_db'] > 15
+    for scale in (1 - 0.127, 1 + 0.127):          # the piezo gain's uncertainty
+        mm = loop.margins(gain_scale=scale)
+        assert mm['phase_margin_deg'] > 70 and mm['gain_margin_db'] > 15
+    assert loop.margins(resonance_scale=0.9)['gain_margin_db'] > 8
+    with pytest.raises(InputError, match='position_loop.crossover'):
+        PositionLoop(T, {'position_loop.crossover': 400.0})
+    with pytest.raises(InputError, match='crossover'):           # no notch: < 14 Hz
+        PositionLoop(T, {'position_loop.notch': False, 'position_loop.crossover': 50.0})
+    with pytest.raises(InputError, match='voltage_max'):
+        PositionLoop(T, {'position_loop.voltage_max': -200.0})
+
+
+def test_free_finger_tracks_a_step_without_ringing_and_rejects_its_load():
+    finger = Finger(GripperSetup.default(object_preset='none').finger_params())
+    n = 600
+    q = np.empty(n)
+    for k in range(n):
+        q[k] = finger.position
+        finger.step(5e-6 if k >= 100 else 0.0, 0.0, -1.0)
+    after = q[100:]
+    # the notch: a 5 um step settles within 5 ms and does not ring the 732 Hz resonance
+    assert np.max(after) < 5e-6 * 1.05
+    settled = np.nonzero(np.abs(after - 5e-6) > 0.02 * 5e-6)[0]
+    assert settled[-1] * T < 5e-3
+    assert abs(q[-1] - 5e-6) < 2e-8
+    # a tip load with its feedforward (force set-point > 0): the finger holds
+    for k in range(300):
+        finger.step(5e-6, 8e-3 if k >= 10 else 0.0, -1.0, force_reference=8e-3)
+    assert abs(finger.position - 5e-6) < 2e-7
+    # voltage limits: a reference out of reach saturates, and the loop recovers
+    for _ in range(300):
+        finger.step(1e-3, 0.0, -1.0)
+    assert finger.loop.voltage == 100.0 and finger.loop.saturated_samples > 0
+    for _ in range(600):
+        finger.step(5e-6, 0.0, -1.0)
+    assert abs(finger.position - 5e-6) < 1e-7          # anti-windup: no long excursion
+
+
+# --- the sequencer alone ------------------------------------------------------------------
+
+def test_sequencer_detects_contact_and_runs_the_script():
+    seq = GraspSequencer({'grasp.start_delay': 0.001, 'grasp.settle_time': 0.002,
+                          'grasp.regulate_time': 0.003, 'grasp.hold_time': 0.001,
+                          'grasp.release_time': 0.001, 'grasp.open_settle': 0.001}, T)
+    forces = [0.0] * 40 + [1e-4] * 2 + [0.0] + [1e-4] * 200   # a 2-sample blip: no contact
+    cmds = [seq.step(f) for f in forces]
+    assert seq.contact_sample == 45                  # 3rd consecutive sample above 50 uN
+    assert seq.step_sample == seq.contact_sample + 20
+    assert cmds[seq.step_sample].force_reference == pytest.approx(8e-3)
+    assert not cmds[seq.step_sample].hold and cmds[seq.step_sample - 1].hold
+    # the finger stopped where contact was detected
+    assert cmds[60].finger_reference == seq.contact_position
+    assert cmds[5].hold and cmds[5].finger_reference == 0.0            # idle
+    assert cmds[20].finger_reference == pytest.approx(11 * 2.5e-4 * T)  # approach speed
+    phases = [p for _, p in seq.events]
+    assert phases[:5] == ['idle', 'approach', 'settle', 'regulate', 'hold']
+    for _ in range(500):
+        seq.step(0.0)
+    assert seq.phase == 'done' and seq.finished and seq.step(0.0).hold
+
+
+def test_sequencer_aborts_to_the_safe_state():
+    seq = GraspSequencer({}, T)
+    for _ in range(400):
+        seq.step(0.0)
+    for _ in range(200):
+        cmd = seq.step(1e-3)
+    assert seq.phase in ('settle', 'regulate')
+    cmd = seq.step(0.02)                            # above max_force 15 mN
+    assert seq.phase == 'aborted' and 'max_force' in seq.reason
+    assert cmd.hold and cmd.finger_reference == 0.0 and cmd.phase == PHASE_CODES['aborted']
+    assert seq.step(0.0).hold                         # final
+    # no contact within the approach travel: abort with the reason, finger opens
+    seq = GraspSequencer({'grasp.approach_travel': 5e-6}, T)
+    for _ in range(3000):
+        cmd = seq.step(0.0)
+    assert seq.phase == 'aborted' and 'no contact within approach_travel' in seq.reason
+    assert cmd.finger_reference == 0.0 and cmd.hold
+    # bad scripts are refused before anything runs
+    with pytest.raises(InputError, match='force_setpoint: must be < grasp.max_force'):
+        GraspSequencer({'grasp.force_setpoint': 0.02}, T)
+    with pytest.raises(InputError, match='whole number of periods'):
+        GraspSequencer({'grasp.analysis.frequencies': [7.0]}, T)
+    with pytest.raises(InputError, match='max_force'):
+        GraspSequencer({'grasp.analysis.frequencies': [5.0, 10.0],
+                        'grasp.analysis.amplitude': 4e-3}, T)
+
+
+# --- the whole gripper in-process ---------------------------------------------------------
+
+@pytest.mark.parametrize('preset', ['flexible', 'rigid'])
+def test_grasp_in_process_reaches_8mN_without_overshoot(preset, controller_factory):
+    setup, result, seq = _grasp(preset, controller_factory,
+                                **{'analysis.frequencies': [0.0]})
+    assert seq.phase == 'done', seq.reason
+    fig = result.figures()
+    # the paper: response time ~10 ms, no overshoot; the finger compresses the object too
+    assert fig['response_time_s'] < 0.012, fig
+    # (rigid: ~0.8 % from the exchanged coupling at 10 kHz, see sim/gripper.py)
+    assert fig['overshoot'] < (0.002 if preset == 'flexible' else 0.015), fig
+    assert fig['static_error'] < 0.001, fig
+    assert fig['peak_force_grasp_n'] < 8.2e-3
+    # contact: 3 consecutive samples above 50 uN made it, not earlier ones
+    k = seq.contact_sample
+    above = result.force > 5e-5
+    assert np.all(above[k - 2:k + 1])
+    assert not any(np.all(above[j - 2:j + 1]) for j in range(2, k))
+    assert result.phase[k] == PHASE_CODES['settle'] and result.phase[k - 1] == \
+        PHASE_CODES['approach']
+    # released and opened: no force, finger back, voltage safe
+    assert result.force[-1] < 5e-5 and abs(result.finger_position[-1]) < 5e-7
+    assert result.voltage_command[-1] == 0.0
+    # the finger held during the squeeze (load feedforward + integral action)
+    squeeze = slice(seq.step_sample + 100, seq.step_sample + 600)
+    assert np.ptp(result.finger_position[squeeze]) < (1e-7 if preset == "flexible"
+                                                      else 1e-6)
+
+
+def test_stiff_surprise_aborts_and_opens(controller_factory):
+    # a rigid object met at 10 mm/s: the impact exceeds max_force
+    setup = GripperSetup.default(object_preset='rigid', overrides={
+        'controller': {'grasp.approach_speed': 1e-2}})
+    result, seq = run_in_process(setup, controller_factory(), steps=1500)
+    assert seq.phase == 'aborted' and 'max_force' in seq.reason
+    k = [e['sample'] for e in seq.summary()['events'] if e['phase'] == 'aborted'][0]
+    assert np.all(result.voltage_command[k:] == 0.0)          # safe voltage at once
+    assert np.all(result.finger_reference[k:] == 0.0)         # finger opens
+    assert abs(result.finger_position[-1]) < 1e-7 and abs(result.force[-1]) < 2e-5
+    assert np.all(result.phase[k:] == PHASE_CODES['aborted'])
+    # no contact at all: the approach gives up after its travel, and opens
+    setup = GripperSetup.default(object_preset='rigid', gap=5e-5)
+    result, seq = run_in_process(setup, controller_factory(), steps=2500)
+    assert seq.phase == 'aborted' and 'no contact' in seq.reason
+    assert abs(result.finger_position[-1]) < 1e-7 and np.all(result.force < 5e-5)
+
+
+def test_coupling_converges_to_the_fine_step_solution():
+    """The exchanged finger/object coupling at 10 kHz against the same physics at 100 kHz:
+    a finger pressing the object against the force cantilever at rest."""
+    finals = {}
+    for rate in (1e4, 1e5):
+        for preset in ('flexible', 'rigid'):
+            setup = GripperSetup.default(object_preset=preset, overrides={
+                'cantilever': {'sample_rate': rate}, 'finger': {'sample_rate': rate}})
+            plant = CantileverPlant(setup.cantilever_plant_params())
+            finger = Finger(setup.finger_params())
+
+            class Hold:
+                def step(self, force, reference):
+                    return 0.0
+            n = int(0.2 * rate)
+            t = np.arange(n) / rate
+            p = np.minimum(11e-6, 2.5e-4 * t)
+            res = run_gripper(plant, finger, Hold(), n, finger_reference=p)
+            finals[preset, rate] = float(np.mean(res.sim.force_true[-int(0.005 * rate):]))
+    for preset in ('flexible', 'rigid'):
+        assert finals[preset, 1e4] == pytest.approx(finals[preset, 1e5], rel=0.005), finals
+        assert finals[preset, 1e4] > 1e-4

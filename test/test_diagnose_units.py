@@ -262,3 +262,18 @@ def test_unknown_candidate_is_an_input_error():
     rec = recording_of(free_model(), u)
     with pytest.raises(InputError, match="unknown effect 'gravity'"):
         diagnose(rec, free_model(), candidates=['gravity'])
+
+
+def test_single_blas_thread_limits_openblas_inside_the_block_and_restores_it():
+    from piezo_force_control._blas import _libraries, single_blas_thread
+    libs = _libraries()
+    if not libs:
+        pytest.skip('no OpenBLAS mapped into this process')
+    setter, getter = libs[0]
+    setter(2)
+    try:
+        with single_blas_thread():
+            assert all(g() == 1 for _, g in libs)
+        assert getter() == 2
+    finally:
+        setter(1)

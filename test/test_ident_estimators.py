@@ -208,6 +208,19 @@ def test_identify_recording_in_memory_and_params_sections():
     assert cant['creep.time_constants'][0] == pytest.approx(2.0, rel=0.1)
     CantileverPlant(cant)      # a valid plant
     assert 90 < result.model_fit['sine'] < 99.9
+    # free-tip experiments: the written model has no object between the tips
+    assert not result.contact_seen and cant['object.preset'] == 'none'
+
+
+def test_identify_keeps_the_object_when_the_force_sensor_saw_a_contact():
+    res, u, load = simulate_experiment({}, seed=2)
+    force = res.force + 5e-3 * (np.abs(u) > 0.9 * np.max(np.abs(u)))  # touches at the peaks
+    rec = UniformRecording.from_arrays(1e-4, voltage=u, deflection=res.deflection,
+                                       force=force, tip_load=load)
+    result = identify_recording(rec, fit_simulator_blocks=False)
+    assert result.contact_seen
+    assert any('the cantilever was not free' in note for note in result.notes)
+    assert result.params_sections()['cantilever']['object.preset'] != 'none'
 
 
 def test_estimate_gating_and_json_form():

@@ -169,6 +169,29 @@ def test_noise_and_resolution_are_as_declared():
     assert np.allclose(np.round(res.force / 1e-6) * 1e-6, res.force, atol=1e-15)
 
 
+def test_a_noiseless_sensor_draws_no_noise_in_every_path_alike():
+    """noise_std 0 skips the draws (the stream waits); switching the noise on mid-run
+    gives the same samples stepping one at a time, in a run and in batch segments."""
+    quiet = dict(IDEAL, **{'object.preset': 'rigid'})
+    noisy = {'force_sensor.noise_std': 1e-5}
+    u = np.full(300, 30.0)
+    batch = CantileverPlant(quiet, seed=3)
+    first = batch.simulate(u[:100])
+    batch.reconfigure(noisy)
+    second = batch.simulate(u[100:])
+    stepped = CantileverPlant(quiet, seed=3)
+    forces = [stepped.measure().force] + [stepped.step(v).force for v in u[:100]]
+    stepped.reconfigure(noisy)                       # after sample 100, as simulate does
+    forces += [stepped.step(v).force for v in u[100:-1]]
+    assert np.array_equal(np.concatenate([first.force, second.force]), forces)
+    assert np.array_equal(first.force, first.force_true)          # no noise before
+    # after: the stream's first draws, as if the plant had been noisy from t = 0
+    from piezo_force_control.physics.noise import NoiseStream
+    draws = NoiseStream(3, 0).take(199)             # sample 100 was measured before
+    np.testing.assert_allclose(second.force[1:] - second.force_true[1:], 1e-5 * draws,
+                               rtol=0, atol=1e-15)
+
+
 def test_voltage_limits_clip():
     plant = CantileverPlant(dict(IDEAL, **{'amplifier.voltage_max': 60.0}))
     res = settle(plant, 500.0, 0.01)

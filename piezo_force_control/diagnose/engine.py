@@ -42,7 +42,7 @@ from .localize import mismatch_bands, mismatch_windows, regimes
 from .metrics import residual_tests
 from .recording import Recording
 from .replay import Replay
-from ._threads import single_threaded_blas
+from .._blas import single_blas_thread
 
 #: an added block must remove at least this share of the held-out residual energy
 MIN_GAIN = 0.05
@@ -315,7 +315,7 @@ def diagnose(recording: Recording, model: Mapping[str, Any], *,
     progress : callable, optional
         ``progress(fraction, message)``.
     """
-    with single_threaded_blas():
+    with single_blas_thread():
         return _diagnose(recording, model, candidates=candidates, max_effects=max_effects,
                          min_gain=min_gain, blocks=blocks, workers=workers,
                          preroll_s=preroll_s, skip_s=skip_s, progress=progress, where=where)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..physics import CantileverPlant
-from ._blas import single_blas_thread
+from .._blas import single_blas_thread
 from .dynamics_frf import fit_frequency_response
 from .dynamics_model import DynamicsFit, nrmse_fit, respond
 from .dynamics_step import fit_step_response
@@ -44,6 +44,8 @@ class Identification:
     simulator: SimulatorFit | None = None
     model_fit: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: a force sensor read a contact force during the experiments (the object is unknown)
+    contact_seen: bool = False
 
     def controller_params(self) -> dict[str, float]:
         """``model.*`` of the controller for every identified parameter."""
@@ -51,8 +53,15 @@ class Identification:
                 if est.ok}
 
     def cantilever_params(self) -> dict[str, Any]:
-        """Every simulator parameter: the defaults with the identified ones replaced."""
+        """Every simulator parameter: the defaults with the identified ones replaced.
+
+        The identification experiments are on the free cantilever: ``object.preset`` is
+        ``none`` unless a force sensor saw a contact (then the default object is kept,
+        and a note says the cantilever was not free).
+        """
         params = {s.name: s.default for s in CantileverPlant.parameter_specs()}
+        if not self.contact_seen:
+            params['object.preset'] = 'none'
         for name, key in (('a', 'dynamics.a'), ('b', 'dynamics.b'), ('sp', 'dynamics.sp')):
             if self.estimates[name].ok:
                 params[key] = float(self.estimates[name].value)
@@ -279,6 +288,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                             est['alpha_o'].value if est['alpha_o'].ok else None,
                             est['alpha_e'].value if est['alpha_e'].ok else None)
     force = rec.signals.get('force')
+    contact = False
     if force is not None:
         for seg in segs.sine[:1] + segs.step[:1]:
             f = force[seg.start:seg.stop]
@@ -287,8 +297,9 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                 noise = 1.4826 * float(np.median(np.abs(np.diff(f)))) / math.sqrt(2)
                 peak = float(np.max(np.abs(f - np.median(f))))
                 if peak > 1e-4 and peak > 10 * noise:
+                    contact = True
                     notes.append(f'the force sensor reads up to {peak:.3g} N during the '
                                  f'{seg.kind} at {seg.start * rec.period:.4g} s: the '
                                  f'cantilever was not free, sp F adds to the deflection')
     model_fit = _nominal_fit(rec, segs, est, dyn, load if segs.weight else None)
-    return Identification(est, segs, rec, dyn, piezo, sim, model_fit, notes)
+    return Identification(est, segs, rec, dyn, piezo, sim, model_fit, notes, contact)

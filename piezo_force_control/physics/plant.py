@@ -100,6 +100,11 @@ class SimResult:
                    psi=out[K.O_PSI], params=params)
 
 
+def _no_noise() -> float:
+    """The draw of a noiseless sensor."""
+    return 0.0
+
+
 def _zoh(a: np.ndarray, b: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretization of x' = A x + B u."""
     n, m = b.shape
@@ -330,9 +335,22 @@ class CantileverPlant:
         z[K.Z_QG] = -obj['gap']
         self._z = z
         self._dbuf = np.zeros(max(1, int(self.config.p[K.P_DELAY_N])))
-        K.measure(self.config.p, self.config.wv, self._z, self._noise_f.next(),
-                  self._noise_d.next(), self._row, 0)
+        draw_f, draw_d = self._noise_draws()
+        K.measure(self.config.p, self.config.wv, self._z, draw_f(), draw_d(), self._row, 0)
         return self.measure()
+
+    def _noise_draws(self):
+        """(force, deflection) noise draw functions: a sensor with ``noise_std`` 0 draws
+        nothing (a stream advances only while its sensor is noisy, in every path alike)."""
+        p = self.config.p
+        return (self._noise_f.next if p[K.P_F_NOISE] != 0.0 else _no_noise,
+                self._noise_d.next if p[K.P_D_NOISE] != 0.0 else _no_noise)
+
+    def _noise_arrays(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``n`` (force, deflection) noise draws (zeros for a noiseless sensor)."""
+        p = self.config.p
+        return (self._noise_f.take(n) if p[K.P_F_NOISE] != 0.0 else np.zeros(n),
+                self._noise_d.take(n) if p[K.P_D_NOISE] != 0.0 else np.zeros(n))
 
     def measure(self) -> PlantSample:
         """The measurement at the current time (taken once per sample; no new noise)."""
@@ -359,8 +377,8 @@ class CantileverPlant:
         K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o,
                   self._z, self._dbuf, self._work, float(voltage), float(finger_position),
                   float(tip_force))
-        K.measure(c.p, c.wv, self._z, self._noise_f.next(), self._noise_d.next(),
-                  self._row, 0)
+        draw_f, draw_d = self._noise_draws()
+        K.measure(c.p, c.wv, self._z, draw_f(), draw_d(), self._row, 0)
         return self.measure()
 
     def simulate(self, voltage: Sequence[float] | np.ndarray,
@@ -382,8 +400,7 @@ class CantileverPlant:
         t = self.time + self.sample_period * np.arange(n)
         out[:, :1] = self._row
         c = self.config
-        noise_f = self._noise_f.take(n)
-        noise_d = self._noise_d.take(n)
+        noise_f, noise_d = self._noise_arrays(n)
         K.run(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, self._z,
               self._dbuf, self._work, u, q, f, noise_f, noise_d, out)
         self._row = out[:, n:].copy()
@@ -434,8 +451,7 @@ class PlantRun:
         self.out = np.empty((K.O_SIZE, self.n + 1))
         self.out[:, :1] = plant._row
         self.t0 = plant.time
-        self._next_f = plant._noise_f.next
-        self._next_d = plant._noise_d.next
+        self._next_f, self._next_d = plant._noise_draws()
 
     def force(self, k: int) -> float:
         """Measured force at t_k, N."""

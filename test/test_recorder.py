@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ros_probes import DiagnosticsLog
 
 from piezo_force_control.bag import read_bag, repair_bag
 from piezo_force_control.bag.metadata import load_metadata
@@ -78,30 +79,6 @@ class Feed:
         from rclpy.duration import Duration
         for topic, pub in self.pubs.items():
             assert pub.wait_for_all_acked(Duration(seconds=timeout)), f'{topic}: not acked'
-
-
-class Diagnostics:
-    """The latest /diagnostics status of each recorder (by node name)."""
-
-    def __init__(self, node):
-        from diagnostic_msgs.msg import DiagnosticArray
-        self.node = node
-        self.latest: dict[str, dict[str, str]] = {}
-        self.sub = node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 50)
-
-    def _on(self, msg) -> None:
-        for status in msg.status:
-            values = {kv.key: kv.value for kv in status.values}
-            values['level'] = int.from_bytes(status.level, 'little') \
-                if isinstance(status.level, bytes) else int(status.level)
-            self.latest[status.name] = values
-
-    def wait(self, name: str, predicate, timeout: float = 20.0) -> dict:
-        from piezo_force_control.nodes._ros import spin_until
-        ok = spin_until(self.node.executor,
-                        lambda: name in self.latest and predicate(self.latest[name]), timeout)
-        assert ok, f'{name}: diagnostics never satisfied the wait: {self.latest.get(name)}'
-        return dict(self.latest[name])
 
 
 def start_recorder(launcher, bag: Path, **kwargs):
@@ -167,7 +144,7 @@ def test_records_every_message_with_topics_types_counts_and_span(launcher, ros_n
     from piezo_force_control.nodes._ros import RemoteParameters
     bag = tmp_path / 'run1'
     rec = start_recorder(launcher, bag)
-    diag = Diagnostics(ros_node)
+    diag = DiagnosticsLog(ros_node)
     feed = Feed(ros_node)
     volt = feed.add('cantilever/voltage', Float64)
     force = feed.add('cantilever/force', WrenchStamped)
@@ -212,7 +189,7 @@ def test_records_every_message_with_topics_types_counts_and_span(launcher, ros_n
             ('/finger/position', 100), ('/cantilever/voltage', steps),
             ('/cantilever/force', steps), ('/clock', steps))))
     assert int(status['flushed']) <= int(status['messages'])
-    assert status['level'] == 0 and status['output'] == str(bag)
+    assert status['_level'] == 0 and status['output'] == str(bag)
     assert 'count /not_recorded' not in status
 
     assert stop_with_sigint(launcher, rec) == 0, rec.output()
@@ -393,7 +370,7 @@ def test_sigkill_keeps_every_complete_chunk(launcher, ros_node, tmp_path):
     rec_b = start_recorder(launcher, bag_b, node_name='rec_b',
                            parameters={**common, 'flush_interval': 0.05,
                                        'diagnostics_period': 0.05})
-    diag = Diagnostics(ros_node)
+    diag = DiagnosticsLog(ros_node)
     feed = Feed(ros_node)
     volt = feed.add('cantilever/voltage', Float64)
     feed.wait_matched(['cantilever/voltage'], count=2)

@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from ros_probes import DiagnosticsLog
 
 from piezo_force_control.physics import CantileverPlant
 
@@ -32,7 +33,6 @@ class LockstepDriver:
     """
 
     def __init__(self, node, voltages, pause_at=()):
-        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64
@@ -45,7 +45,7 @@ class LockstepDriver:
         self.frames: set[str] = set()
         self.deflection: list[float] = []
         self.clock: list[int] = []
-        self.diagnostics: list[dict] = []
+        self.log = DiagnosticsLog(node, spin=self.spin)
         self.msg = Float64()
         self.pub = node.create_publisher(Float64, 'cantilever/voltage', 100)
         node.create_subscription(WrenchStamped, 'cantilever/force', self._on_force, 100)
@@ -53,7 +53,6 @@ class LockstepDriver:
                                  lambda m: self.deflection.append(m.data), 100)
         node.create_subscription(Clock, '/clock', lambda m: self.clock.append(
             m.clock.sec * 1_000_000_000 + m.clock.nanosec), 100)
-        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
 
     def _on_force(self, msg) -> None:
         k = len(self.force)
@@ -73,14 +72,6 @@ class LockstepDriver:
         k, self.paused = self.paused, None
         self._answer(k)
 
-    def _on_diag(self, msg) -> None:
-        for status in msg.status:
-            if status.name.startswith('cantilever'):
-                level = status.level                       # a byte
-                level = level[0] if isinstance(level, bytes) else int(level)
-                self.diagnostics.append({kv.key: kv.value for kv in status.values}
-                                        | {'_level': level, '_message': status.message})
-
     def wait_matched(self, timeout: float = 30.0) -> bool:
         from piezo_force_control.nodes._ros import wait_for_matched
         return wait_for_matched(self.node, self.pub, 1, timeout)
@@ -90,9 +81,8 @@ class LockstepDriver:
         return spin_until(self.node.executor, until, timeout)
 
     def final_diagnostics(self, steps: int, timeout: float = 15.0) -> dict:
-        assert self.spin(lambda: any(d['steps'] == str(steps) for d in self.diagnostics),
-                         timeout), self.diagnostics[-1:]
-        return [d for d in self.diagnostics if d['steps'] == str(steps)][-1]
+        return self.log.wait(lambda name: name.startswith('cantilever'),
+                             lambda d: d['steps'] == str(steps), timeout)
 
 
 def _reference(voltages, segments=((None, {}),), overrides=None, seed=None):

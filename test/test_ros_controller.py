@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from ros_probes import DiagnosticsLog, spin_rounds
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CANTILEVER = os.path.join(ROOT, 'config', 'cantilever.yaml')
@@ -19,33 +20,18 @@ NOISE_STD = 2e-6          # N, force_sensor.noise_std of config/cantilever.yaml
 DEEP = 10000             # reader history of the probe: it listens outside the loop
 
 
-def spin_rounds(node, until, timeout: float) -> bool:
-    """Spin in rounds of 50 ms inside the executor (not one event per Python call), so
-    that the probe keeps up with a 4 kHz loop on a loaded machine."""
-    import time
-
-    from rclpy.task import Future
-    never = Future()
-    deadline = time.monotonic() + timeout
-    while not until():
-        if time.monotonic() >= deadline:
-            return bool(until())
-        node.executor.spin_until_future_complete(never, timeout_sec=0.05)
-    return True
-
-
 class Probe:
-    """Listens to the loop from the test process.
+    """Listens to the loop from the test process: voltages, /diagnostics and (``forces``)
+    the force samples, kept by stamp, so order and gaps are checked.
 
-    Voltages from the start (``start_subscribers: 2`` makes the controller wait for this
-    subscription). Forces only once the run has started: a force subscriber matched
-    before would let the cantilever start before the controller's own force
-    subscription is matched (its start condition counts any force subscriber), and
-    sample 0 would be lost. Forces are kept by stamp, so order and gaps are checked.
+    ``start_subscribers: 2`` makes the controller wait for the voltage subscription;
+    with ``forces``, ``start_force_subscribers: 2`` makes it wait for this force
+    subscription before it advertises the voltage that lets the plant start (else the
+    plant could start on this subscriber before the controller's own is matched).
     """
 
-    def __init__(self, node):
-        from diagnostic_msgs.msg import DiagnosticArray
+    def __init__(self, node, forces: bool = False):
+        from geometry_msgs.msg import WrenchStamped
         from std_msgs.msg import Float64
 
         from piezo_force_control.nodes._ros import float64_from_cdr
@@ -53,22 +39,17 @@ class Probe:
         self.voltages: list[float] = []
         self.force_stamps: list[int] = []
         self.forces: list[float] = []
-        self.diagnostics: list[dict] = []
+        self.log = DiagnosticsLog(node)
+        self.diagnostics = self.log.items
         self._f64 = float64_from_cdr
         self.voltage_sub = node.create_subscription(Float64, 'cantilever/voltage',
                                                     self._on_voltage, DEEP, raw=True)
-        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        self.force_sub = None
+        self.force_sub = node.create_subscription(
+            WrenchStamped, 'cantilever/force', self._on_force, DEEP, raw=True) \
+            if forces else None
 
     def _on_voltage(self, data) -> None:
         self.voltages.append(self._f64(data))
-
-    def _subscribe_forces(self) -> bool:
-        if self.force_sub is None and self.voltages:     # between spins, not in a callback
-            from geometry_msgs.msg import WrenchStamped
-            self.force_sub = self.node.create_subscription(
-                WrenchStamped, 'cantilever/force', self._on_force, DEEP, raw=True)
-        return False
 
     def _on_force(self, data) -> None:
         from piezo_force_control.nodes._ros import wrench_stamped_from_cdr
@@ -76,30 +57,14 @@ class Probe:
         self.force_stamps.append(sec * 1_000_000_000 + nanosec)
         self.forces.append(wrench[0])
 
-    def _on_diag(self, msg) -> None:
-        for status in msg.status:
-            level = status.level
-            level = level[0] if isinstance(level, bytes) else int(level)
-            self.diagnostics.append({kv.key: kv.value for kv in status.values}
-                                    | {'_name': status.name, '_level': level,
-                                       '_message': status.message})
-
     def spin(self, until, timeout: float) -> bool:
-        return spin_rounds(self.node, lambda: self._subscribe_forces() or until(), timeout)
-
-    def last(self, name: str, where=lambda d: True) -> dict | None:
-        found = [d for d in self.diagnostics if d['_name'] == name and where(d)]
-        return found[-1] if found else None
-
-    def wait_diag(self, name: str, where, timeout: float = 20.0) -> dict:
-        assert self.spin(lambda: self.last(name, where) is not None, timeout), \
-            self.diagnostics[-2:]
-        return self.last(name, where)
+        return spin_rounds(self.node, until, timeout)
 
 
 def _start_pair(launcher, probe, n, controller_params=None, cantilever_params=None):
     ctrl = launcher.start('controller', params_file=CONTROLLER, parameters={
         'use_sim_time': True, 'start_subscribers': 2, 'diagnostics_rate': 5.0,
+        'start_force_subscribers': 2 if probe.force_sub is not None else 0,
         **(controller_params or {})})
     assert ctrl.wait_for_output(READY, 60), ctrl.output()
     plant = launcher.start('cantilever', params_file=CANTILEVER, parameters={
@@ -112,16 +77,16 @@ def _finish(launcher, probe, ctrl, plant, n):
     assert probe.spin(lambda: len(probe.voltages) >= n, 180), \
         (len(probe.voltages), plant.output()[-800:], ctrl.output()[-800:])
     assert launcher.wait_for_exit(plant, 30) == 0, plant.output()
-    final = probe.wait_diag('controller: force loop', lambda d: d['samples'] == str(n))
+    final = probe.log.wait('controller: force loop', lambda d: d['samples'] == str(n))
     assert f'stopped after {n} steps, sim time {n / RATE:.6f} s; voltages: {n} received, ' \
            f'0 refused (NaN/inf), 0 late, 0 missing' in plant.output()
     return final
 
 
 def _check_forces(probe, expected_force, n):
-    """Forces seen by the probe (it joins after the start and, outside the loop, may
-    drop samples when it lags by more than the cantilever's 100-sample writer history):
-    in order, no duplicates, each equal to the in-process run at its sample time."""
+    """Forces seen by the probe (outside the loop, it may drop samples when it lags by
+    more than the cantilever's 100-sample writer history): in order, no duplicates, each
+    equal to the in-process run at its sample time."""
     stamps = np.array(probe.force_stamps)
     k = np.round(stamps / 1e9 * RATE).astype(int)
     assert np.array_equal(stamps, np.round(k / RATE * 1e9).astype(np.int64))
@@ -146,7 +111,7 @@ def test_lockstep_graph_reproduces_run_closed_loop(launcher, ros_node, tmp_path)
     n = 3000
     csv = tmp_path / 'reference.csv'
     csv.write_text('t,force\n0,0\n0.00205,0.008\n0.15,0.004\n1,0.004\n')
-    probe = Probe(ros_node)
+    probe = Probe(ros_node, forces=True)
     ctrl, plant = _start_pair(launcher, probe, n, {'reference_file': str(csv)})
     assert ctrl.argv[0].endswith(os.path.join('lib', 'piezo_force_control', 'controller'))
     final = _finish(launcher, probe, ctrl, plant, n)
@@ -163,7 +128,7 @@ def test_lockstep_graph_reproduces_run_closed_loop(launcher, ros_node, tmp_path)
     assert final['reference_source'] == 'file' and final['sensor_status'] == 'ok'
     assert final['_level'] == 0 and float(final['sample_period_s']) == pytest.approx(1e-4)
     assert 0 < float(final['step_ns_total']) / int(final['timed_steps_total']) < 1e5
-    design = probe.last('controller: design')
+    design = probe.log.find('controller: design')
     assert design['order_full'] == '5' and design['order_implemented'] == '3'
     assert 1.0 <= float(design['gamma']) <= 1.1 and design['loop_rate_hz'] == '10000.0'
 
@@ -177,7 +142,7 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     from piezo_force_control.physics import CantileverPlant
     from piezo_force_control.sim.closed_loop import run_closed_loop
     n = 20000
-    probe = Probe(ros_node)
+    probe = Probe(ros_node, forces=True)
     ctrl, plant = _start_pair(launcher, probe, n, {'reference': 8e-3})
     remote = RemoteParameters(ros_node, ros_node.executor, '/controller', timeout=60)
     assert probe.spin(lambda: len(probe.voltages) >= 1000, 120), ctrl.output()[-800:]
@@ -202,7 +167,7 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     assert final['swaps'] == '1' and final['sensor_status'] == 'ok'
     swap_at = int(final['last_swap_sample'])
     assert 1000 <= swap_at < n - 1000
-    design = probe.last('controller: design')
+    design = probe.log.find('controller: design')
     assert (design['retunes_accepted'], design['retunes_refused']) == ('1', '3')
     assert design['last_retune'].startswith('accepted (model.alpha_o): re-designed')
 

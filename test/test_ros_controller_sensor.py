@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from ros_probes import DiagnosticsLog, spin_rounds
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CANTILEVER = os.path.join(ROOT, 'config', 'cantilever.yaml')
@@ -19,43 +20,6 @@ READY = r'controller ready'
 T_NS = 100_000                    # sample period, ns (10 kHz)
 TIMEOUT_NS = 500_000              # sensor_timeout 5e-4 s = 5 periods
 LOOP = 'controller: force loop'
-
-
-def spin_rounds(node, until, timeout: float) -> bool:
-    """Spin in 50 ms rounds inside the executor until ``until()`` (bounded)."""
-    from rclpy.task import Future
-    never = Future()
-    deadline = time.monotonic() + timeout
-    while not until():
-        if time.monotonic() >= deadline:
-            return bool(until())
-        node.executor.spin_until_future_complete(never, timeout_sec=0.05)
-    return True
-
-
-class Diagnostics:
-    def __init__(self, node):
-        from diagnostic_msgs.msg import DiagnosticArray
-        self.node = node
-        self.items: list[dict] = []
-        node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 50)
-
-    def _on(self, msg) -> None:
-        for status in msg.status:
-            level = status.level
-            level = level[0] if isinstance(level, bytes) else int(level)
-            self.items.append({kv.key: kv.value for kv in status.values}
-                              | {'_name': status.name, '_level': level,
-                                 '_message': status.message})
-
-    def find(self, where, name: str = LOOP) -> dict | None:
-        found = [d for d in self.items if d['_name'] == name and where(d)]
-        return found[-1] if found else None
-
-    def wait(self, where, timeout: float = 20.0, name: str = LOOP) -> dict:
-        assert spin_rounds(self.node, lambda: self.find(where, name) is not None, timeout), \
-            self.items[-2:]
-        return self.find(where, name)
 
 
 class FakeLockstepSensor:
@@ -169,13 +133,13 @@ def test_nan_and_silent_sensor_lockstep(launcher, ros_node):
     from piezo_force_control.physics import CantileverPlant
     n = 1300
     faults = {k: 'nan' for k in range(400, 600)} | {k: 'silent' for k in range(900, 1000)}
-    diag = Diagnostics(ros_node)
+    diag = DiagnosticsLog(ros_node)
 
     def error(text):
-        return lambda: diag.find(lambda d: d['_level'] == 2 and text in d['_message'])
+        return lambda: diag.find(LOOP, lambda d: d['_level'] == 2 and text in d['_message'])
 
     gates = {450: error('non-finite force samples for 0.0005 s (sim time)'),
-             700: lambda: diag.find(lambda d: d['sensor_status'] == 'ok'
+             700: lambda: diag.find(LOOP, lambda d: d['sensor_status'] == 'ok'
                                     and d['sensor_resumes'] == '1'),
              # the controller subscribes /clock once the force samples stop: the next
              # tick goes out once that subscription is matched
@@ -198,7 +162,7 @@ def test_nan_and_silent_sensor_lockstep(launcher, ros_node):
     assert np.all(u[400:404] == u[399]) and u[399] > 20.0    # NaN < timeout: held
     assert abs(u[600]) < 1e-9                                 # resumed from the held 0 V
     assert abs(u[601] - u[600]) <= np.max(np.abs(np.diff(u[:100])))   # no kick either
-    final = diag.wait(lambda d: d['samples'] == str(n - 100))
+    final = diag.wait(LOOP, lambda d: d['samples'] == str(n - 100))
     assert (final['invalid_samples'], final['sensor_timeouts'], final['sensor_resumes']) \
         == ('200', '2', '2')
     assert final['answered_on_clock'] == '97' and final['not_answered_twice'] == '1'
@@ -245,59 +209,66 @@ def test_wall_clock_sensor_timeout_and_hand_over(launcher, ros_node):
     from std_srvs.srv import SetBool
 
     from piezo_force_control.nodes._ros import RemoteParameters
-    diag = Diagnostics(ros_node)
+    diag = DiagnosticsLog(ros_node)
     sensor = WallSensor(ros_node)
     node = launcher.start('controller', params_file=CONTROLLER, parameters={
         'clock_mode': 'wall', 'loop_rate': 2000.0, 'reference': 5e-3,
         'sensor_timeout': 0.2, 'diagnostics_rate': 20.0})
     assert node.wait_for_output(READY, 60), node.output()
-    running = diag.wait(lambda d: d['sensor_status'] == 'ok' and float(d['voltage_V']) > 1.0,
+    running = diag.wait(LOOP, lambda d: d['sensor_status'] == 'ok'
+                        and float(d['voltage_V']) > 1.0,
                         60)
     assert running['clock_mode'] == 'wall' and running['controller_dt_s'] == '0.0005'
 
     # (counts are compared with the previous state: this test's 500 Hz sensor runs in
     # a Python process on a loaded machine and may itself stall past the timeout)
     sensor.value = math.nan                                   # NaN samples
-    err = diag.wait(lambda d: d['_level'] == 2 and 'non-finite' in d['_message'])
+    err = diag.wait(LOOP, lambda d: d['_level'] == 2 and 'non-finite' in d['_message'])
     assert 'non-finite force samples for 0.2 s (wall time)' in err['_message']
     assert err['voltage_V'] == '0.0' and int(err['invalid_samples']) > 0
+    # drain the voltages held before the timeout (a loaded test process may still have
+    # some queued behind the diagnostics), so that t_resume splits before/after cleanly
+    assert spin_rounds(ros_node, lambda: sensor.voltages and sensor.voltages[-1][1] == 0.0,
+                       20), sensor.voltages[-3:]
+    spin_rounds(ros_node, lambda: False, 0.3)
+    assert sensor.voltages[-1][1] == 0.0
     sensor.value = 5e-3                                       # valid: error 0 from now on
     t_resume = time.monotonic()
-    back = diag.wait(lambda d: d['sensor_status'] == 'ok'
+    back = diag.wait(LOOP, lambda d: d['sensor_status'] == 'ok'
                      and int(d['sensor_resumes']) > int(err['sensor_resumes']))
     assert back['_level'] == 0
     resumed = sensor.since(t_resume)
     assert resumed and max(abs(v) for v in resumed) < 1e-6   # bumpless from 0 V, e = 0
 
     sensor.value = None                                       # silent
-    err = diag.wait(lambda d: d['_level'] == 2 and 'no force sample' in d['_message'])
+    err = diag.wait(LOOP, lambda d: d['_level'] == 2 and 'no force sample' in d['_message'])
     assert 'no force sample for 0.2 s (wall time)' in err['_message']
     assert int(err['sensor_timeouts']) >= 2
     sensor.value = 5e-3
-    diag.wait(lambda d: d['sensor_status'] == 'ok'
+    diag.wait(LOOP, lambda d: d['sensor_status'] == 'ok'
               and int(d['sensor_resumes']) > int(err['sensor_resumes']))
     remote = RemoteParameters(ros_node, ros_node.executor, '/controller', timeout=30)
     (ok,) = remote.set({'sensor_timeout': 5.0})               # a node parameter, live
     assert ok.successful, ok.reason
-    diag.wait(lambda d: d['sensor_timeout_s'] == '5.0')
+    diag.wait(LOOP, lambda d: d['sensor_timeout_s'] == '5.0')
 
     client = ros_node.create_client(SetBool, '/controller/enable')
     assert client.wait_for_service(timeout_sec=30)
     future = client.call_async(SetBool.Request(data=False))   # hand over
     assert spin_rounds(ros_node, future.done, 30) and future.result().success
-    off = diag.wait(lambda d: d['enabled'] == 'False' and d['_level'] == 1)
+    off = diag.wait(LOOP, lambda d: d['enabled'] == 'False' and d['_level'] == 1)
     assert 'disabled: cantilever/voltage handed over' in off['_message']
     sensor.other = ros_node.create_publisher(Float64, 'cantilever/voltage', 100)
     for _ in range(20):                                       # the other node drives
         sensor.other.publish(Float64(data=12.5))
         spin_rounds(ros_node, lambda: False, 0.01)
-    later = diag.wait(lambda d: d['enabled'] == 'False'
+    later = diag.wait(LOOP, lambda d: d['enabled'] == 'False'
                       and int(d['ticks']) > int(off['ticks']) + 100)
     assert later['voltages_published'] == off['voltages_published']   # silent meanwhile
     t_on = time.monotonic()
     future = client.call_async(SetBool.Request(data=True))    # take it back
     assert spin_rounds(ros_node, future.done, 30) and future.result().success
-    on = diag.wait(lambda d: d['enabled'] == 'True'
+    on = diag.wait(LOOP, lambda d: d['enabled'] == 'True'
                    and int(d['voltages_published']) > int(off['voltages_published']) + 50)
     # bumpless from the 12.5 V the other node applied (not from its own last ~0 V); with
     # this fake sensor the error stays 0, so the controller then drifts slowly towards

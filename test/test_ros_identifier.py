@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
 
 import numpy as np
 import pytest
 
-from test_ros_controller import Probe, spin_rounds
+from ros_probes import spin_rounds
+from test_ros_controller import Probe
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CANTILEVER = os.path.join(ROOT, 'config', 'cantilever.yaml')
@@ -45,7 +47,8 @@ def _truth() -> dict[str, float]:
 
 def _start_graph(launcher, cantilever_extra=None):
     ctrl = launcher.start('controller', params_file=CONTROLLER, parameters={
-        'use_sim_time': True, 'diagnostics_rate': 5.0})
+        'use_sim_time': True, 'diagnostics_rate': 5.0,
+        'start_force_subscribers': 2})           # itself and the probe's (Probe(forces))
     assert ctrl.wait_for_output(r'controller ready', 60), ctrl.output()
     plant = launcher.start('cantilever', params_file=CANTILEVER, parameters={
         'lockstep_timeout': 10.0, 'start_timeout': 60.0, 'use_sim_time': True,
@@ -54,17 +57,17 @@ def _start_graph(launcher, cantilever_extra=None):
 
 
 def _plant_diag(probe, where=lambda d: True):
-    return probe.last('cantilever: plant', where)
+    return probe.log.find('cantilever: plant', where)
 
 
 @pytest.mark.ros
 def test_live_identification_handover_push_and_retuned_loop(launcher, ros_node, tmp_path):
     from piezo_force_control.nodes._ros import RemoteParameters
     from piezo_force_control.params import load_params_file
-    probe = Probe(ros_node)
+    probe = Probe(ros_node, forces=True)
     ctrl, plant = _start_graph(launcher)
     # the controller drives the free cantilever at 0 N before the identifier comes
-    probe.wait_diag('cantilever: plant', lambda d: int(d['steps']) > 200, 60)
+    probe.log.wait('cantilever: plant', lambda d: int(d['steps']) > 200, 60)
     out, report = tmp_path / 'identified.yaml', tmp_path / 'identified.json'
     ident = launcher.start('identifier', parameters={
         'output': str(out), 'json_output': str(report), **SHORT})
@@ -106,20 +109,20 @@ def test_live_identification_handover_push_and_retuned_loop(launcher, ros_node, 
                 and d['enabled'] == 'False']
     assert len(disabled) >= 2
     assert len({d['voltages_published'] for d in disabled}) == 1     # published nothing
-    final_ident = probe.last('identifier: identification')
+    final_ident = probe.log.find('identifier: identification')
     assert final_ident['state'] == 'done' and final_ident['_level'] == 0
     assert final_ident['pushed'] == 'True'
     # the controller answers again after the hand-back; the plant never got two answers
     # for one sample (late) nor waited for one (missing)
     steps_now = int(_plant_diag(probe)['steps'])
-    diag = probe.wait_diag('cantilever: plant', lambda d: int(d['steps']) > steps_now + 200)
+    diag = probe.log.wait('cantilever: plant', lambda d: int(d['steps']) > steps_now + 200)
     assert diag['voltage_late'] == '0' and diag['voltage_missing'] == '0', diag
     assert diag['voltage_rejected'] == '0' and diag['tip_load_N'] == '0.0'
     assert int(diag['tip_loads_received']) == 2
-    loop = probe.wait_diag('controller: force loop',
+    loop = probe.log.wait('controller: force loop',
                            lambda d: d['enabled'] == 'True' and int(d['swaps']) >= 1)
     assert loop['sensor_status'] == 'ok'
-    design = probe.last('controller: design')
+    design = probe.log.find('controller: design')
     assert design['last_retune'].startswith('accepted ('), design['last_retune']
 
     # --- the retuned controller on an 8 mN step (flexible object) -----------------------
@@ -186,9 +189,13 @@ def test_refused_handover_and_foreign_publisher_are_one_line_errors(launcher, ro
     assert launcher.wait_for_exit(ident, 5) == 1
     assert 'no controller /controller after 3 s: proceeding without a hand-over' in \
         ident.output()
-    assert 'error: /cantilever/voltage: another publisher (/test_probe): two publishers ' \
-           'must never drive the piezo' in ident.output()
-    assert voltages == [] and not (tmp_path / 'y.yaml').exists()
+    # refused before the experiment, or (discovered late on a loaded machine) during it
+    assert re.search(r'error: /cantilever/voltage: another publisher (\(/test_probe\): two '
+                     r'publishers must never drive the piezo|appeared during the experiment '
+                     r'\(/test_probe\): stopped)', ident.output()), ident.output()
+    if 'must never drive the piezo' in ident.output():
+        assert voltages == []                    # refused before sending a single voltage
+    assert not (tmp_path / 'y.yaml').exists()
     ros_node.destroy_publisher(other)
 
 

@@ -95,6 +95,23 @@ def test_sequencer_detects_contact_and_runs_the_script():
     assert seq.phase == 'done' and seq.finished and seq.step(0.0).hold
 
 
+def test_sequencer_analysis_is_the_schroeder_multisine_around_the_setpoint():
+    freqs = [5.0, 40.0, 320.0]
+    seq = GraspSequencer({'grasp.start_delay': 0.001, 'grasp.settle_time': 0.001,
+                          'grasp.regulate_time': 0.001, 'grasp.hold_time': 0.001,
+                          'grasp.analysis.frequencies': freqs,
+                          'grasp.analysis.duration': 0.2, 'grasp.analysis.run_in': 0.0}, T)
+    cmds = [seq.step(1e-4) for _ in range(2500)]
+    start = dict((p, k) for k, p in seq.events)['analysis']
+    ref = np.array([c.force_reference for c in cmds[start:start + 2000]])
+    tau = np.arange(2000) * T
+    phases = -np.pi * np.arange(3) * np.arange(1, 4) / 3
+    expected = 8e-3 + 4e-4 * sum(np.sin(2 * np.pi * f * tau + ph)
+                                 for f, ph in zip(freqs, phases))
+    np.testing.assert_allclose(ref, expected, rtol=0, atol=1e-15)
+    assert seq.phase != 'analysis'                   # 0.2 s later it moved on (release)
+
+
 def test_sequencer_aborts_to_the_safe_state():
     seq = GraspSequencer({}, T)
     for _ in range(400):

@@ -9,6 +9,13 @@
 - :func:`run_node` / :func:`run_nodes`: the ``main()`` of a node executable: EventsExecutor
   (SingleThreadedExecutor if unavailable), SIGINT/SIGTERM end it cleanly with exit code 0,
   a node may end itself with :func:`request_shutdown`.
+- :class:`AdapterParams`, :func:`check_clock_mode`, :func:`diagnostics_array`,
+  :func:`publish_final_diagnostics`, :data:`DATA_QOS`: what the lockstep node adapters
+  (cantilever, finger) share: their own and their core object's parameters with
+  all-or-nothing runtime changes, the clock mode, the /diagnostics status, the data QoS.
+- :class:`CdrTemplate` (``pack``, ``packer``), :func:`float64_from_cdr`,
+  :func:`force_from_cdr`, :func:`clock_from_cdr`, :func:`wrench_stamped_from_cdr`: the
+  hot path on serialized messages (publish and ``raw=True`` subscriptions).
 - :func:`wait_for_matched`, :func:`spin_until`, :class:`RemoteParameters`: bounded waits on
   the graph and a parameter-service client, for tests, bringup and benchmarks.
 """
@@ -17,6 +24,7 @@ from __future__ import annotations
 import os
 import select
 import signal
+import struct
 import sys
 import threading
 import time
@@ -29,6 +37,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.task import Future
@@ -40,7 +49,9 @@ __all__ = ['EXECUTOR_ENV', 'PARENT_PID_ENV', 'make_executor', 'descriptor_for',
            'declare_params', 'add_param_validator', 'undeclared_overrides', 'run_node',
            'run_nodes', 'request_shutdown', 'wait_for_matched', 'spin_until',
            'RemoteParameters', 'one_line', 'CdrTemplate', 'float64_from_cdr',
-           'wrench_stamped_from_cdr']
+           'wrench_stamped_from_cdr', 'force_from_cdr', 'clock_from_cdr', 'DATA_QOS',
+           'CLOCK_MODES', 'AdapterParams', 'check_clock_mode', 'diagnostics_array',
+           'publish_final_diagnostics']
 
 #: ``events`` (default) or ``single``: the executor :func:`run_node` uses.
 EXECUTOR_ENV = 'PIEZO_FORCE_EXECUTOR'
@@ -235,6 +246,111 @@ def add_param_validator(node: Node, specs: Sequence[ParamSpec],
     node.add_pre_set_parameters_callback(widen_integers)
     node.add_on_set_parameters_callback(on_set)
     return on_set
+
+
+# --- node adapters: parameters, clock mode, diagnostics ---------------------------
+
+#: QoS of the lockstep data topics (reliable, keep last 100), the same in every node of
+#: the graph (cantilever, finger, controller, identifier)
+DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                      history=HistoryPolicy.KEEP_LAST)
+#: the clock modes of the lockstep nodes (see the cantilever's module docstring)
+CLOCK_MODES = ('lockstep', 'wall')
+
+
+def check_clock_mode(where: str, value: str, running: str | None = None) -> None:
+    """``clock_mode`` must be one of :data:`CLOCK_MODES` and, once the node runs in
+    ``running``, stay that (a node cannot switch clocks while running)."""
+    if value not in CLOCK_MODES:
+        raise InputError(f'{where}: clock_mode: must be one of '
+                         f'{", ".join(CLOCK_MODES)}, got {value!r}')
+    if running is not None and value != running:
+        raise InputError(f'{where}: clock_mode: cannot change while running (restart '
+                         f'the node), got {value!r}')
+
+
+class AdapterParams:
+    """The parameters of a lockstep node that adapts a core object (the plant, the finger).
+
+    The node's own (``node_specs``, with ``clock_mode``; their values in :attr:`node`)
+    and the core object's (``core_specs``; start-up values in :attr:`core`) are declared
+    together with :func:`declare_params`, and the node's own checked: ``clock_mode``
+    (:func:`check_clock_mode`; fixed as :attr:`mode`), then ``check(values)``, which
+    raises :class:`InputError`. :meth:`watch` routes runtime changes through one
+    all-or-nothing step: the merged node values checked the same way, then
+    ``reconfigure(core changes)`` (either raises: the request is refused, nothing is
+    applied), then :attr:`node` is replaced, ``applied(old node values, node changes)``
+    runs and the change is logged.
+    """
+
+    def __init__(self, node: Node, node_specs: Sequence[ParamSpec],
+                 core_specs: Sequence[ParamSpec], check: Callable[[dict], None]):
+        self.owner = node
+        self.node_specs = list(node_specs)
+        self.core_specs = list(core_specs)
+        self.specs = self.node_specs + self.core_specs
+        values = declare_params(node, self.specs)
+        self.node = {s.name: values[s.name] for s in self.node_specs}
+        self.core = {s.name: values[s.name] for s in self.core_specs}
+        self._node_names = frozenset(self.node)
+        self._check = check
+        self._hooks: tuple = ()
+        check_clock_mode(node.get_name(), self.node['clock_mode'])
+        self.mode: str = self.node['clock_mode']
+        check(self.node)
+
+    def watch(self, reconfigure: Callable[[dict], None],
+              applied: Callable[[dict, dict], None] | None = None) -> None:
+        """Validate and apply runtime changes from now on (see the class docstring)."""
+        self._hooks = (reconfigure, applied)
+        add_param_validator(self.owner, self.specs, self._apply)
+
+    def _apply(self, changes: dict) -> None:
+        reconfigure, applied = self._hooks
+        node_changes = {k: v for k, v in changes.items() if k in self._node_names}
+        core_changes = {k: v for k, v in changes.items() if k not in self._node_names}
+        merged = {**self.node, **node_changes}
+        check_clock_mode(self.owner.get_name(), merged['clock_mode'], self.mode)
+        self._check(merged)
+        if core_changes:
+            reconfigure(core_changes)
+        old, self.node = self.node, merged
+        if applied is not None:
+            applied(old, node_changes)
+        self.owner.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k}={v!r}' for k, v in changes.items()))
+
+
+def diagnostics_array(name: str, hardware_id: str, counters: Mapping[str, Any],
+                      trouble: Iterable[str], ok_message: str, stamp_ns: int):
+    """A diagnostic_msgs/DiagnosticArray of one status: WARN naming the non-zero
+    ``trouble`` counters, else OK with ``ok_message``; every counter as a key/value;
+    stamped ``stamp_ns`` (sim time in lockstep)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    status = DiagnosticStatus()
+    status.name = name
+    status.hardware_id = hardware_id
+    trouble = [k for k in trouble if counters[k]]
+    if trouble:
+        status.level = DiagnosticStatus.WARN
+        status.message = ', '.join(f'{k} {counters[k]}' for k in trouble)
+    else:
+        status.level = DiagnosticStatus.OK
+        status.message = ok_message
+    status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
+    array = DiagnosticArray()
+    array.header.stamp.sec, array.header.stamp.nanosec = divmod(int(stamp_ns),
+                                                                 1_000_000_000)
+    array.status = [status]
+    return array
+
+
+def publish_final_diagnostics(node: Node, timeout: float = 0.5) -> None:
+    """``node.publish_diagnostics()`` and wait (bounded) until every reader acknowledged
+    it: the last status is delivered before the process exits."""
+    from rclpy.duration import Duration
+    node.publish_diagnostics()
+    node.diagnostics_pub.wait_for_all_acked(timeout=Duration(seconds=timeout))
 
 
 # --- running nodes -----------------------------------------------------------------
@@ -448,7 +564,6 @@ class CdrTemplate:
 
     def __init__(self, msg, fields: Mapping[str, tuple[str, Callable[[Any, Any], None]]]):
         import copy
-        import struct
 
         from rclpy.serialization import serialize_message
         self._buf = bytearray(serialize_message(msg))
@@ -478,17 +593,62 @@ class CdrTemplate:
             pack_into(buf, offset, value)
         return bytes(buf)
 
+    def packer(self, *names: str) -> Callable[..., bytes]:
+        """A function of the values of ``names`` (positional, in that order) returning the
+        serialized message: :meth:`pack` without its per-call keyword handling, for the
+        lockstep hot path (~0.3 µs instead of ~0.6 µs a message). It patches this
+        template's buffer, like :meth:`pack`: one thread per template."""
+        buf = self._buf
+        fields = [self._packers[name] for name in names]
+        if len(fields) == 1:
+            ((pack_into, offset),) = fields
+
+            def pack_one(value) -> bytes:
+                pack_into(buf, offset, value)
+                return bytes(buf)
+            return pack_one
+
+        def pack_many(*values) -> bytes:
+            for (pack_into, offset), value in zip(fields, values):
+                pack_into(buf, offset, value)
+            return bytes(buf)
+        return pack_many
+
+
+_LE_DOUBLE = struct.Struct('<d')
+_BE_DOUBLE = struct.Struct('>d')
+_LE_STAMP = struct.Struct('<iII')        # header.stamp sec, nanosec, frame_id length
+_BE_STAMP = struct.Struct('>iII')
+_LE_CLOCK = struct.Struct('<iI')
+_BE_CLOCK = struct.Struct('>iI')
+
 
 def float64_from_cdr(data: bytes) -> float:
     """The value of a serialized std_msgs/Float64 (for ``raw=True`` subscriptions)."""
-    import struct
-    return struct.unpack_from('<d' if data[1] == 1 else '>d', data, 4)[0]
+    return (_LE_DOUBLE if data[1] == 1 else _BE_DOUBLE).unpack_from(data, 4)[0]
+
+
+def force_from_cdr(data: bytes) -> tuple[int, float]:
+    """(``header.stamp`` in ns, ``wrench.force.x``) of a serialized
+    geometry_msgs/WrenchStamped: the two values a lockstep node needs of a force sample."""
+    if data[1] == 1:
+        sec, nanosec, length = _LE_STAMP.unpack_from(data, 4)
+        (fx,) = _LE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
+    else:
+        sec, nanosec, length = _BE_STAMP.unpack_from(data, 4)
+        (fx,) = _BE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
+    return sec * 1_000_000_000 + nanosec, fx
+
+
+def clock_from_cdr(data: bytes) -> int:
+    """The time (ns) of a serialized rosgraph_msgs/Clock."""
+    sec, nanosec = (_LE_CLOCK if data[1] == 1 else _BE_CLOCK).unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def wrench_stamped_from_cdr(data: bytes) -> tuple[int, int, str, tuple[float, ...]]:
     """A serialized geometry_msgs/WrenchStamped as ``(sec, nanosec, frame_id, (fx, fy,
     fz, tx, ty, tz))``, ~10x faster than deserializing the message (``raw=True``)."""
-    import struct
     end = '<' if data[1] == 1 else '>'
     sec, nanosec, length = struct.unpack_from(end + 'iII', data, 4)
     frame_id = data[16:16 + max(0, length - 1)].decode('utf-8')

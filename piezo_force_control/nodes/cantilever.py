@@ -15,9 +15,11 @@ Topics (relative names, so a namespace or remap moves them):
 Clock modes (``clock_mode``):
 
 ``lockstep``
-    Sim time. Sample k (time t_k) goes out as /clock, deflection, force, in that order;
-    then the node waits for the voltage answering it, u_k, steps the plant over
-    [t_k, t_k + T) and publishes sample k+1. If u_k has not come within
+    Sim time. Sample k (time t_k) goes out as /clock, deflection, force, in that order
+    (/clock first: a recorder logs what follows at t_k; force last: a reader that
+    answers the force has the deflection of the same sample already); then the node
+    waits for the voltage answering it, u_k, steps the plant over [t_k, t_k + T) and
+    publishes sample k+1. If u_k has not come within
     ``lockstep_timeout`` (wall s), it steps with the last valid voltage ("missing"). A
     voltage sent (DDS source time) before the sample it would answer was published
     answers an earlier sample: it is dropped ("late"). The run starts when a voltage
@@ -40,37 +42,27 @@ from __future__ import annotations
 import math
 import time
 
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
 from ..errors import InputError
 from ..physics import NODE_SPECS, CantileverPlant
-from ._ros import (CdrTemplate, add_param_validator, declare_params, float64_from_cdr,
+from ._ros import (CLOCK_MODES, DATA_QOS, AdapterParams, CdrTemplate,
+                   diagnostics_array, float64_from_cdr, publish_final_diagnostics,
                    request_shutdown, run_node)
 
-CLOCK_MODES = ('lockstep', 'wall')
+__all__ = ['CantileverNode', 'main', 'CLOCK_MODES', 'LOCKSTEP_INPUTS']
+
 LOCKSTEP_INPUTS = ('voltage', 'finger')
 #: shortest wall-mode timer period, s (Python timers cannot tick at 10 kHz)
 WALL_TICK = 1e-3
 #: most samples a wall-mode tick produces to catch up; beyond, samples are skipped
 WALL_MAX_CATCH_UP = 200
-
-DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
-
-
-def _stamp(seconds: float, msg: Time | None = None) -> Time:
-    """``seconds`` as a builtin_interfaces/Time (rounded to the nanosecond)."""
-    msg = msg if msg is not None else Time()
-    msg.sec, msg.nanosec = divmod(int(round(seconds * 1e9)), 1_000_000_000)
-    return msg
 
 
 def _set_data(msg, value) -> None:
@@ -97,11 +89,14 @@ def _set_force_x(msg, value) -> None:
     msg.wrench.force.x = value
 
 
-def _force_template(frame_id: str) -> CdrTemplate:
+def _force_packer(frame_id: str):
+    """``pack(sec, nanosec, fx) -> bytes``: a serialized force sample in ``frame_id``."""
     msg = WrenchStamped()
     msg.header.frame_id = frame_id
-    return CdrTemplate(msg, {'sec': ('i', _set_stamp_sec), 'nanosec': ('I', _set_stamp_nanosec),
-                             'fx': ('d', _set_force_x)})
+    template = CdrTemplate(msg, {'sec': ('i', _set_stamp_sec),
+                                 'nanosec': ('I', _set_stamp_nanosec),
+                                 'fx': ('d', _set_force_x)})
+    return template.packer('sec', 'nanosec', 'fx')
 
 
 class _Input:
@@ -111,6 +106,7 @@ class _Input:
         self.name = name
         self.value = initial      # last valid value, held on timeouts and NaN
         self.ready = False        # an answer to the current sample has arrived
+        self.awaited = False      # in lockstep_inputs: a lockstep step waits for it
         self.received = 0
         self.rejected = 0         # NaN/inf
         self.late = 0             # sent before the sample it could answer
@@ -122,19 +118,18 @@ class CantileverNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('cantilever', **kwargs)
-        self.plant_specs = CantileverPlant.parameter_specs()
-        self.node_specs = list(NODE_SPECS)
-        self.specs = self.node_specs + self.plant_specs
-        values = declare_params(self, self.specs)
-        self.node_params = {s.name: values[s.name] for s in self.node_specs}
-        self._check_node_params(self.node_params, initial=True)
-        plant_params = {s.name: values[s.name] for s in self.plant_specs}
-        self.plant = CantileverPlant.from_params(plant_params, where=self.get_name())
-        add_param_validator(self, self.specs, self._apply_changes)
+        self.params = AdapterParams(self, NODE_SPECS, CantileverPlant.parameter_specs(),
+                                    self._check_node_params)
+        self.mode = self.params.mode
+        self.plant = CantileverPlant.from_params(self.params.core, where=self.get_name())
+        _warm_up(self.params.core)
+        self.params.watch(self._reconfigure_plant, self._changed)
 
-        self.mode = self.node_params['clock_mode']
         self.inputs = {'voltage': _Input('voltage', 0.0),
                        'finger': _Input('finger', 0.0)}
+        self._awaited_inputs: tuple[_Input, ...] = ()
+        self._steps_wanted: int | None = None
+        self._refresh()
         self.steps = 0                 # plant steps taken
         self.published = 0             # samples published
         self.extra_voltages = 0        # voltages after the run ended
@@ -149,10 +144,12 @@ class CantileverNode(Node):
         self._wall_start = 0.0
 
         # Serialized once, patched per sample: ~5x cheaper publishing than messages.
-        self._force_cdr = _force_template(self.node_params['frame_id'])
-        self._deflection_cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
-        self._clock_cdr = CdrTemplate(Clock(), {'sec': ('i', _set_clock_sec),
-                                                'nanosec': ('I', _set_clock_nanosec)})
+        self._pack_force = _force_packer(self.params.node['frame_id'])
+        self._pack_deflection = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer(
+            'data')
+        self._pack_clock = CdrTemplate(Clock(), {'sec': ('i', _set_clock_sec),
+                                                 'nanosec': ('I', _set_clock_nanosec)}
+                                       ).packer('sec', 'nanosec')
         self.force_pub = self.create_publisher(WrenchStamped, 'cantilever/force', DATA_QOS)
         self.deflection_pub = self.create_publisher(Float64, 'cantilever/deflection',
                                                     DATA_QOS)
@@ -181,36 +178,35 @@ class CantileverNode(Node):
         return self.create_timer(period, callback, clock=self._steady)
 
     # --- parameters -------------------------------------------------------------------
-    def _check_node_params(self, params: dict, initial: bool = False) -> None:
+    def _check_node_params(self, params: dict) -> None:
         where = self.get_name()
-        if params['clock_mode'] not in CLOCK_MODES:
-            raise InputError(f'{where}: clock_mode: must be one of '
-                             f'{", ".join(CLOCK_MODES)}, got {params["clock_mode"]!r}')
-        if not initial and params['clock_mode'] != self.mode:
-            raise InputError(f'{where}: clock_mode: cannot change while running '
-                             f'(restart the node), got {params["clock_mode"]!r}')
         inputs = params['lockstep_inputs']
         if not inputs or any(name not in LOCKSTEP_INPUTS for name in inputs):
             raise InputError(f'{where}: lockstep_inputs: must be a non-empty subset of '
                              f'{", ".join(LOCKSTEP_INPUTS)}, got {inputs!r}')
 
-    def _apply_changes(self, changes: dict) -> None:
-        """Validate and apply one batch of parameter changes, all or nothing."""
-        node_changes = {k: v for k, v in changes.items() if k in self.node_params}
-        plant_changes = {k: v for k, v in changes.items() if k not in self.node_params}
-        merged = {**self.node_params, **node_changes}
-        self._check_node_params(merged)
-        if plant_changes:
-            old_rate = self.plant.params['sample_rate']
-            self.plant.reconfigure(plant_changes, where=self.get_name())   # or InputError
-            if self.mode == 'wall' and self._timer is not None and \
-                    self.plant.params['sample_rate'] != old_rate:
-                self._restart_wall_timer()
-        if merged['frame_id'] != self.node_params['frame_id']:
-            self._force_cdr = _force_template(merged['frame_id'])
-        self.node_params = merged
-        self.get_logger().info('parameters changed: ' + ', '.join(
-            f'{k}={v!r}' for k, v in changes.items()))
+    def _reconfigure_plant(self, changes: dict) -> None:
+        old_rate = self.plant.params['sample_rate']
+        self.plant.reconfigure(changes, where=self.get_name())   # or InputError
+        if self.mode == 'wall' and self._timer is not None and \
+                self.plant.params['sample_rate'] != old_rate:
+            self._restart_wall_timer()
+
+    def _changed(self, old: dict, node_changes: dict) -> None:
+        if self.params.node['frame_id'] != old['frame_id']:
+            self._pack_force = _force_packer(self.params.node['frame_id'])
+        self._refresh()
+
+    def _refresh(self) -> None:
+        """What the hot path reads, from the current parameters: the awaited inputs and
+        the number of steps wanted (``duration``)."""
+        names = self.params.node['lockstep_inputs']
+        for item in self.inputs.values():
+            item.awaited = item.name in names
+        self._awaited_inputs = tuple(self.inputs[name] for name in names)
+        duration = self.params.node['duration']
+        self._steps_wanted = (max(1, int(round(duration * self.plant.params['sample_rate'])))
+                              if duration > 0 else None)
 
     # --- start ------------------------------------------------------------------------
     def _matched(self) -> bool:
@@ -221,11 +217,11 @@ class CantileverNode(Node):
     def _try_start(self) -> None:
         waited = time.monotonic() - self._created
         if not self._matched():
-            if waited < self.node_params['start_timeout']:
+            if waited < self.params.node['start_timeout']:
                 return
             self.get_logger().warning(
                 f'starting without a matched voltage publisher and force subscriber '
-                f'after start_timeout = {self.node_params["start_timeout"]} s')
+                f'after start_timeout = {self.params.node["start_timeout"]} s')
         self._start_timer.cancel()
         self.destroy_timer(self._start_timer)
         self._start_timer = None
@@ -233,30 +229,27 @@ class CantileverNode(Node):
         self._wall_start = time.monotonic()
         if self.mode == 'lockstep':
             self._publish_sample(self.plant.measure())
-            period = min(max(self.node_params['lockstep_timeout'] / 4.0, 1e-3), 0.05)
+            period = min(max(self.params.node['lockstep_timeout'] / 4.0, 1e-3), 0.05)
             self._timer = self._steady_timer(period, self._check_timeout)
         else:
             self._restart_wall_timer()
 
     # --- lockstep ---------------------------------------------------------------------
     def _publish_sample(self, sample) -> None:
-        """Sample k out: /clock, deflection, force (the controller reacts on force)."""
+        """Sample k out: /clock, deflection, force (see the module docstring)."""
         self._sent_ns = time.time_ns()
         self._wait_start = time.monotonic()
-        for item in self.inputs.values():
-            item.ready = False
+        inputs = self.inputs
+        inputs['voltage'].ready = inputs['finger'].ready = False
         stamp_ns = int(round(sample.t * 1e9))
         if self.mode == 'wall':
             stamp_ns += self._wall_epoch_ns
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         if self.clock_pub is not None:
-            self.clock_pub.publish(self._clock_cdr.pack(sec=sec, nanosec=nanosec))
-        self.deflection_pub.publish(self._deflection_cdr.pack(data=sample.deflection))
-        self.force_pub.publish(self._force_cdr.pack(sec=sec, nanosec=nanosec, fx=sample.force))
+            self.clock_pub.publish(self._pack_clock(sec, nanosec))
+        self.deflection_pub.publish(self._pack_deflection(sample.deflection))
+        self.force_pub.publish(self._pack_force(sec, nanosec, sample.force))
         self.published += 1
-
-    def _awaited(self) -> list[_Input]:
-        return [self.inputs[name] for name in self.node_params['lockstep_inputs']]
 
     def _on_input(self, item: _Input, value: float, info) -> None:
         item.received += 1
@@ -281,8 +274,10 @@ class CantileverNode(Node):
         if finite:
             item.value = value
         item.ready = True
-        if all(i.ready for i in self._awaited()):
-            self._step()
+        for awaited in self._awaited_inputs:
+            if not awaited.ready:
+                return
+        self._step()
 
     def _on_voltage(self, data: bytes, info=None) -> None:
         self._on_input(self.inputs['voltage'], float64_from_cdr(data), info)
@@ -290,7 +285,7 @@ class CantileverNode(Node):
     def _on_finger(self, data: bytes, info=None) -> None:
         item = self.inputs['finger']
         value = float64_from_cdr(data)
-        if 'finger' in self.node_params['lockstep_inputs'] or self.mode == 'wall':
+        if item.awaited or self.mode == 'wall':
             self._on_input(item, value, info)
         elif math.isfinite(value):
             item.value = value
@@ -310,8 +305,8 @@ class CantileverNode(Node):
     def _check_timeout(self) -> None:
         if self.finished or not self.started:
             return
-        if time.monotonic() - self._wait_start >= self.node_params['lockstep_timeout']:
-            for item in self._awaited():
+        if time.monotonic() - self._wait_start >= self.params.node['lockstep_timeout']:
+            for item in self._awaited_inputs:
                 if not item.ready:
                     item.missing += 1
                     if item.missing <= 5 or item.missing % 1000 == 0:
@@ -321,28 +316,30 @@ class CantileverNode(Node):
                             f'({item.missing} missing so far)')
             self._step()
 
-    def _steps_wanted(self) -> int | None:
-        duration = self.node_params['duration']
-        if duration <= 0:
-            return None
-        return max(1, int(round(duration * self.plant.params['sample_rate'])))
-
-    def _step(self) -> None:
-        sample = self.plant.step(self.inputs['voltage'].value,
-                                 finger_position=self.inputs['finger'].value,
+    def _step_plant(self):
+        """One plant step on the held inputs; None once ``duration`` is reached (the
+        node finishes), else the new sample."""
+        inputs = self.inputs
+        sample = self.plant.step(inputs['voltage'].value,
+                                 finger_position=inputs['finger'].value,
                                  tip_force=self.tip_load)
         self.steps += 1
-        wanted = self._steps_wanted()
+        wanted = self._steps_wanted
         if wanted is not None and self.steps >= wanted:
             self._finish()
-            return
-        self._publish_sample(sample)
+            return None
+        return sample
+
+    def _step(self) -> None:
+        sample = self._step_plant()
+        if sample is not None:
+            self._publish_sample(sample)
 
     def _finish(self) -> None:
         self.finished = True
         if self._timer is not None:
             self._timer.cancel()
-        self.get_logger().info(f'duration {self.node_params["duration"]:g} s reached')
+        self.get_logger().info(f'duration {self.params.node["duration"]:g} s reached')
         request_shutdown(self, 0, 'duration reached')
 
     # --- wall clock -------------------------------------------------------------------
@@ -368,13 +365,7 @@ class CantileverNode(Node):
             due = WALL_MAX_CATCH_UP
         for _ in range(max(0, due)):
             self._publish_sample(self.plant.measure())
-            self.plant.step(self.inputs['voltage'].value,
-                            finger_position=self.inputs['finger'].value,
-                            tip_force=self.tip_load)
-            self.steps += 1
-            wanted = self._steps_wanted()
-            if wanted is not None and self.steps >= wanted:
-                self._finish()
+            if self._step_plant() is None:
                 return
 
     # --- diagnostics ------------------------------------------------------------------
@@ -396,32 +387,17 @@ class CantileverNode(Node):
         return out
 
     def publish_diagnostics(self) -> None:
-        counters = self.counters()
-        status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: plant'
-        status.hardware_id = self.get_fully_qualified_name()
-        trouble = [k for k in ('voltage_rejected', 'voltage_late', 'voltage_missing',
-                               'finger_rejected', 'finger_late', 'finger_missing',
-                               'skipped_samples') if counters[k]]
-        if trouble:
-            status.level = DiagnosticStatus.WARN
-            status.message = ', '.join(f'{k} {counters[k]}' for k in trouble)
-        else:
-            status.level = DiagnosticStatus.OK
-            status.message = 'running' if self.started else 'waiting for a controller'
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in counters.items()]
-        array = DiagnosticArray()
-        if self.mode == 'lockstep':
-            _stamp(self.plant.time, array.header.stamp)
-        else:
-            array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [status]
-        self.diagnostics_pub.publish(array)
+        stamp_ns = (int(round(self.plant.time * 1e9)) if self.mode == 'lockstep'
+                    else self.get_clock().now().nanoseconds)
+        self.diagnostics_pub.publish(diagnostics_array(
+            f'{self.get_name()}: plant', self.get_fully_qualified_name(), self.counters(),
+            ('voltage_rejected', 'voltage_late', 'voltage_missing', 'finger_rejected',
+             'finger_late', 'finger_missing', 'skipped_samples'),
+            'running' if self.started else 'waiting for a controller', stamp_ns))
 
     def on_shutdown(self) -> None:
         """Final diagnostics (delivered before exit) and a summary line in the log."""
-        self.publish_diagnostics()
-        self.diagnostics_pub.wait_for_all_acked(timeout=_duration(0.5))
+        publish_final_diagnostics(self)
         c = self.counters()
         self.get_logger().info(
             f'stopped after {c["steps"]} steps, sim time {c["sim_time_s"]:.6f} s; voltages: '
@@ -429,9 +405,13 @@ class CantileverNode(Node):
             f'{c["voltage_late"]} late, {c["voltage_missing"]} missing')
 
 
-def _duration(seconds: float):
-    from rclpy.duration import Duration
-    return Duration(seconds=seconds)
+def _warm_up(plant_params: dict) -> None:
+    """Step a scratch plant of the same parameters once: the first call of each numba
+    kernel of the plant loads it from the cache (~10 ms), which must not hit the
+    lockstep's first sample (the node's own plant is untouched)."""
+    scratch = CantileverPlant.from_params(plant_params)
+    scratch.step(0.0, finger_position=0.0, tip_force=0.0)
+    scratch.measure()
 
 
 def main(args=None) -> int:

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import bisect
 import math
-import struct
 import threading
 import time
 from collections import deque
@@ -48,13 +47,10 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
 
-from ._ros import CdrTemplate, make_executor
+from ._ros import DATA_QOS, CdrTemplate, clock_from_cdr, float64_from_cdr, force_from_cdr
+from ._ros import make_executor
 
 __all__ = ['ControlLoop', 'DATA_QOS', 'VOLTAGE_QOS', 'PHASE_QOS', 'SENSOR_STATES']
-
-#: the cantilever's data QoS (reliable, keep last 100)
-DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
 #: the outputs (cantilever/voltage, the grasp references): a deep writer history, so that
 #: a recorder or monitor lagging by up to 10000 samples (1 s at 10 kHz; lags of 0.3 s
 #: lost samples with 1000 on this loaded machine, measured) loses nothing; KEEP_LAST, so
@@ -85,34 +81,10 @@ CLOCK_WATCH_PERIOD = 0.025
 #: force samples answered normally after which /clock is unsubscribed again
 CLOCK_UNWATCH_SAMPLES = 1000
 
-_LE_HEADER = struct.Struct('<iII')      # stamp sec, nanosec, frame_id length (CDR LE)
-_BE_HEADER = struct.Struct('>iII')
-_LE_DOUBLE = struct.Struct('<d')
-_BE_DOUBLE = struct.Struct('>d')
-
-
 def _set_data(msg, value) -> None:
     msg.data = value
 
 
-def _parse_force(data: bytes) -> tuple[int, float]:
-    """(stamp ns, wrench.force.x) of a serialized geometry_msgs/WrenchStamped."""
-    if data[1] == 1:
-        sec, nanosec, length = _LE_HEADER.unpack_from(data, 4)
-        (fx,) = _LE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
-    else:
-        sec, nanosec, length = _BE_HEADER.unpack_from(data, 4)
-        (fx,) = _BE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
-    return sec * 1_000_000_000 + nanosec, fx
-
-
-def _parse_float64(data: bytes) -> float:
-    return (_LE_DOUBLE if data[1] == 1 else _BE_DOUBLE).unpack_from(data, 4)[0]
-
-
-def _parse_clock(data: bytes) -> int:
-    sec, nanosec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
-    return sec * 1_000_000_000 + nanosec
 
 
 class ControlLoop(Node):
@@ -210,7 +182,7 @@ class ControlLoop(Node):
         self._swaps_seen = controller.swaps
         self._start_checked = False
 
-        self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
+        self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
         self.voltage_pub = None
         self.voltage_sub = None
         self.reference_pub = self.finger_pub = self.phase_pub = None
@@ -350,7 +322,7 @@ class ControlLoop(Node):
             self._publish_phase()
 
     def _publish(self, voltage: float) -> None:
-        self.voltage_pub.publish(self._cdr.pack(data=voltage))
+        self.voltage_pub.publish(self._pack(voltage))
         self.answers += 1
 
     # --- sensor state -----------------------------------------------------------------
@@ -399,9 +371,9 @@ class ControlLoop(Node):
             self.notify()
 
     # --- lockstep ---------------------------------------------------------------------
-    def _on_force_lockstep(self, data: bytes) -> None:
-        t0 = time.perf_counter_ns()
-        stamp, fx = _parse_force(data)
+    def _take_sample(self, stamp: int, fx: float) -> int | None:
+        """A lockstep force sample's bookkeeping, after the posted commands: its index,
+        or None while disabled (the sensor state is tracked, nothing is answered)."""
         if self._commands:
             self._run_commands()
         k = self.samples
@@ -413,6 +385,37 @@ class ControlLoop(Node):
             self.last_valid_ns = stamp if self.clock_ns is None else self.clock_ns
         if not self.enabled:
             self._track_sensor(stamp, fx)
+            return None
+        return k
+
+    def _answer(self, stamp: int, voltage: float, references: tuple[float, float] | None,
+                t0: int, step_ns: int) -> None:
+        """Answer the sample of ``stamp`` (unless /clock already did): the grasp's
+        ``references`` (force, finger) first if any, then the voltage; then the timing
+        figures (``t0``: the callback's start). References first: the finger steps on
+        them and must have stepped before it can answer the next sample, the longer
+        path (measured, processes: 1560 vs 1390 steps/s with the voltage first)."""
+        if stamp > self.answered_ns:
+            if not self._start_checked:
+                self._wait_for_subscribers()
+                t0 = time.perf_counter_ns()          # the start wait is not the loop's
+            p0 = time.perf_counter_ns()
+            if references is not None:
+                self._publish_references(*references)
+            self._publish(voltage)
+            self.answered_ns = stamp
+            t1 = time.perf_counter_ns()
+            self.publish_ns_sum += t1 - p0
+        else:
+            self.unanswered += 1                     # already answered on /clock
+            t1 = time.perf_counter_ns()
+        self._account(step_ns, t1 - t0)
+
+    def _on_force_lockstep(self, data: bytes) -> None:
+        t0 = time.perf_counter_ns()
+        stamp, fx = force_from_cdr(data)
+        k = self._take_sample(stamp, fx)
+        if k is None:
             return
         ctrl = self.ctrl
         if fx - fx == 0.0:                                   # finite
@@ -435,35 +438,14 @@ class ControlLoop(Node):
                 v = ctrl.step(fx, self._reference_at(stamp))
             s1 = time.perf_counter_ns()
         self._after_step(k, stamp)
-        if stamp > self.answered_ns:
-            if not self._start_checked:
-                self._wait_for_subscribers()
-                t0 = time.perf_counter_ns()          # the start wait is not the loop's
-            p0 = time.perf_counter_ns()
-            self._publish(v)
-            self.answered_ns = stamp
-            t1 = time.perf_counter_ns()
-            self.publish_ns_sum += t1 - p0
-        else:
-            self.unanswered += 1                     # already answered on /clock
-            t1 = time.perf_counter_ns()
-        self._account(s1 - s0, t1 - t0)
+        self._answer(stamp, v, None, t0, s1 - s0)
 
     def _on_force_grasp(self, data: bytes) -> None:
         """Lockstep with the grasp sequence: as run_gripper, sample for sample."""
         t0 = time.perf_counter_ns()
-        stamp, fx = _parse_force(data)
-        if self._commands:
-            self._run_commands()
-        k = self.samples
-        self.samples = k + 1
-        if self.last_stamp_ns is not None:
-            self.sample_period_ns = stamp - self.last_stamp_ns
-        self.last_stamp_ns = stamp
-        if self.last_valid_ns is None:
-            self.last_valid_ns = stamp if self.clock_ns is None else self.clock_ns
-        if not self.enabled:
-            self._track_sensor(stamp, fx)
+        stamp, fx = force_from_cdr(data)
+        k = self._take_sample(stamp, fx)
+        if k is None:
             return
         ctrl = self.ctrl
         s0 = time.perf_counter_ns()
@@ -486,26 +468,13 @@ class ControlLoop(Node):
         s1 = time.perf_counter_ns()
         self.grasp_force_reference, self.grasp_finger_reference = r, p
         self._after_step(k, stamp)
-        if stamp > self.answered_ns:
-            if not self._start_checked:
-                self._wait_for_subscribers()
-                t0 = time.perf_counter_ns()
-            p0 = time.perf_counter_ns()
-            self._publish_references(r, p)   # first: the finger's answer is the longer path
-            self._publish(v)
-            self.answered_ns = stamp
-            t1 = time.perf_counter_ns()
-            self.publish_ns_sum += t1 - p0
-        else:
-            self.unanswered += 1
-            t1 = time.perf_counter_ns()
-        self._account(s1 - s0, t1 - t0)
+        self._answer(stamp, v, (r, p), t0, s1 - s0)
         if self.sequencer.phase != self.grasp_phase:
             self._publish_phase()              # after this sample's answer went out
 
     def _publish_references(self, force_reference: float, finger_reference: float) -> None:
-        self.reference_pub.publish(self._cdr.pack(data=force_reference))
-        self.finger_pub.publish(self._cdr.pack(data=finger_reference))
+        self.reference_pub.publish(self._pack(force_reference))
+        self.finger_pub.publish(self._pack(finger_reference))
 
     def _publish_phase(self) -> None:
         seq = self.sequencer
@@ -524,7 +493,7 @@ class ControlLoop(Node):
             self.callback_ns_max = callback_ns
 
     def _on_clock(self, data: bytes) -> None:
-        t = _parse_clock(data)
+        t = clock_from_cdr(data)
         self.clock_ns = t
         if self._commands:
             self._run_commands()
@@ -577,7 +546,7 @@ class ControlLoop(Node):
 
     # --- wall clock -------------------------------------------------------------------
     def _on_force_wall(self, data: bytes) -> None:
-        stamp, fx = _parse_force(data)
+        stamp, fx = force_from_cdr(data)
         now = time.monotonic_ns()
         self.samples += 1
         if self.last_stamp_ns is not None:
@@ -633,7 +602,7 @@ class ControlLoop(Node):
 
     # --- reference ------------------------------------------------------------------
     def _on_reference(self, data: bytes) -> None:
-        value = _parse_float64(data)
+        value = float64_from_cdr(data)
         self.references_received += 1
         if self.reference_table is not None or not math.isfinite(value):
             self.references_rejected += 1
@@ -670,7 +639,7 @@ class ControlLoop(Node):
                 raw=True)
 
     def _on_voltage_observed(self, data: bytes) -> None:
-        value = _parse_float64(data)
+        value = float64_from_cdr(data)
         if math.isfinite(value) and not self.enabled:
             self.observed_voltage = value
 

@@ -37,52 +37,28 @@ validated (refused with the reason) and applied keeping the state.
 from __future__ import annotations
 
 import math
-import struct
 import time
 from collections import deque
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from ..errors import InputError
 from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
-from ._ros import CdrTemplate, add_param_validator, declare_params, request_shutdown, run_node
+from ._ros import (CLOCK_MODES, DATA_QOS, AdapterParams, CdrTemplate,
+                   diagnostics_array, float64_from_cdr, force_from_cdr,
+                   publish_final_diagnostics, request_shutdown, run_node)
 
-__all__ = ['FingerNode', 'main', 'LOCKSTEP_INPUTS']
+__all__ = ['FingerNode', 'main', 'LOCKSTEP_INPUTS', 'CLOCK_MODES']
 
-CLOCK_MODES = ('lockstep', 'wall')
 LOCKSTEP_INPUTS = ('force', 'deflection', 'position_reference', 'force_reference')
 WALL_TICK = 1e-3
 WALL_MAX_CATCH_UP = 200
 START_WAIT = 10.0          # s, longest wait for matched finger/position subscribers
-
-DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
-
-_LE_HEADER = struct.Struct('<iII')
-_BE_HEADER = struct.Struct('>iII')
-_LE_DOUBLE = struct.Struct('<d')
-_BE_DOUBLE = struct.Struct('>d')
-
-
-def _parse_force(data: bytes) -> tuple[int, float]:
-    """(stamp ns, wrench.force.x) of a serialized geometry_msgs/WrenchStamped."""
-    if data[1] == 1:
-        sec, nanosec, length = _LE_HEADER.unpack_from(data, 4)
-        (fx,) = _LE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
-    else:
-        sec, nanosec, length = _BE_HEADER.unpack_from(data, 4)
-        (fx,) = _BE_DOUBLE.unpack_from(data, 4 + ((12 + length + 7) & ~7))
-    return sec * 1_000_000_000 + nanosec, fx
-
-
-def _parse_float64(data: bytes) -> float:
-    return (_LE_DOUBLE if data[1] == 1 else _BE_DOUBLE).unpack_from(data, 4)[0]
 
 
 def _set_data(msg, value) -> None:
@@ -100,6 +76,7 @@ class _Stream:
         self.received = 0
         self.rejected = 0          # non-finite
         self.missing = 0           # steps taken without it (timeout)
+        self.awaited = False       # lockstep: queued, a step waits for it (else latest)
 
     def push(self, value: float) -> None:
         self.received += 1
@@ -117,18 +94,14 @@ class FingerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('finger', **kwargs)
-        self.node_specs = list(FINGER_NODE_SPECS)
-        self.finger_specs = finger_parameter_specs()
-        self.specs = self.node_specs + self.finger_specs
-        values = declare_params(self, self.specs)
-        self.node_params = {s.name: values[s.name] for s in self.node_specs}
-        self._check_node_params(self.node_params, initial=True)
-        self.finger = Finger({s.name: values[s.name] for s in self.finger_specs},
-                             where=self.get_name())
-        add_param_validator(self, self.specs, self._apply_changes)
-        self.mode = self.node_params['clock_mode']
+        self.params = AdapterParams(self, FINGER_NODE_SPECS, finger_parameter_specs(),
+                                    self._check_node_params)
+        self.mode = self.params.mode
+        self.finger = Finger(self.params.core, where=self.get_name())
+        _warm_up(self.params.core)
+        self.params.watch(self._reconfigure_finger, self._changed)
 
-        reference = self.node_params['reference']
+        reference = self.params.node['reference']
         self.streams = {'force': _Stream('force', 0.0, hold_nan=False),
                         'deflection': _Stream('deflection', 0.0, hold_nan=False),
                         'position_reference': _Stream('position_reference', reference),
@@ -149,7 +122,7 @@ class FingerNode(Node):
         self._first_rx = None           # monotonic s: the first force sample (run span)
         self._last_step = None          # monotonic s: the last step
 
-        self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
+        self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
         self.position_pub = self.create_publisher(Float64, 'finger/position', DATA_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.force_sub = self.create_subscription(WrenchStamped, 'cantilever/force',
@@ -167,7 +140,7 @@ class FingerNode(Node):
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
         if self.mode == 'lockstep':
-            period = min(max(self.node_params['lockstep_timeout'] / 4.0, 1e-3), 0.05)
+            period = min(max(self.params.node['lockstep_timeout'] / 4.0, 1e-3), 0.05)
             self._timer = self.create_timer(period, self._check_timeout, clock=self._steady)
         else:
             self._wall_start = time.monotonic()
@@ -183,14 +156,8 @@ class FingerNode(Node):
             f'{", ".join(self._awaited_names())}')
 
     # --- parameters -------------------------------------------------------------------
-    def _check_node_params(self, params: dict, initial: bool = False) -> None:
+    def _check_node_params(self, params: dict) -> None:
         where = self.get_name()
-        if params['clock_mode'] not in CLOCK_MODES:
-            raise InputError(f'{where}: clock_mode: must be one of '
-                             f'{", ".join(CLOCK_MODES)}, got {params["clock_mode"]!r}')
-        if not initial and params['clock_mode'] != self.mode:
-            raise InputError(f'{where}: clock_mode: cannot change while running (restart '
-                             f'the node), got {params["clock_mode"]!r}')
         inputs = params['lockstep_inputs']
         if any(name not in LOCKSTEP_INPUTS for name in inputs) or \
                 not {'force', 'deflection'} <= set(inputs):
@@ -200,32 +167,33 @@ class FingerNode(Node):
             raise InputError(f'{where}: reference: must be finite, got '
                              f'{params["reference"]!r}')
 
-    def _apply_changes(self, changes: dict) -> None:
-        node_names = {s.name for s in self.node_specs}
-        node_changes = {k: v for k, v in changes.items() if k in node_names}
-        finger_changes = {k: v for k, v in changes.items() if k not in node_names}
-        merged = {**self.node_params, **node_changes}
-        self._check_node_params(merged)
-        if finger_changes:
-            self.finger.reconfigure(finger_changes, where=self.get_name())   # or InputError
+    def _reconfigure_finger(self, changes: dict) -> None:
+        self.finger.reconfigure(changes, where=self.get_name())   # or InputError
+
+    def _changed(self, old: dict, node_changes: dict) -> None:
         if 'reference' in node_changes:
             self.streams['position_reference'].latest = float(node_changes['reference'])
-        self.node_params = merged
         self._refresh_awaited()
-        self.get_logger().info('parameters changed: ' + ', '.join(
-            f'{k}={v!r}' for k, v in changes.items()))
 
     def _awaited_names(self) -> list[str]:
-        return [n for n in LOCKSTEP_INPUTS if n in self.node_params['lockstep_inputs']]
+        return [n for n in LOCKSTEP_INPUTS if n in self.params.node['lockstep_inputs']]
 
     def _refresh_awaited(self) -> None:
-        """The reference streams each lockstep step waits for (after a change)."""
-        self._awaited_refs = [self.streams[n] for n in self._awaited_names()
+        """What the hot path reads, after a change: the reference streams each lockstep
+        step waits for, which streams are queued, and the steps wanted (``duration``)."""
+        names = self._awaited_names()
+        lockstep = self.mode == 'lockstep'
+        for name, stream in self.streams.items():
+            stream.awaited = lockstep and name in names
+        self._awaited_refs = [self.streams[n] for n in names
                               if n in ('position_reference', 'force_reference')]
+        duration = self.params.node['duration']
+        self._steps_wanted = (max(1, int(round(duration / self.finger.sample_period)))
+                              if duration > 0 else None)
 
     # --- inputs -----------------------------------------------------------------------
     def _on_force(self, data: bytes) -> None:
-        stamp, fx = _parse_force(data)
+        stamp, fx = force_from_cdr(data)
         if self.finished:
             self.extra_samples += 1
             return
@@ -253,9 +221,9 @@ class FingerNode(Node):
         self._on_value('force_reference', data)
 
     def _on_value(self, name: str, data: bytes) -> None:
-        value = _parse_float64(data)
+        value = float64_from_cdr(data)
         stream = self.streams[name]
-        if self.mode == 'wall' or name not in self.node_params['lockstep_inputs']:
+        if not stream.awaited:              # wall clock, or a reference not waited for
             stream.received += 1
             if math.isfinite(value):
                 stream.latest = value
@@ -266,25 +234,37 @@ class FingerNode(Node):
             self.extra_samples += 1
             return
         stream.push(value)
-        self._advance()
+        # After every _advance the current sample is answered or no force is queued, so
+        # a value other than a force can only complete a step: try one only then.
+        if self._answered and self._step_ready():
+            self._advance()
+
+    def _step_ready(self) -> bool:
+        """Every input of the next step is queued."""
+        streams = self.streams
+        if not (streams['force'].queue and streams['deflection'].queue):
+            return False
+        for stream in self._awaited_refs:
+            if not stream.queue:
+                return False
+        return True
 
     # --- lockstep ---------------------------------------------------------------------
     def _wait_for_subscribers(self) -> None:
         self._start_checked = True
-        wanted = self.node_params['start_subscribers']
+        wanted = self.params.node['start_subscribers']
         deadline = time.monotonic() + START_WAIT
         while self.position_pub.get_subscription_count() < wanted and \
                 time.monotonic() < deadline:
             time.sleep(0.002)
 
     def _publish(self, value: float) -> None:
-        self.position_pub.publish(self._cdr.pack(data=value))
+        self.position_pub.publish(self._pack(value))
         self.published += 1
 
     def _advance(self) -> None:
         """Answer and step as far as the queued inputs allow (see the module docstring)."""
-        streams = self.streams
-        force, deflection = streams['force'], streams['deflection']
+        force = self.streams['force']
         awaited = self._awaited_refs
         while not self.finished:
             if not self._answered:
@@ -295,7 +275,7 @@ class FingerNode(Node):
                 self._publish(self.finger.position)
                 self._answered = True
                 self._wait_since = time.monotonic()
-            if not (force.queue and deflection.queue and all(s.queue for s in awaited)):
+            if not self._step_ready():
                 return
             self._step_with([s.queue.popleft() for s in awaited], awaited)
 
@@ -315,19 +295,25 @@ class FingerNode(Node):
             else:
                 r = value
         self.finger.step(p, F, dc, r)
-        self.steps += 1
+        self._count_step()
         self._last_step = time.monotonic()
         self._answered = False
         self._wait_since = None
-        wanted = self._steps_wanted()
+
+    def _count_step(self) -> bool:
+        """Count a step; True (and the node finishes) once ``duration`` is reached."""
+        self.steps += 1
+        wanted = self._steps_wanted
         if wanted is not None and self.steps >= wanted:
             self._finish()
+            return True
+        return False
 
     def _check_timeout(self) -> None:
         """A reference that did not come in time: step with the last one (counted)."""
         if self.finished or self._wait_since is None or not self._answered:
             return
-        if time.monotonic() - self._wait_since < self.node_params['lockstep_timeout']:
+        if time.monotonic() - self._wait_since < self.params.node['lockstep_timeout']:
             return
         streams = self.streams
         if not (streams['force'].queue and streams['deflection'].queue):
@@ -348,15 +334,9 @@ class FingerNode(Node):
         self._step_with(values, awaited)
         self._advance()
 
-    def _steps_wanted(self) -> int | None:
-        duration = self.node_params['duration']
-        if duration <= 0:
-            return None
-        return max(1, int(round(duration / self.finger.sample_period)))
-
     def _finish(self) -> None:
         self.finished = True
-        self.get_logger().info(f'duration {self.node_params["duration"]:g} s reached')
+        self.get_logger().info(f'duration {self.params.node["duration"]:g} s reached')
         request_shutdown(self, 0, 'duration reached')
 
     # --- wall clock -------------------------------------------------------------------
@@ -373,10 +353,7 @@ class FingerNode(Node):
         for _ in range(max(0, due)):
             self.finger.step(s['position_reference'].latest, s['force'].latest,
                              s['deflection'].latest, s['force_reference'].latest)
-            self.steps += 1
-            wanted = self._steps_wanted()
-            if wanted is not None and self.steps >= wanted:
-                self._finish()
+            if self._count_step():
                 break
         if due > 0:
             self._publish(self.finger.position)
@@ -401,29 +378,16 @@ class FingerNode(Node):
 
     def publish_diagnostics(self) -> None:
         c = self.counters()
-        status = DiagnosticStatus()
-        status.name = f'{self.get_name()}: finger'
-        status.hardware_id = self.get_fully_qualified_name()
-        trouble = [k for k in c if (k.endswith(('_rejected', '_missing')) or k in (
-            'stamp_mismatch', 'skipped_samples')) and c[k]]
-        if trouble:
-            status.level = DiagnosticStatus.WARN
-            status.message = ', '.join(f'{k} {c[k]}' for k in trouble)
-        else:
-            status.level = DiagnosticStatus.OK
-            status.message = 'running' if self.steps else 'waiting for the first force sample'
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in c.items()]
-        array = DiagnosticArray()
-        array.header.stamp.sec, array.header.stamp.nanosec = divmod(
-            int(round(self.finger.time * 1e9)), 1_000_000_000)
-        array.status = [status]
-        self.diagnostics_pub.publish(array)
+        trouble = [k for k in c if k.endswith(('_rejected', '_missing')) or k in (
+            'stamp_mismatch', 'skipped_samples')]
+        self.diagnostics_pub.publish(diagnostics_array(
+            f'{self.get_name()}: finger', self.get_fully_qualified_name(), c, trouble,
+            'running' if self.steps else 'waiting for the first force sample',
+            int(round(self.finger.time * 1e9))))
 
     def on_shutdown(self) -> None:
         """Final diagnostics and a summary line in the log."""
-        self.publish_diagnostics()
-        from rclpy.duration import Duration
-        self.diagnostics_pub.wait_for_all_acked(timeout=Duration(seconds=0.5))
+        publish_final_diagnostics(self)
         c = self.counters()
         missing = c['position_reference_missing'] + c['force_reference_missing']
         self.get_logger().info(
@@ -431,6 +395,13 @@ class FingerNode(Node):
             f'{c["run_wall_s"]:.6f} s wall from the first force sample; forces '
             f'{c["force_received"]} received, stamp mismatches {c["stamp_mismatch"]}, '
             f'references missing {missing}')
+
+
+def _warm_up(finger_params: dict) -> None:
+    """Step a scratch finger of the same parameters once: the first call of each numba
+    kernel of its plant loads it from the cache (~10 ms), which must not hit the
+    lockstep's first sample (the node's own finger is untouched)."""
+    Finger(finger_params).step(0.0, 0.0, 0.0, 0.0)
 
 
 def main(args=None) -> int:

@@ -198,7 +198,17 @@ class GraspSequencer:
         m = self.frequencies.size
         # Schroeder phases: a low crest factor for the same amplitudes
         self.phases = -np.pi * np.arange(m) * (np.arange(m) + 1) / max(m, 1)
+        self._analysis_reference = self.multisine(np.arange(self.n_run_in + self.n_analysis)
+                                                  * T) if self.n_analysis else np.empty(0)
         self.reset()
+
+    def multisine(self, tau: np.ndarray) -> np.ndarray:
+        """The analysis set-point at ``tau`` s into the analysis phase, N: the force
+        set-point plus the Schroeder-phased sines (computed once for the whole phase:
+        ~20 us a sample when evaluated per sample)."""
+        tau = np.asarray(tau, float)
+        return self.setpoint + self.amplitude * np.sum(
+            np.sin(2 * np.pi * self.frequencies * tau[..., None] + self.phases), axis=-1)
 
     # --- state ------------------------------------------------------------------------
     def reset(self) -> None:
@@ -317,9 +327,9 @@ class GraspSequencer:
         elif phase in ('regulate', 'hold'):
             self.force_reference = self.setpoint
         elif phase == 'analysis':
-            tau = age * self.T
-            self.force_reference = self.setpoint + self.amplitude * float(np.sum(
-                np.sin(2 * np.pi * self.frequencies * tau + self.phases)))
+            ref = self._analysis_reference
+            self.force_reference = float(ref[age] if age < ref.size
+                                         else self.multisine(age * self.T))
         elif phase == 'release':
             # down to a floor below the contact threshold, kept > 0 (squeezing for the
             # finger) until the force has followed

@@ -25,6 +25,7 @@ Measured in one run, alternately (the machine is shared: single runs vary by 2x)
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import statistics
 import sys
@@ -69,13 +70,6 @@ def in_process_step(n: int = 200_000, batches: int = 5) -> dict:
             step(0.0079, 0.008)
         times.append((time.perf_counter() - start) / n)
     return {'median_us': 1e6 * statistics.median(times), 'min_us': 1e6 * min(times)}
-
-
-def _context(domain_id: int):
-    import rclpy
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
-    return context
 
 
 class _Diagnostics:
@@ -127,7 +121,7 @@ class _LockstepDriver:
         from std_msgs.msg import Float64
 
         from piezo_force_control.nodes._ros import CdrTemplate
-        from piezo_force_control.nodes.cantilever import (DATA_QOS, _force_template,
+        from piezo_force_control.nodes.cantilever import (DATA_QOS, _force_packer,
                                                           _set_clock_nanosec, _set_clock_sec)
         self.total = total
         self.k = 0
@@ -135,7 +129,7 @@ class _LockstepDriver:
         self.rtt: list[int] = []
         self.done_at: list[float] = []
         self.done = Future()
-        self._force = _force_template('force_cantilever_tip')
+        self._pack_force = _force_packer('force_cantilever_tip')
         self._clock = CdrTemplate(Clock(), {'sec': ('i', _set_clock_sec),
                                             'nanosec': ('I', _set_clock_nanosec)})
         self.clock_pub = node.create_publisher(Clock, '/clock', 10)
@@ -151,8 +145,7 @@ class _LockstepDriver:
         sec, nanosec = divmod(int(self.k * 1e9 / RATE), 1_000_000_000)
         self.clock_pub.publish(self._clock.pack(sec=sec, nanosec=nanosec))
         self.sent = time.perf_counter_ns()
-        self.force_pub.publish(self._force.pack(sec=sec, nanosec=nanosec,
-                                                fx=0.0079 + 1e-5 * (self.k % 7)))
+        self.force_pub.publish(self._pack_force(sec, nanosec, 0.0079 + 1e-5 * (self.k % 7)))
 
     def _on_voltage(self, data: bytes) -> None:
         now = time.perf_counter_ns()
@@ -170,9 +163,7 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
                          retunes: int = 0) -> dict:
     """Round trips force -> voltage against the controller process (optionally while it
     re-designs ``retunes`` times)."""
-    import rclpy
-
-    from piezo_force_control.nodes._ros import RemoteParameters, make_executor
+    from piezo_force_control.nodes._ros import RemoteParameters
     from piezo_force_control.nodes.controller import SCHEME_ENV
     from piezo_force_control.sim.launch import DomainLease, Launcher
     total = WARMUP + round_trips if not retunes else 10 ** 9
@@ -183,11 +174,7 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
                                         'sensor_timeout': 10.0})
         if not proc.wait_for_output(READY, 60):
             raise RuntimeError(f'controller did not start: {proc.output()[-800:]}')
-        context = _context(lease.id)
-        try:
-            node = rclpy.create_node('bench_driver', context=context)
-            executor = make_executor('events', context=context)
-            executor.add_node(node)
+        with bench_ros.ros_session(lease.id, 'bench_driver') as (_, node, executor):
             diag = _Diagnostics(node)
             driver = _LockstepDriver(node, total)
             if not _spin_until(executor, driver.matched, 60):
@@ -215,10 +202,6 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
                         and int(diag.last('controller: force loop')['samples']) >= driver.k,
                         5)
             loop_diag = diag.last('controller: force loop')
-            executor.shutdown()
-            node.destroy_node()
-        finally:
-            context.try_shutdown()
         report = launch.stop()
         if not report.ok:
             raise RuntimeError(report.summary())
@@ -241,9 +224,6 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
 def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
     """``cantilever`` + ``controller`` in lockstep (8 mN hold): steps/s from the
     cantilever's own real-time factor, and the controller's in-callback timing."""
-    import rclpy
-
-    from piezo_force_control.nodes._ros import make_executor
     from piezo_force_control.sim.launch import DomainLease, Launcher
     with DomainLease() as lease, Launcher(domain_id=lease.id, log_dir=os.path.join(
             work, f'pair_{use_sim_time}')) as launch:
@@ -251,11 +231,7 @@ def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
             'reference': 0.008, 'diagnostics_rate': 2.0, 'use_sim_time': use_sim_time})
         if not ctrl.wait_for_output(READY, 60):
             raise RuntimeError(f'controller did not start: {ctrl.output()[-800:]}')
-        context = _context(lease.id)
-        try:
-            node = rclpy.create_node('bench_listener', context=context)
-            executor = make_executor('events', context=context)
-            executor.add_node(node)
+        with bench_ros.ros_session(lease.id, 'bench_listener') as (_, node, executor):
             diag = _Diagnostics(node)
             # use_sim_time on the controller only: the cantilever owns /clock (with it
             # set, its own TimeSource would subscribe to its own /clock)
@@ -269,24 +245,23 @@ def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
             if code != 0:
                 raise RuntimeError(f'cantilever: exit {code}: {plant.output()[-800:]}')
             launch.wait_for_exit(plant, 5)
-            cant = diag.last('cantilever: plant', lambda d: d.get('steps') == str(steps))
             _spin_until(executor, lambda: diag.last(
                 'controller: force loop', lambda d: d['samples'] == str(steps)) is not None, 10)
             loop_diag = diag.last('controller: force loop',
                                   lambda d: d['samples'] == str(steps))
-            executor.shutdown()
-            node.destroy_node()
-        finally:
-            context.try_shutdown()
         report = launch.stop()
         if not report.ok:
             raise RuntimeError(report.summary())
-    if cant is None:
-        raise RuntimeError('no final cantilever diagnostics')
-    rate = float(cant['real_time_factor']) * RATE
-    return {'steps': steps, 'steps_per_s': rate, 'use_sim_time': use_sim_time,
-            'voltage_missing': int(cant['voltage_missing']),
-            'voltage_late': int(cant['voltage_late']), 'node': _node_timing(loop_diag)}
+    # the cantilever's last log line (its final /diagnostics may leave before a late
+    # listener is matched): 'stopped after N steps, ... L late, M missing; real-time
+    # factor R'
+    found = re.search(r'stopped after (\d+) steps.* (\d+) late, (\d+) missing; real-time '
+                      r'factor ([0-9.e+-]+)', plant.output())
+    if found is None or int(found.group(1)) != steps:
+        raise RuntimeError(f'no final cantilever report: {plant.output()[-500:]}')
+    return {'steps': steps, 'steps_per_s': float(found.group(4)) * RATE,
+            'use_sim_time': use_sim_time, 'voltage_late': int(found.group(2)),
+            'voltage_missing': int(found.group(3)), 'node': _node_timing(loop_diag)}
 
 
 def _retry(fn, *args, attempts: int = 2, **kwargs):

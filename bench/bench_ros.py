@@ -15,6 +15,7 @@ Round trips/s, median and tail round-trip times (µs).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import statistics
@@ -111,33 +112,39 @@ def _set_data(msg, value) -> None:
     msg.data = value
 
 
-def _context(domain_id: int):
+@contextlib.contextmanager
+def ros_session(domain_id: int, name: str, kind: str = 'events'):
+    """``(context, node, executor)`` of this process in ``domain_id``: a fresh rclpy
+    context, one node called ``name`` on executor ``kind``; all shut down after."""
     import rclpy
+
+    from piezo_force_control.nodes._ros import make_executor
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
-    return context
+    try:
+        node = rclpy.create_node(name, context=context)
+        executor = make_executor(kind, context=context)
+        executor.add_node(node)
+        try:
+            yield context, node, executor
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+    finally:
+        context.try_shutdown()
 
 
 def two_process(kind: str, round_trips: int, work: str) -> dict:
     """Bench process ⇄ ``echo`` process, both on executor ``kind``."""
-    import rclpy
-    from piezo_force_control.nodes._ros import EXECUTOR_ENV, make_executor
+    from piezo_force_control.nodes._ros import EXECUTOR_ENV
     from piezo_force_control.sim.launch import DomainLease, Launcher
     with DomainLease() as lease, Launcher(domain_id=lease.id,
                                           log_dir=os.path.join(work, f'two_{kind}')) as launch:
         echo = launch.start('echo', env={EXECUTOR_ENV: kind})
         if not echo.wait_for_output('echo ready', 60):
             raise RuntimeError(f'echo did not start: {echo.output()[-500:]}')
-        context = _context(lease.id)
-        try:
-            node = rclpy.create_node('pinger', context=context)
-            executor = make_executor(kind, context=context)
-            executor.add_node(node)
+        with ros_session(lease.id, 'pinger', kind) as (_, node, executor):
             result = _ping_pong(executor, node, round_trips)
-            executor.shutdown()
-            node.destroy_node()
-        finally:
-            context.try_shutdown()
         report = launch.stop()
         if not report.ok:
             raise RuntimeError(report.summary())
@@ -146,24 +153,15 @@ def two_process(kind: str, round_trips: int, work: str) -> dict:
 
 def one_process(kind: str, round_trips: int) -> dict:
     """``echo`` and the pinger as two nodes on one executor in this process."""
-    import rclpy
-    from piezo_force_control.nodes._ros import make_executor
     from piezo_force_control.nodes.echo import EchoNode
     from piezo_force_control.sim.launch import DomainLease
-    with DomainLease() as lease:
-        context = _context(lease.id)
-        try:
-            echo = EchoNode(context=context)
-            node = rclpy.create_node('pinger', context=context)
-            executor = make_executor(kind, context=context)
-            executor.add_node(echo)
-            executor.add_node(node)
-            result = _ping_pong(executor, node, round_trips)
-            executor.shutdown()
-            node.destroy_node()
-            echo.destroy_node()
-        finally:
-            context.try_shutdown()
+    with DomainLease() as lease, ros_session(lease.id, 'pinger', kind) as (context, node,
+                                                                            executor):
+        echo = EchoNode(context=context)
+        executor.add_node(echo)
+        result = _ping_pong(executor, node, round_trips)
+        executor.remove_node(echo)
+        echo.destroy_node()
     return result
 
 
@@ -173,14 +171,13 @@ def cantilever_lockstep(steps: int, work: str, raw_driver: bool = False) -> dict
     WrenchStamped force sample, on the EventsExecutor; with standard rclpy messages, or
     (``raw_driver``) serialized ones as the cantilever node itself uses."""
     import numpy as np
-    import rclpy
     from ament_index_python.packages import get_package_share_directory
     from geometry_msgs.msg import WrenchStamped
     from rclpy.task import Future
     from std_msgs.msg import Float64
 
-    from piezo_force_control.nodes._ros import (CdrTemplate, make_executor,
-                                                wait_for_matched, wrench_stamped_from_cdr)
+    from piezo_force_control.nodes._ros import (CdrTemplate, wait_for_matched,
+                                                wrench_stamped_from_cdr)
     from piezo_force_control.sim.launch import DomainLease, Launcher
 
     params = os.path.join(get_package_share_directory('piezo_force_control'), 'config',
@@ -193,11 +190,7 @@ def cantilever_lockstep(steps: int, work: str, raw_driver: bool = False) -> dict
         node_proc = launch.start('cantilever', params_file=params,
                                  parameters={'clock_mode': 'lockstep', 'sample_rate': rate,
                                              'duration': total / rate})
-        context = _context(lease.id)
-        try:
-            node = rclpy.create_node('driver', context=context)
-            executor = make_executor('events', context=context)
-            executor.add_node(node)
+        with ros_session(lease.id, 'driver') as (_, node, executor):
             arrivals: list[int] = []
             done = Future()
             out = Float64()
@@ -230,10 +223,6 @@ def cantilever_lockstep(steps: int, work: str, raw_driver: bool = False) -> dict
             if not _spin_until_done(executor, done, 120.0):
                 raise RuntimeError(f'cantilever lockstep: {len(arrivals)}/{total} samples; '
                                    f'{node_proc.output()[-500:]}')
-            executor.shutdown()
-            node.destroy_node()
-        finally:
-            context.try_shutdown()
         code = launch.wait_for_exit(node_proc, 30)
         report = launch.stop()
         if code != 0 or not report.ok:

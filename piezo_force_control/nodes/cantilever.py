@@ -402,7 +402,8 @@ class CantileverNode(Node):
         self.get_logger().info(
             f'stopped after {c["steps"]} steps, sim time {c["sim_time_s"]:.6f} s; voltages: '
             f'{c["voltage_received"]} received, {c["voltage_rejected"]} refused (NaN/inf), '
-            f'{c["voltage_late"]} late, {c["voltage_missing"]} missing')
+            f'{c["voltage_late"]} late, {c["voltage_missing"]} missing; real-time factor '
+            f'{c["real_time_factor"]:.4g}')
 
 
 def _warm_up(plant_params: dict) -> None:

@@ -239,7 +239,7 @@ class _PingPong:
 def ping_pong(work: str, round_trips: int, warmup: int = 300, repeats: int = 3) -> dict:
     """bench ⇄ echo lockstep loop, without and with the recorder recording ping and pong."""
     import rclpy
-    from piezo_force_control.nodes._ros import make_executor, wait_for_matched
+    from piezo_force_control.nodes._ros import close_executor, make_executor, wait_for_matched
     from piezo_force_control.sim.launch import DomainLease, Launcher
     from piezo_force_control.nodes.recorder import FASTDDS_PROFILE_ENV, write_fastdds_profile
     from piezo_force_control.sim.launch import shm_owned_by
@@ -287,8 +287,7 @@ def ping_pong(work: str, round_trips: int, warmup: int = 300, repeats: int = 3) 
             out['with_recorder'] = max((loop.run(executor, round_trips)
                                         for _ in range(repeats)),
                                        key=lambda r: r['round_trips_per_s'])
-            executor.shutdown()
-            node.destroy_node()
+            close_executor(executor, [node])
         finally:
             context.try_shutdown()
         time.sleep(0.2)
@@ -343,7 +342,7 @@ def cpu_floor(work: str, rate: float, seconds: float) -> dict:
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
-    from piezo_force_control.nodes._ros import make_executor
+    from piezo_force_control.nodes._ros import close_executor, make_executor
     from piezo_force_control.sim.launch import DomainLease, Launcher
 
     def own_cpu() -> float:
@@ -385,8 +384,7 @@ def cpu_floor(work: str, rate: float, seconds: float) -> dict:
             time.sleep(0.3)
             stop.set()
             spinner.join(5)
-            executor.shutdown()
-            node.destroy_node()
+            close_executor(executor, [node])
         finally:
             context.try_shutdown()
     (w0, c0), (w1, c1) = marks['start'], marks['done']

@@ -118,7 +118,7 @@ def ros_session(domain_id: int, name: str, kind: str = 'events'):
     context, one node called ``name`` on executor ``kind``; all shut down after."""
     import rclpy
 
-    from piezo_force_control.nodes._ros import make_executor
+    from piezo_force_control.nodes._ros import close_executor, make_executor
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
     try:
@@ -128,8 +128,7 @@ def ros_session(domain_id: int, name: str, kind: str = 'events'):
         try:
             yield context, node, executor
         finally:
-            executor.shutdown()
-            node.destroy_node()
+            close_executor(executor, [node])
     finally:
         context.try_shutdown()
 
@@ -160,7 +159,7 @@ def one_process(kind: str, round_trips: int) -> dict:
         echo = EchoNode(context=context)
         executor.add_node(echo)
         result = _ping_pong(executor, node, round_trips)
-        executor.remove_node(echo)
+        executor.remove_node(echo)       # (ros_session closes the executor)
         echo.destroy_node()
     return result
 

@@ -57,7 +57,7 @@ def ros_node(ros_env, launcher):
     It depends on ``launcher`` so that it is shut down first: the launcher's final sweep
     then finds the shared-memory ports this process no longer maps."""
     import rclpy
-    from piezo_force_control.nodes._ros import make_executor
+    from piezo_force_control.nodes._ros import close_executor, make_executor
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
     node = rclpy.create_node('test_probe', context=context)
@@ -66,6 +66,5 @@ def ros_node(ros_env, launcher):
     try:
         yield node
     finally:
-        executor.shutdown()
-        node.destroy_node()
+        close_executor(executor, [node])
         context.try_shutdown()

@@ -182,7 +182,7 @@ def test_echo_node_runs_and_sigint_stops_it_with_exit_0(launcher, ros_node):
 @pytest.mark.ros
 def test_two_domains_do_not_see_each_other(tmp_path):
     import rclpy
-    from piezo_force_control.nodes._ros import make_executor
+    from piezo_force_control.nodes._ros import close_executor, make_executor
 
     with DomainLease() as lease_a, DomainLease() as lease_b, \
             Launcher(domain_id=lease_a.id, log_dir=tmp_path / 'a') as launch_a, \
@@ -217,8 +217,7 @@ def test_two_domains_do_not_see_each_other(tmp_path):
             assert [n for n, _ in node_a.get_node_names_and_namespaces()].count('echo') == 1
         finally:
             for context, executor, node, _ in probes:
-                executor.shutdown()
-                node.destroy_node()
+                close_executor(executor, [node])
                 context.try_shutdown()
         report_a, report_b = launch_a.stop(), launch_b.stop()
     assert report_a.ok and report_b.ok, report_a.summary() + report_b.summary()

@@ -16,6 +16,7 @@
 - :class:`CdrTemplate` (``pack``, ``packer``), :func:`float64_from_cdr`,
   :func:`force_from_cdr`, :func:`clock_from_cdr`, :func:`wrench_stamped_from_cdr`: the
   hot path on serialized messages (publish and ``raw=True`` subscriptions).
+- :func:`close_executor`: detach, shut down, destroy, in the order that cannot hang.
 - :func:`wait_for_matched`, :func:`spin_until`, :class:`RemoteParameters`: bounded waits on
   the graph and a parameter-service client, for tests, bringup and benchmarks.
 """
@@ -51,7 +52,7 @@ __all__ = ['EXECUTOR_ENV', 'PARENT_PID_ENV', 'make_executor', 'descriptor_for',
            'RemoteParameters', 'one_line', 'CdrTemplate', 'float64_from_cdr',
            'wrench_stamped_from_cdr', 'force_from_cdr', 'clock_from_cdr', 'DATA_QOS',
            'CLOCK_MODES', 'AdapterParams', 'check_clock_mode', 'diagnostics_array',
-           'publish_final_diagnostics']
+           'publish_final_diagnostics', 'close_executor']
 
 #: ``events`` (default) or ``single``: the executor :func:`run_node` uses.
 EXECUTOR_ENV = 'PIEZO_FORCE_EXECUTOR'
@@ -353,6 +354,30 @@ def publish_final_diagnostics(node: Node, timeout: float = 0.5) -> None:
     node.diagnostics_pub.wait_for_all_acked(timeout=Duration(seconds=timeout))
 
 
+def close_executor(executor, nodes: Iterable[Node] = ()) -> None:
+    """Detach ``nodes`` from ``executor``, shut it down, then destroy the nodes.
+
+    The order matters: destroying a node still added to a shut-down EventsExecutor can
+    spin forever in ``destroy_when_not_in_use`` (rclpy 7.1.6: a benchmark burned a core
+    for 10 min in it). Errors of an already closed executor or node are ignored.
+    """
+    nodes = list(nodes)
+    for node in nodes:
+        try:
+            executor.remove_node(node)
+        except Exception:  # noqa: BLE001 - not added, or the executor is gone
+            pass
+    try:
+        executor.shutdown()
+    except Exception:  # noqa: BLE001
+        pass
+    for node in nodes:
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001
+            pass
+
+
 # --- running nodes -----------------------------------------------------------------
 
 class _Stopper:
@@ -514,17 +539,16 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | No
                 except Exception:  # noqa: BLE001
                     traceback.print_exc()
                     code = code or 1
-        if exec_ is not None:
-            try:
-                exec_.shutdown()
-            except Exception:  # noqa: BLE001
-                pass
         for node in nodes:
             _STOPPERS.pop(id(node), None)
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001
-                pass
+        if exec_ is not None:
+            close_executor(exec_, nodes)
+        else:
+            for node in nodes:
+                try:
+                    node.destroy_node()
+                except Exception:  # noqa: BLE001
+                    pass
         if stopper is not None:
             stopper.uninstall()
         rclpy.try_shutdown()

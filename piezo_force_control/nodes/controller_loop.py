@@ -267,6 +267,7 @@ class ControlLoop(Node):
             self._thread = None
         if self._executor is not None:
             try:
+                self._executor.remove_node(self)     # before destroy_node (see close_executor)
                 self._executor.shutdown()
             except Exception:  # noqa: BLE001
                 pass

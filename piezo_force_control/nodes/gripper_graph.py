@@ -23,7 +23,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from ..errors import InputError
-from ._ros import make_executor, request_shutdown, run_nodes
+from ._ros import close_executor, make_executor, request_shutdown, run_nodes
 
 __all__ = ['GraphProbe', 'PhaseWatcher', 'PHASE_QOS', 'main', 'NODE_CLASSES']
 
@@ -125,8 +125,7 @@ class GraphProbe:
 
     def close(self) -> None:
         try:
-            self.executor.shutdown()
-            self.node.destroy_node()
+            close_executor(self.executor, [self.node])
         finally:
             self.context.try_shutdown()
 

@@ -58,9 +58,9 @@ from ..errors import InputError
 from ..ident.experiment import TIP_LOAD_TOPIC, IdentificationExperiment
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..params import ParamSpec, non_negative, positive
-from ._ros import (CdrTemplate, RemoteParameters, declare_params, float64_from_cdr,
-                   make_executor, one_line, request_shutdown, run_node, spin_until,
-                   wrench_stamped_from_cdr)
+from ._ros import (CdrTemplate, RemoteParameters, close_executor, declare_params,
+                   float64_from_cdr, make_executor, one_line, request_shutdown, run_node,
+                   spin_until, wrench_stamped_from_cdr)
 
 __all__ = ['IdentifierNode', 'NODE_SPECS', 'EXPERIMENT_SPECS', 'RunError', 'main']
 
@@ -562,11 +562,7 @@ class IdentifierNode(Node):
         self.diagnostics_pub.wait_for_all_acked(timeout=_duration(0.5))
 
     def destroy_node(self):
-        try:
-            self._client_exec.shutdown()
-            self._client_node.destroy_node()
-        except Exception:  # noqa: BLE001 - already gone
-            pass
+        close_executor(self._client_exec, [self._client_node])
         return super().destroy_node()
 
 

@@ -106,8 +106,17 @@ def test_papers_K_and_a_PI_side_by_side(designs, tmp_path):
         assert table['paper', preset]['settling_time_s'] < 0.012
         assert table['paper', preset]['overshoot'] <= 0.01
     # the same K by Tustin puts its 1.1e5 rad/s poles (beyond Nyquist) next to z = -1: the
-    # voltage alternates each sample and the rigid object's loop diverges
-    assert not table['paper_tustin', 'rigid']['settled']
+    # first voltages alternate and lift the tip off the rigid object for a sample; the loop
+    # still settles (as it does with the plant at 100 kHz and 1 MHz)
+    for preset in ('flexible', 'rigid'):
+        assert table['paper_tustin', preset]['settled']
+        assert table['paper_tustin', preset]['settling_time_s'] < 0.012
+    # ... but only with the touch sub-stepped: resolved to whole samples, each re-touch
+    # kicks the tip (up to ke x a sample's travel) and the loop chatters
+    params = dict(PLANT, **{'object.touch_substeps': 1})
+    coarse = force_step(params, designs['paper_tustin'].controller(), preset='rigid',
+                        ideal_sensors=True, duration=0.15, delay=DELAY)
+    assert np.mean(coarse.sim.in_contact[-500:]) < 0.5
     # the PI a user tries first: no overshoot, but twice too slow for the 10 ms spec
     for preset in ('flexible', 'rigid'):
         assert table['pi', preset]['overshoot'] <= 0.01

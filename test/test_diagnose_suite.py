@@ -51,6 +51,7 @@ def test_reduced_suite_case(spec):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)          # 112 diagnoses: 3-10 min, more on a loaded machine
 def test_full_suite_meets_the_rates():
     """>= 90 % named first, held-out fit improved in each, >= 95 % none on clean."""
     named = improved = effect_cases = clean_ok = clean = 0

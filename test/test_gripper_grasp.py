@@ -170,11 +170,12 @@ def test_grasp_in_process_reaches_8mN_without_overshoot(preset, controller_facto
 
 
 def test_stiff_surprise_aborts_and_opens(controller_factory):
-    # a rigid object met at 10 mm/s: the impact exceeds max_force
-    setup = GripperSetup.default(object_preset='rigid', overrides={
-        'controller': {'grasp.approach_speed': 1e-2}})
+    # a fragile object (max_force 0.3 mN): the finger's press after the touch exceeds it
+    setup = GripperSetup.default(object_preset='rigid', overrides={'controller': {
+        'grasp.max_force': 3e-4, 'grasp.force_setpoint': 2e-4,
+        'grasp.analysis.frequencies': [0.0]}})
     result, seq = run_in_process(setup, controller_factory(), steps=1500)
-    assert seq.phase == 'aborted' and 'max_force' in seq.reason
+    assert seq.phase == 'aborted' and 'max_force' in seq.reason and 'settle' in seq.reason
     k = [e['sample'] for e in seq.summary()['events'] if e['phase'] == 'aborted'][0]
     assert np.all(result.voltage_command[k:] == 0.0)          # safe voltage at once
     assert np.all(result.finger_reference[k:] == 0.0)         # finger opens
@@ -190,7 +191,7 @@ def test_stiff_surprise_aborts_and_opens(controller_factory):
 def test_coupling_converges_to_the_fine_step_solution():
     """The exchanged finger/object coupling at 10 kHz against the same physics at 100 kHz:
     a finger pressing the object against the force cantilever at rest."""
-    finals = {}
+    finals, touches = {}, {}
     for rate in (1e4, 1e5):
         for preset in ('flexible', 'rigid'):
             setup = GripperSetup.default(object_preset=preset, overrides={
@@ -205,7 +206,13 @@ def test_coupling_converges_to_the_fine_step_solution():
             t = np.arange(n) / rate
             p = np.minimum(11e-6, 2.5e-4 * t)
             res = run_gripper(plant, finger, Hold(), n, finger_reference=p)
-            finals[preset, rate] = float(np.mean(res.sim.force_true[-int(0.005 * rate):]))
+            f = res.sim.force_true
+            finals[preset, rate] = float(np.mean(f[-int(0.005 * rate):]))
+            touch = int(np.argmax(f > 1e-6))
+            touches[preset, rate] = float(np.max(f[touch:touch + int(0.005 * rate)]))
     for preset in ('flexible', 'rigid'):
         assert finals[preset, 1e4] == pytest.approx(finals[preset, 1e5], rel=0.005), finals
         assert finals[preset, 1e4] > 1e-4
+        # the touch itself (sub-stepped sample): 0.35 vs 0.38 mN on the rigid object
+        # (2.2 mN with the touch resolved to whole samples; 0.40 mN at 1 MHz)
+        assert touches[preset, 1e4] == pytest.approx(touches[preset, 1e5], rel=0.15), touches

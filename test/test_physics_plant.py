@@ -273,3 +273,21 @@ def test_a_run_driven_sample_by_sample_equals_simulate():
     assert np.array_equal(result.force, batch.force)
     assert np.array_equal(result.deflection_true, batch.deflection_true)
     assert plant.measure().t == pytest.approx(5000 * plant.sample_period)
+
+
+def test_only_the_touch_sample_is_sub_stepped():
+    """touch_substeps changes nothing but the sample of a first touch, and is validated."""
+    u = np.concatenate([np.zeros(50), np.full(400, 40.0)])     # touches the object once
+    runs = {n: CantileverPlant(dict(IDEAL, **{'object.preset': 'rigid', 'object.gap': 5e-6,
+                                              'object.touch_substeps': n})).simulate(u)
+            for n in (1, 32)}
+    first = int(np.argmax(runs[1].in_contact))
+    assert first > 50 and first == int(np.argmax(runs[32].in_contact))
+    assert np.array_equal(runs[1].force[:first], runs[32].force[:first])
+    assert not np.array_equal(runs[1].force[first:], runs[32].force[first:])
+    resting = {n: CantileverPlant(dict(IDEAL, **{'object.preset': 'rigid',
+                                                 'object.touch_substeps': n})).simulate(u)
+               for n in (1, 32)}                   # gap 0: in contact from the start
+    assert np.array_equal(resting[1].force, resting[32].force)
+    with pytest.raises(InputError, match='object.touch_substeps'):
+        CantileverPlant({'object.touch_substeps': 0})

@@ -15,8 +15,8 @@ pole pair near or beyond Nyquist. Measured on the sweep of :mod:`.robustness`
 - ``tustin`` prewarped at the resonance keeps the notch exact, but folds controller
   poles beyond Nyquist next to z = -1 (a sign-alternating mode): the paper's K (roll-off
   1.1e5 rad/s) then destabilizes objects whose contact mode sits near Nyquist (ke ~ 2e4
-  N/m) and, on the simulator, the rigid object (the alternating voltage pulls the force
-  below zero, contact is lost); so does our K with a tiny effort weight (1e-6);
+  N/m; on the rigid object its alternating first voltages lift the tip off for a
+  sample, and it settles); so does our K with a tiny effort weight (1e-6);
 - ``matched`` keeps the notch exact, puts poles beyond Nyquist near z = 0 and the zeros
   at infinity at z = -1: every case of the sweep is stable for all of these controllers,
   and our K keeps 30 dB / 87 deg on the nominal plant.

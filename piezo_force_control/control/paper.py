@@ -7,7 +7,7 @@ The zero at -2.7e15 rad/s is far beyond any frequency of interest: K is effectiv
 5.4e8 (s² + 344 s + 2.5e7)/((s + 0.3)(s² + 2.1e5 s + 1.2e10)), strictly proper with a
 2e-7 V/N feedthrough. Its roll-off pair (|s| = 1.1e5 rad/s, 17 kHz) lies beyond the
 Nyquist frequency of a 10 kHz loop: use the default ``matched`` discretization (with
-``tustin`` it loses the rigid object on the simulator, see :mod:`.discretize`). Its notch
+``tustin`` those poles land next to z = -1, see :mod:`.discretize`). Its notch
 zeros sit at 795 Hz, not at the 732 Hz resonance (the paper's 2-digit rounding).
 """
 from __future__ import annotations

@@ -54,7 +54,8 @@ P_D_NOISE = 36
 P_D_RES = 37
 P_DELAY_N = 38
 P_SP = 39
-P_SIZE = 40
+P_SUBSTEPS = 40    # sub-steps of the sample in which the object is first touched
+P_SIZE = 41
 
 # --- z: state ----------------------------------------------------------------------
 Z_MECH = 0         # 4 slots: x1, v1, x2, v2 (modal deflections and rates)
@@ -179,10 +180,44 @@ def _mech_step(phi, gam, work, z):
 
 
 @numba.njit(cache=True, inline='always')
-def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work, u_cmd, q, fext):
+def _touch_step(p, sub, phi_os, wv, z, work, c0, cd0):
+    """The sample in which the object is first touched, in ``P_SUBSTEPS`` sub-steps.
+
+    Detected at the end of a free step, a touch would otherwise start with the object
+    already compressed by up to a sample's relative travel (at 10 kHz and 0.25 mm/s on
+    the rigid object: up to 2.5 mN, not physical). Re-run from the state at t_k
+    (``work[0:4]``, object ``c0``, ``cd0``) with the same held inputs, free until the
+    sub-step at which the tip meets the object, in contact after it: the compression
+    at the touch is then at most a sub-step's travel. Returns whether the sample ends
+    in contact.
+    """
+    n = int(p[P_SUBSTEPS])
+    qg = work[6]
+    c, cd = c0, cd0
+    contact = False
+    for _ in range(n):
+        if contact:
+            _mech_step(sub[2], sub[3], work, z)
+        else:
+            _mech_step(sub[0], sub[1], work, z)
+            c, cd = phi_os[0, 0] * c + phi_os[0, 1] * cd, phi_os[1, 0] * c + phi_os[1, 1] * cd
+            delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
+            contact = delta + qg - c >= 0.0
+        for j in range(4):
+            work[j] = z[Z_MECH + j]
+    if not contact:
+        z[Z_C] = c
+        z[Z_CD] = cd
+    return contact
+
+
+@numba.njit(cache=True, inline='always')
+def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, dbuf, work,
+            u_cmd, q, fext):
     """Advance the state by one sample period with the voltage ``u_cmd`` (V) held.
 
-    ``work`` is scratch space of 8 floats (no allocation per sample)."""
+    ``work`` is scratch space of 8 floats (no allocation per sample); ``sub`` (the free
+    and contact phi, gamma) and ``phi_os`` (the object): a sub-step's, for the touch."""
     # transport delay (ring buffer of whole samples)
     n_delay = int(p[P_DELAY_N])
     if n_delay > 0:
@@ -243,9 +278,14 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work, u_c
     if p[P_OBJ_PRESENT] > 0.5:
         if not contact:
             c0 = z[Z_C]
-            z[Z_C] = phi_o[0, 0] * c0 + phi_o[0, 1] * z[Z_CD]
-            z[Z_CD] = phi_o[1, 0] * c0 + phi_o[1, 1] * z[Z_CD]
+            cd0 = z[Z_CD]
+            z[Z_C] = phi_o[0, 0] * c0 + phi_o[0, 1] * cd0
+            z[Z_CD] = phi_o[1, 0] * c0 + phi_o[1, 1] * cd0
             contact = delta + qg - z[Z_C] >= 0.0
+            if contact and p[P_SUBSTEPS] > 1.5:
+                contact = _touch_step(p, sub, phi_os, wv, z, work, c0, cd0)
+                delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
+                delta_rate = wv[0] * z[Z_MECH + 1] + wv[1] * z[Z_MECH + 3]
         if contact:
             z[Z_C] = delta + qg
             z[Z_CD] = delta_rate
@@ -263,11 +303,11 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work, u_c
 
 
 @numba.njit(cache=True)
-def run(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work, u_cmd, q, fext,
-        noise_f, noise_d, out):
+def run(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, dbuf, work, u_cmd,
+        q, fext, noise_f, noise_d, out):
     """Advance ``len(u_cmd)`` periods; column ``k + 1`` of ``out`` (shape O_SIZE x n+1) is
     the measurement after period k."""
     for k in range(u_cmd.shape[0]):
-        advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, z, dbuf, work,
+        advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, dbuf, work,
                 u_cmd[k], q[k], fext[k])
         measure(p, wv, z, noise_f[k], noise_d[k], out, k + 1)

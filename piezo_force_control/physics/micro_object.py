@@ -6,7 +6,11 @@ position toward the object) and it pushes back with the manipulation force
     Fm = me * c'' + ce * c' + ke * c   (>= 0: an object cannot pull).
 
 Contact is lost when Fm would turn negative; the object then relaxes on its own and
-contact returns when the tip reaches its surface again.
+contact returns when the tip reaches its surface again. The sample in which the tip first
+meets the object is integrated in ``touch_substeps`` sub-steps (exact ZOH matrices of
+T/n): detected only at the sample's end, the touch would start with the object already
+compressed by up to a sample's relative travel (rigid object, 10 kHz, 0.25 mm/s: a 2.2
+mN spike against 0.40 mN resolved at 1 MHz).
 """
 from __future__ import annotations
 
@@ -21,6 +25,10 @@ OBJECT_PRESETS = {
     'flexible': (4.0e3, 0.2, 1.0e-6),
     'rigid': (1.0e5, 1.0, 1.0e-7),
 }
+
+
+def _at_least_one(value) -> str | None:
+    return None if value >= 1 else f'must be >= 1, got {value}'
 
 
 class MicroObject(PhysicsBlock):
@@ -38,6 +46,9 @@ class MicroObject(PhysicsBlock):
                   (non_negative,)),
         ParamSpec('gap', 0.0, 'm', 'distance from the tip at rest to the object surface '
                   '(0: touching)', (non_negative,)),
+        ParamSpec('touch_substeps', 32, '', 'sub-steps of the sample in which the object '
+                  'is first touched (1: none; the touch is then resolved to a whole sample)',
+                  (_at_least_one,)),
     )
 
     @property

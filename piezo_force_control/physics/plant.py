@@ -105,6 +105,20 @@ def _no_noise() -> float:
     return 0.0
 
 
+def _object_relaxation(ke: float, ce: float, me: float, present: bool,
+                       period: float) -> np.ndarray:
+    """Transition matrix of the object's (compression, rate) relaxing on its own over
+    ``period`` s while out of contact."""
+    if not present:
+        return np.zeros((2, 2))
+    if me > 0:
+        phi, _ = _zoh(np.array([[0.0, 1.0], [-ke / me, -ce / me]]), np.zeros((2, 1)), period)
+        return phi
+    if ce > 0:
+        return np.array([[math.exp(-ke * period / ce), 0.0], [0.0, 0.0]])
+    return np.zeros((2, 2))
+
+
 def _zoh(a: np.ndarray, b: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretization of x' = A x + B u."""
     n, m = b.shape
@@ -186,6 +200,7 @@ class PlantConfig:
         obj = b['object']
         p[K.P_OBJ_PRESENT] = float(obj.present)
         p[K.P_GAP] = obj['gap']
+        p[K.P_SUBSTEPS] = obj['touch_substeps'] if obj.present else 1
         ke, ce, me = obj.properties() if obj.present else (0.0, 0.0, 0.0)
         p[K.P_KE] = ke
         cn = b['contact_nonlinearity']
@@ -204,9 +219,10 @@ class PlantConfig:
         delay = b['delay']
         p[K.P_DELAY_N] = round(delay['time'] / T) if delay.enabled else 0
         self.p = p
-        self._build_mechanics(T, dyn, b['second_mode'], ke, ce, me, obj.present)
+        self._build_mechanics(T, dyn, b['second_mode'], ke, ce, me, obj.present,
+                              int(p[K.P_SUBSTEPS]))
 
-    def _build_mechanics(self, T, dyn, mode2, ke, ce, me, present) -> None:
+    def _build_mechanics(self, T, dyn, mode2, ke, ce, me, present, substeps) -> None:
         """Exact ZOH matrices of the cantilever modes, free and in contact (Eq. 4-6).
 
         State [x1, v1, x2, v2] (modal deflections), inputs [psi, F_ext, q - gap, F_nl].
@@ -242,20 +258,15 @@ class PlantConfig:
         self.phi_f, self.gam_f = _zoh(A0, B_free, T)
         self.phi_c, self.gam_c = _zoh(A_c, B_c, T)
         self.kz, self.ku, self.wv = kz, ku, w
-        # the object relaxing on its own while out of contact
-        if not present:
-            phi_o = np.zeros((2, 2))
-        elif me > 0:
-            phi_o, _ = _zoh(np.array([[0.0, 1.0], [-ke / me, -ce / me]]), np.zeros((2, 1)), T)
-        elif ce > 0:
-            phi_o = np.array([[math.exp(-ke * T / ce), 0.0], [0.0, 0.0]])
-        else:
-            phi_o = np.zeros((2, 2))
-        self.phi_o = phi_o
+        self.phi_o = _object_relaxation(ke, ce, me, present, T)
+        # the same over a sub-step: the sample of the first touch (micro_object.py)
+        h = T / max(1, substeps)
+        self.sub = np.stack([*_zoh(A0, B_free, h), *_zoh(A_c, B_c, h)])
+        self.phi_os = _object_relaxation(ke, ce, me, present, h)
 
     def kernel_coefficients(self) -> tuple[np.ndarray, ...]:
         return (self.p, self.phi_f, self.gam_f, self.phi_c, self.gam_c, self.kz, self.ku,
-                self.wv, self.phi_o)
+                self.wv, self.phi_o, self.sub, self.phi_os)
 
 
 class CantileverPlant:
@@ -374,9 +385,9 @@ class CantileverPlant:
             raise InputError(f'non-finite plant input: voltage={voltage}, '
                              f'finger_position={finger_position}, tip_force={tip_force}')
         c = self.config
-        K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o,
-                  self._z, self._dbuf, self._work, float(voltage), float(finger_position),
-                  float(tip_force))
+        K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, c.sub,
+                  c.phi_os, self._z, self._dbuf, self._work, float(voltage),
+                  float(finger_position), float(tip_force))
         draw_f, draw_d = self._noise_draws()
         K.measure(c.p, c.wv, self._z, draw_f(), draw_d(), self._row, 0)
         return self.measure()
@@ -401,8 +412,8 @@ class CantileverPlant:
         out[:, :1] = self._row
         c = self.config
         noise_f, noise_d = self._noise_arrays(n)
-        K.run(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, self._z,
-              self._dbuf, self._work, u, q, f, noise_f, noise_d, out)
+        K.run(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, c.sub,
+              c.phi_os, self._z, self._dbuf, self._work, u, q, f, noise_f, noise_d, out)
         self._row = out[:, n:].copy()
         return SimResult.from_columns(t, out[:, :n], self.params)
 
@@ -466,8 +477,9 @@ class PlantRun:
         """Hold ``voltage`` over period k; returns the measured force at t_(k+1), N."""
         plant = self.plant
         c = plant.config
-        K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o,
-                  plant._z, plant._dbuf, plant._work, voltage, finger_position, tip_force)
+        K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, c.sub,
+                  c.phi_os, plant._z, plant._dbuf, plant._work, voltage, finger_position,
+                  tip_force)
         K.measure(c.p, c.wv, plant._z, self._next_f(), self._next_d(), self.out, k + 1)
         return self.out[K.O_FORCE, k + 1]
 

@@ -7,10 +7,16 @@
   at teardown it stops everything and asserts that no started PID is left.
 - ``ros_node``: an rclpy node in the test process, in the test's domain, with its own
   context and an EventsExecutor (``ros_node.executor``).
+- at the end of the session, the leftover Fast DDS port files of the leased domains are
+  removed (only unlocked and unmapped ones, as the launcher does).
 """
 from __future__ import annotations
 
 import pytest
+
+#: ROS domains leased by this session's tests: their Fast DDS port files are swept at the
+#: end (the test process's own nodes are not a Launcher's, so no launcher sweeps them)
+_DOMAINS: set[int] = set()
 
 
 def pytest_addoption(parser):
@@ -34,7 +40,17 @@ def ros_env(tmp_path):
     log_dir = tmp_path / 'ros_log'
     log_dir.mkdir()
     with DomainLease() as lease:
+        _DOMAINS.add(lease.id)
         yield child_environment(domain_id=lease.id, log_dir=log_dir)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Remove the unlocked, unmapped Fast DDS port files of the domains the tests used."""
+    if not _DOMAINS:
+        return
+    from piezo_force_control.sim.launch import clean_shm
+    for domain_id in sorted(_DOMAINS):
+        clean_shm(domain_id, min_age=0.0)
 
 
 @pytest.fixture

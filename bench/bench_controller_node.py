@@ -98,18 +98,6 @@ def _node_timing(loop_diag: dict | None) -> dict:
             'publish_us': int(loop_diag['publish_ns_total']) / n / 1e3}
 
 
-def _spin_until(executor, predicate, timeout: float) -> bool:
-    """Spin in 50 ms rounds inside the executor (not one event per Python call)."""
-    from rclpy.task import Future
-    never = Future()
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() >= deadline:
-            return bool(predicate())
-        executor.spin_until_future_complete(never, timeout_sec=0.05)
-    return True
-
-
 class _LockstepDriver:
     """This process as the lockstep cantilever: /clock + force (serialized templates, as
     the cantilever node sends them), the next sample from the voltage callback."""
@@ -163,7 +151,7 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
                          retunes: int = 0) -> dict:
     """Round trips force -> voltage against the controller process (optionally while it
     re-designs ``retunes`` times)."""
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._ros import RemoteParameters, spin_rounds
     from piezo_force_control.nodes.controller import SCHEME_ENV
     from piezo_force_control.sim.launch import DomainLease, Launcher
     total = WARMUP + round_trips if not retunes else 10 ** 9
@@ -177,28 +165,28 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
         with bench_ros.ros_session(lease.id, 'bench_driver') as (_, node, executor):
             diag = _Diagnostics(node)
             driver = _LockstepDriver(node, total)
-            if not _spin_until(executor, driver.matched, 60):
+            if not spin_rounds(executor, driver.matched, 60):
                 raise RuntimeError('controller not matched within 60 s')
             driver.send()
             windows = []
             if retunes:
                 remote = RemoteParameters(node, executor, '/controller', timeout=60)
-                _spin_until(executor, lambda: driver.k >= WARMUP, 60)
+                spin_rounds(executor, lambda: driver.k >= WARMUP, 60)
                 for i in range(retunes):
-                    _spin_until(executor, lambda: False, 0.4)
+                    spin_rounds(executor, lambda: False, 0.4)
                     start = time.monotonic()
                     (result,) = remote.set({'model.alpha_o': 530e-9 if i % 2 == 0
                                             else 502e-9})
                     windows.append((start, time.monotonic()))
                     if not result.successful:
                         raise RuntimeError(f'retune refused: {result.reason}')
-                _spin_until(executor, lambda: False, 0.4)
+                spin_rounds(executor, lambda: False, 0.4)
                 end = time.monotonic()
-            elif not _spin_until(executor, driver.done.done, 120):
+            elif not spin_rounds(executor, driver.done.done, 120):
                 raise RuntimeError(f'ping-pong: {driver.k}/{total} round trips')
             else:
                 end = time.monotonic()
-            _spin_until(executor, lambda: diag.last('controller: force loop') is not None
+            spin_rounds(executor, lambda: diag.last('controller: force loop') is not None
                         and int(diag.last('controller: force loop')['samples']) >= driver.k,
                         5)
             loop_diag = diag.last('controller: force loop')
@@ -224,6 +212,7 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
 def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
     """``cantilever`` + ``controller`` in lockstep (8 mN hold): steps/s from the
     cantilever's own real-time factor, and the controller's in-callback timing."""
+    from piezo_force_control.nodes._ros import spin_rounds
     from piezo_force_control.sim.launch import DomainLease, Launcher
     with DomainLease() as lease, Launcher(domain_id=lease.id, log_dir=os.path.join(
             work, f'pair_{use_sim_time}')) as launch:
@@ -240,12 +229,12 @@ def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
             code = None
             deadline = time.monotonic() + 180
             while code is None and time.monotonic() < deadline:
-                _spin_until(executor, lambda: False, 0.2)
+                spin_rounds(executor, lambda: False, 0.2)
                 code = plant.poll()
             if code != 0:
                 raise RuntimeError(f'cantilever: exit {code}: {plant.output()[-800:]}')
             launch.wait_for_exit(plant, 5)
-            _spin_until(executor, lambda: diag.last(
+            spin_rounds(executor, lambda: diag.last(
                 'controller: force loop', lambda d: d['samples'] == str(steps)) is not None, 10)
             loop_diag = diag.last('controller: force loop',
                                   lambda d: d['samples'] == str(steps))

@@ -1,24 +1,14 @@
 """Listeners the ROS tests share: bounded spinning and a /diagnostics log."""
 from __future__ import annotations
 
-import time
 from typing import Callable
 
 
 def spin_rounds(node, until: Callable[[], bool], timeout: float) -> bool:
-    """Spin ``node``'s executor in 50 ms rounds until ``until()`` or ``timeout`` s.
-
-    A round spins inside the executor (not one event per Python call), so a probe keeps
-    up with a 4-10 kHz loop on a loaded machine.
-    """
-    from rclpy.task import Future
-    never = Future()
-    deadline = time.monotonic() + timeout
-    while not until():
-        if time.monotonic() >= deadline:
-            return bool(until())
-        node.executor.spin_until_future_complete(never, timeout_sec=0.05)
-    return True
+    """Spin ``node``'s executor in 50 ms rounds until ``until()`` or ``timeout`` s
+    (:func:`piezo_force_control.nodes._ros.spin_rounds`)."""
+    from piezo_force_control.nodes._ros import spin_rounds as spin_executor
+    return spin_executor(node.executor, until, timeout)
 
 
 class DiagnosticsLog:

@@ -17,7 +17,8 @@
   :func:`force_from_cdr`, :func:`clock_from_cdr`, :func:`wrench_stamped_from_cdr`: the
   hot path on serialized messages (publish and ``raw=True`` subscriptions).
 - :func:`close_executor`: detach, shut down, destroy, in the order that cannot hang.
-- :func:`wait_for_matched`, :func:`spin_until`, :class:`RemoteParameters`: bounded waits on
+- :func:`wait_for_matched`, :func:`spin_until`, :func:`spin_rounds`, :class:`RemoteParameters`:
+  bounded waits on
   the graph and a parameter-service client, for tests, bringup and benchmarks.
 """
 from __future__ import annotations
@@ -48,7 +49,7 @@ from ..params import ParamSpec
 
 __all__ = ['EXECUTOR_ENV', 'PARENT_PID_ENV', 'make_executor', 'descriptor_for',
            'declare_params', 'add_param_validator', 'undeclared_overrides', 'run_node',
-           'run_nodes', 'request_shutdown', 'wait_for_matched', 'spin_until',
+           'run_nodes', 'request_shutdown', 'wait_for_matched', 'spin_until', 'spin_rounds',
            'RemoteParameters', 'one_line', 'CdrTemplate', 'float64_from_cdr',
            'wrench_stamped_from_cdr', 'force_from_cdr', 'clock_from_cdr', 'DATA_QOS',
            'CLOCK_MODES', 'AdapterParams', 'check_clock_mode', 'diagnostics_array',
@@ -702,6 +703,21 @@ def wait_for_matched(node: Node, entity: Publisher | Subscription, count: int = 
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.01)
+    return True
+
+
+def spin_rounds(executor, predicate: Callable[[], bool], timeout: float) -> bool:
+    """Spin ``executor`` in 50 ms rounds until ``predicate()`` or ``timeout`` s passed.
+
+    A round spins inside the executor (not one event per Python call, as
+    :func:`spin_until`), so a listener keeps up with a 4-10 kHz loop on a loaded machine.
+    """
+    never = Future()
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return bool(predicate())
+        executor.spin_until_future_complete(never, timeout_sec=0.05)
     return True
 
 

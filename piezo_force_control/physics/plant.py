@@ -259,10 +259,15 @@ class PlantConfig:
         self.phi_c, self.gam_c = _zoh(A_c, B_c, T)
         self.kz, self.ku, self.wv = kz, ku, w
         self.phi_o = _object_relaxation(ke, ce, me, present, T)
-        # the same over a sub-step: the sample of the first touch (micro_object.py)
-        h = T / max(1, substeps)
-        self.sub = np.stack([*_zoh(A0, B_free, h), *_zoh(A_c, B_c, h)])
-        self.phi_os = _object_relaxation(ke, ce, me, present, h)
+        # the same over a sub-step: the sample of the first touch (micro_object.py); one
+        # sub-step is the sample itself (the kernel does not sub-step then)
+        if substeps > 1:
+            h = T / substeps
+            self.sub = np.stack([*_zoh(A0, B_free, h), *_zoh(A_c, B_c, h)])
+            self.phi_os = _object_relaxation(ke, ce, me, present, h)
+        else:
+            self.sub = np.stack([self.phi_f, self.gam_f, self.phi_c, self.gam_c])
+            self.phi_os = self.phi_o
 
     def kernel_coefficients(self) -> tuple[np.ndarray, ...]:
         return (self.p, self.phi_f, self.gam_f, self.phi_c, self.gam_c, self.kz, self.ku,

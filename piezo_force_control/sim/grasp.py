@@ -326,10 +326,8 @@ class GraspSequencer:
                                         self.finger_reference + self.approach_step)
         elif phase in ('regulate', 'hold'):
             self.force_reference = self.setpoint
-        elif phase == 'analysis':
-            ref = self._analysis_reference
-            self.force_reference = float(ref[age] if age < ref.size
-                                         else self.multisine(age * self.T))
+        elif phase == 'analysis':             # (it ends at age n_run_in + n_analysis)
+            self.force_reference = float(self._analysis_reference[age])
         elif phase == 'release':
             # down to a floor below the contact threshold, kept > 0 (squeezing for the
             # finger) until the force has followed

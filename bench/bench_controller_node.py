@@ -58,7 +58,7 @@ def _stats_us(durations_ns: list[int]) -> dict:
 
 def in_process_step(n: int = 200_000, batches: int = 5) -> dict:
     """``ForceController.step`` (numba) on the design of config/controller.yaml, µs."""
-    from piezo_force_control.nodes.controller_designer import design_in_process
+    from piezo_force_control.control.designer import design_in_process
     from piezo_force_control.params import load_params_file
     ctrl = design_in_process(load_params_file(CONTROLLER, 'controller')).controller()
     ctrl.step(0.0, 0.008)
@@ -108,7 +108,7 @@ class _LockstepDriver:
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64
 
-        from piezo_force_control.nodes._ros import CdrTemplate
+        from piezo_force_control.nodes._wire import CdrTemplate
         from piezo_force_control.nodes.cantilever import (DATA_QOS, _force_packer,
                                                           _set_clock_nanosec, _set_clock_sec)
         self.total = total
@@ -151,9 +151,10 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
                          retunes: int = 0) -> dict:
     """Round trips force -> voltage against the controller process (optionally while it
     re-designs ``retunes`` times)."""
-    from piezo_force_control.nodes._ros import RemoteParameters, spin_rounds
+    from piezo_force_control.nodes._params import RemoteParameters
+    from piezo_force_control.nodes._running import spin_rounds
     from piezo_force_control.nodes.controller import SCHEME_ENV
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
     total = WARMUP + round_trips if not retunes else 10 ** 9
     with DomainLease() as lease, Launcher(domain_id=lease.id, log_dir=os.path.join(
             work, f'pp_{scheme}_{retunes}')) as launch:
@@ -212,8 +213,8 @@ def controller_ping_pong(work: str, round_trips: int, scheme: str = 'loop-thread
 def lockstep_pair(work: str, steps: int, use_sim_time: bool = True) -> dict:
     """``cantilever`` + ``controller`` in lockstep (8 mN hold): steps/s from the
     cantilever's own real-time factor, and the controller's in-callback timing."""
-    from piezo_force_control.nodes._ros import spin_rounds
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.nodes._running import spin_rounds
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
     with DomainLease() as lease, Launcher(domain_id=lease.id, log_dir=os.path.join(
             work, f'pair_{use_sim_time}')) as launch:
         ctrl = launch.start('controller', params_file=CONTROLLER, parameters={

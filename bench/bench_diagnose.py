@@ -221,7 +221,7 @@ def main(argv=None) -> int:
     parser.add_argument('--no-real-data', action='store_true')
     args = parser.parse_args(argv)
     result = run(full=not args.reduced, seed=args.seed, real_data=not args.no_real_data)
-    from piezo_force_control.cli._common import write_json
+    from piezo_force_control.files import write_json
     write_json(args.out, result)
     s = result['suite']
     print(json.dumps(s['rates'], indent=1))

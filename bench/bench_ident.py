@@ -22,7 +22,7 @@ FS = 10_000.0
 
 _GENERATE = '''
 import sys
-from piezo_force_control.ident.experiment import simulate_experiment, write_experiment_bag
+from piezo_force_control.ident.experiments import simulate_experiment, write_experiment_bag
 res, u, load = simulate_experiment({}, seed=1, duration=float(sys.argv[2]))
 write_experiment_bag(sys.argv[1], res, u, load)
 '''

@@ -112,7 +112,7 @@ def _stop_recorder(launch, rec) -> None:
 
 def _publish(launch, rate: float, steps: int, kinds: str, name: str, on_start=None,
              on_done=None) -> tuple[int, float]:
-    from piezo_force_control.nodes.recorder import FASTDDS_PROFILE_ENV, write_fastdds_profile
+    from piezo_force_control.fastdds import FASTDDS_PROFILE_ENV, write_fastdds_profile
     profile = write_fastdds_profile(os.path.join(launch.log_dir, 'fastdds.xml'))
     pub = launch.start_command([sys.executable, '-c', PUBLISHER, str(rate), str(steps), kinds],
                                name=name, env={FASTDDS_PROFILE_ENV: profile})
@@ -145,7 +145,7 @@ def _recorded(bag: str) -> dict[str, int]:
 
 def flood(work: str, messages: int) -> dict:
     """One publisher as fast as it can; what the recorder keeps of it."""
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
     bag = os.path.join(work, 'flood')
     with DomainLease() as lease, Launcher(domain_id=lease.id,
                                           log_dir=os.path.join(work, 'flood_log')) as launch:
@@ -164,7 +164,7 @@ def flood(work: str, messages: int) -> dict:
 
 def paced(work: str, rates: list[float], seconds: float) -> dict:
     """Rising paced rates (Float64 + WrenchStamped per step): losses at each."""
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
     out = {'steps': [], 'max_lossless_messages_per_s': 0.0}
     for rate in rates:
         bag = os.path.join(work, f'paced_{int(rate)}')
@@ -239,10 +239,11 @@ class _PingPong:
 def ping_pong(work: str, round_trips: int, warmup: int = 300, repeats: int = 3) -> dict:
     """bench ⇄ echo lockstep loop, without and with the recorder recording ping and pong."""
     import rclpy
-    from piezo_force_control.nodes._ros import close_executor, make_executor, wait_for_matched
-    from piezo_force_control.sim.launch import DomainLease, Launcher
-    from piezo_force_control.nodes.recorder import FASTDDS_PROFILE_ENV, write_fastdds_profile
-    from piezo_force_control.sim.launch import shm_owned_by
+    from piezo_force_control.nodes._running import (close_executor, make_executor,
+                                                    wait_for_matched)
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
+    from piezo_force_control.fastdds import FASTDDS_PROFILE_ENV, write_fastdds_profile
+    from piezo_force_control.fastdds import shm_owned_by
     bag = os.path.join(work, 'ping_pong')
     out = {}
     with DomainLease() as lease, Launcher(domain_id=lease.id,
@@ -306,7 +307,7 @@ def ping_pong(work: str, round_trips: int, warmup: int = 300, repeats: int = 3) 
 
 def cpu(work: str, rate: float, seconds: float) -> dict:
     """CPU share of the recorder recording a ``rate`` Hz three-topic stream."""
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
     bag = os.path.join(work, 'cpu')
     marks = {}
     with DomainLease() as lease, Launcher(domain_id=lease.id,
@@ -342,8 +343,8 @@ def cpu_floor(work: str, rate: float, seconds: float) -> dict:
     from geometry_msgs.msg import WrenchStamped
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
-    from piezo_force_control.nodes._ros import close_executor, make_executor
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.nodes._running import close_executor, make_executor
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
 
     def own_cpu() -> float:
         usage = resource.getrusage(resource.RUSAGE_SELF)

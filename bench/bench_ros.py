@@ -88,7 +88,7 @@ def _spin_until_done(executor, future, timeout: float) -> bool:
 
 def _ping_pong(executor, node, round_trips: int, timeout: float = 120.0) -> dict:
     """Warm-up, then ``round_trips`` timed round trips; the stats dict."""
-    from piezo_force_control.nodes._ros import wait_for_matched
+    from piezo_force_control.nodes._running import wait_for_matched
     warm = _Pinger(node, WARMUP)
     if not (wait_for_matched(node, warm.pub, 1, 30) and wait_for_matched(node, warm.sub, 1, 30)):
         raise RuntimeError('ping-pong: echo not matched within 30 s')
@@ -118,7 +118,7 @@ def ros_session(domain_id: int, name: str, kind: str = 'events'):
     context, one node called ``name`` on executor ``kind``; all shut down after."""
     import rclpy
 
-    from piezo_force_control.nodes._ros import close_executor, make_executor
+    from piezo_force_control.nodes._running import close_executor, make_executor
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
     try:
@@ -135,8 +135,8 @@ def ros_session(domain_id: int, name: str, kind: str = 'events'):
 
 def two_process(kind: str, round_trips: int, work: str) -> dict:
     """Bench process ⇄ ``echo`` process, both on executor ``kind``."""
-    from piezo_force_control.nodes._ros import EXECUTOR_ENV
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.nodes._running import EXECUTOR_ENV
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
     with DomainLease() as lease, Launcher(domain_id=lease.id,
                                           log_dir=os.path.join(work, f'two_{kind}')) as launch:
         echo = launch.start('echo', env={EXECUTOR_ENV: kind})
@@ -153,7 +153,7 @@ def two_process(kind: str, round_trips: int, work: str) -> dict:
 def one_process(kind: str, round_trips: int) -> dict:
     """``echo`` and the pinger as two nodes on one executor in this process."""
     from piezo_force_control.nodes.echo import EchoNode
-    from piezo_force_control.sim.launch import DomainLease
+    from piezo_force_control.bringup.launch import DomainLease
     with DomainLease() as lease, ros_session(lease.id, 'pinger', kind) as (context, node,
                                                                             executor):
         echo = EchoNode(context=context)
@@ -175,9 +175,9 @@ def cantilever_lockstep(steps: int, work: str, raw_driver: bool = False) -> dict
     from rclpy.task import Future
     from std_msgs.msg import Float64
 
-    from piezo_force_control.nodes._ros import (CdrTemplate, wait_for_matched,
-                                                wrench_stamped_from_cdr)
-    from piezo_force_control.sim.launch import DomainLease, Launcher
+    from piezo_force_control.nodes._wire import CdrTemplate, wrench_stamped_from_cdr
+    from piezo_force_control.nodes._running import wait_for_matched
+    from piezo_force_control.bringup.launch import DomainLease, Launcher
 
     params = os.path.join(get_package_share_directory('piezo_force_control'), 'config',
                           'cantilever.yaml')

@@ -16,3 +16,9 @@ class InputError(ValueError):
 
 class SynthesisError(RuntimeError):
     """A controller synthesis that failed, timed out or gave an unusable controller."""
+
+
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message (InputError messages are one line)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__

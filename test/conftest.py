@@ -3,7 +3,7 @@
 - ``--run-slow``: run tests marked ``slow`` (skipped otherwise).
 - ``ros_env``: a unique ``ROS_DOMAIN_ID`` and a ``ROS_LOG_DIR`` in ``tmp_path``; the
   environment dict for child processes.
-- ``launcher``: a :class:`piezo_force_control.sim.launch.Launcher` on that environment;
+- ``launcher``: a :class:`piezo_force_control.bringup.launch.Launcher` on that environment;
   at teardown it stops everything and asserts that no started PID is left.
 - ``ros_node``: an rclpy node in the test process, in the test's domain, with its own
   context and an EventsExecutor (``ros_node.executor``).
@@ -36,7 +36,7 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture
 def ros_env(tmp_path):
     """Environment for ROS processes of one test: own domain id, logs in ``tmp_path``."""
-    from piezo_force_control.sim.launch import DomainLease, child_environment
+    from piezo_force_control.bringup.launch import DomainLease, child_environment
     log_dir = tmp_path / 'ros_log'
     log_dir.mkdir()
     with DomainLease() as lease:
@@ -48,7 +48,7 @@ def pytest_sessionfinish(session, exitstatus):
     """Remove the unlocked, unmapped Fast DDS port files of the domains the tests used."""
     if not _DOMAINS:
         return
-    from piezo_force_control.sim.launch import clean_shm
+    from piezo_force_control.fastdds import clean_shm
     for domain_id in sorted(_DOMAINS):
         clean_shm(domain_id, min_age=0.0)
 
@@ -56,7 +56,7 @@ def pytest_sessionfinish(session, exitstatus):
 @pytest.fixture
 def launcher(ros_env, tmp_path):
     """A Launcher in the test's domain (logs in ``tmp_path/launch``); stopped at teardown."""
-    from piezo_force_control.sim.launch import Launcher, pid_alive
+    from piezo_force_control.bringup.launch import Launcher, pid_alive
     launch = Launcher(env=ros_env, log_dir=tmp_path / 'launch')
     try:
         yield launch
@@ -73,7 +73,7 @@ def ros_node(ros_env, launcher):
     It depends on ``launcher`` so that it is shut down first: the launcher's final sweep
     then finds the shared-memory ports this process no longer maps."""
     import rclpy
-    from piezo_force_control.nodes._ros import close_executor, make_executor
+    from piezo_force_control.nodes._running import close_executor, make_executor
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
     node = rclpy.create_node('test_probe', context=context)

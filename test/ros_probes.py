@@ -6,8 +6,8 @@ from typing import Callable
 
 def spin_rounds(node, until: Callable[[], bool], timeout: float) -> bool:
     """Spin ``node``'s executor in 50 ms rounds until ``until()`` or ``timeout`` s
-    (:func:`piezo_force_control.nodes._ros.spin_rounds`)."""
-    from piezo_force_control.nodes._ros import spin_rounds as spin_executor
+    (:func:`piezo_force_control.nodes._running.spin_rounds`)."""
+    from piezo_force_control.nodes._running import spin_rounds as spin_executor
     return spin_executor(node.executor, until, timeout)
 
 

@@ -6,8 +6,8 @@ import pytest
 from piezo_force_control.control.position_loop import PositionLoop
 from piezo_force_control.errors import InputError
 from piezo_force_control.physics import CantileverPlant
-from piezo_force_control.sim.bringup import GripperSetup, run_in_process
-from piezo_force_control.sim.grasp import PHASE_CODES, GraspSequencer
+from piezo_force_control.bringup.graph import GripperSetup, run_in_process
+from piezo_force_control.control.grasp import PHASE_CODES, GraspSequencer
 from piezo_force_control.sim.gripper import Finger, run_gripper
 
 T = 1e-4
@@ -15,7 +15,7 @@ T = 1e-4
 
 @pytest.fixture(scope='module')
 def controller_factory():
-    from piezo_force_control.nodes.controller_designer import design_in_process
+    from piezo_force_control.control.designer import design_in_process
     design = design_in_process(GripperSetup.default().controller_design_params())
     return design.controller
 

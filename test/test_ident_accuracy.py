@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from piezo_force_control.cli import main
-from piezo_force_control.ident.experiment import (IdentificationExperiment,
-                                                  simulate_experiment, write_experiment_bag)
-from piezo_force_control.ident.synthetic import draw_parameters, true_slopes, write_rosbags_bag
+from piezo_force_control.ident.experiments import (IdentificationExperiment,
+                                                   simulate_experiment, write_experiment_bag)
+from synthetic_cantilevers import draw_parameters, true_slopes, write_rosbags_bag
 from piezo_force_control.params import load_params_file
 
 TOLERANCE = {'alpha_o': 0.02, 'alpha_e': 0.10, 'sp': 0.02, 'a': 0.05, 'b': 0.05}

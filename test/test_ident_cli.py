@@ -7,8 +7,8 @@ import pytest
 
 from piezo_force_control.bag import BagWriter, read_bag
 from piezo_force_control.cli import main
-from piezo_force_control.ident.experiment import (IdentificationExperiment,
-                                                  simulate_experiment, write_experiment_bag)
+from piezo_force_control.ident.experiments import (IdentificationExperiment,
+                                                   simulate_experiment, write_experiment_bag)
 
 SHORT = IdentificationExperiment(frequency=1.0, periods=2.5, pause=0.2, step_hold=1.0,
                                  rest=0.3, load_hold=0.5)

@@ -6,7 +6,7 @@ from piezo_force_control.ident.dynamics_frf import fit_frequency_response
 from piezo_force_control.ident.dynamics_model import nrmse_fit, respond
 from piezo_force_control.ident.dynamics_step import fit_step_response
 from piezo_force_control.ident.elastic_gain import estimate_elastic_gain
-from piezo_force_control.ident.experiment import IdentificationExperiment, simulate_experiment
+from piezo_force_control.ident.experiments import IdentificationExperiment, simulate_experiment
 from piezo_force_control.ident.identify import identify_recording
 from piezo_force_control.ident.piezo_gain import estimate_piezo_gain
 from piezo_force_control.ident.quadrilateral import quadrilateral_slopes, split_branches

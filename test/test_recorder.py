@@ -57,7 +57,7 @@ class Feed:
         return self.pubs[topic]
 
     def wait_matched(self, topics, count: int = 1, timeout: float = 30.0) -> None:
-        from piezo_force_control.nodes._ros import wait_for_matched
+        from piezo_force_control.nodes._running import wait_for_matched
         for topic in topics:
             assert wait_for_matched(self.node, self.pubs[topic], count, timeout), \
                 f'{topic}: no recorder subscription after {timeout} s'
@@ -141,7 +141,7 @@ def test_records_every_message_with_topics_types_counts_and_span(launcher, ros_n
     from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._params import RemoteParameters
     bag = tmp_path / 'run1'
     rec = start_recorder(launcher, bag)
     diag = DiagnosticsLog(ros_node)
@@ -303,7 +303,7 @@ def _mismatch(name: str, got: np.ndarray, want: np.ndarray) -> str:
 
 def test_sim_time_log_times_and_namespace(launcher, tmp_path):
     import sys
-    from piezo_force_control.nodes.recorder import FASTDDS_PROFILE_ENV, write_fastdds_profile
+    from piezo_force_control.fastdds import FASTDDS_PROFILE_ENV, write_fastdds_profile
     bag = tmp_path / 'g1'
     rec = start_recorder(launcher, bag, namespace='/g1', parameters={'use_sim_time': True})
     assert '/g1/cantilever/force' in rec.output()

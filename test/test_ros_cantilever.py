@@ -73,11 +73,11 @@ class LockstepDriver:
         self._answer(k)
 
     def wait_matched(self, timeout: float = 30.0) -> bool:
-        from piezo_force_control.nodes._ros import wait_for_matched
+        from piezo_force_control.nodes._running import wait_for_matched
         return wait_for_matched(self.node, self.pub, 1, timeout)
 
     def spin(self, until, timeout: float) -> bool:
-        from piezo_force_control.nodes._ros import spin_until
+        from piezo_force_control.nodes._running import spin_until
         return spin_until(self.node.executor, until, timeout)
 
     def final_diagnostics(self, steps: int, timeout: float = 15.0) -> dict:
@@ -135,7 +135,7 @@ def test_lockstep_reproduces_simulate_exactly(launcher, ros_node):
 
 @pytest.mark.ros
 def test_runtime_change_nan_voltage_and_refused_change(launcher, ros_node):
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._params import RemoteParameters
     n, change_at, nan_at = 2400, 800, 1600
     u = _voltages(n)
     u[nan_at] = math.nan

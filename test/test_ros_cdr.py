@@ -1,4 +1,4 @@
-"""Serialized-message helpers of nodes._ros against rclpy's own (de)serialization."""
+"""Serialized-message helpers of nodes._wire against rclpy's own (de)serialization."""
 from __future__ import annotations
 
 import pytest
@@ -11,7 +11,7 @@ def test_wrench_stamped_template_and_parser_match_rclpy(frame_id):
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from piezo_force_control.nodes._ros import CdrTemplate, wrench_stamped_from_cdr
+    from piezo_force_control.nodes._wire import CdrTemplate, wrench_stamped_from_cdr
 
     def set_sec(m, v):
         m.header.stamp.sec = v
@@ -44,7 +44,7 @@ def test_float64_and_clock_templates_match_rclpy():
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64
 
-    from piezo_force_control.nodes._ros import CdrTemplate, float64_from_cdr
+    from piezo_force_control.nodes._wire import CdrTemplate, float64_from_cdr
 
     def set_data(m, v):
         m.data = v

@@ -34,7 +34,7 @@ class Probe:
         from geometry_msgs.msg import WrenchStamped
         from std_msgs.msg import Float64
 
-        from piezo_force_control.nodes._ros import float64_from_cdr
+        from piezo_force_control.nodes._wire import float64_from_cdr
         self.node = node
         self.voltages: list[float] = []
         self.force_stamps: list[int] = []
@@ -52,7 +52,7 @@ class Probe:
         self.voltages.append(self._f64(data))
 
     def _on_force(self, data) -> None:
-        from piezo_force_control.nodes._ros import wrench_stamped_from_cdr
+        from piezo_force_control.nodes._wire import wrench_stamped_from_cdr
         sec, nanosec, _frame, wrench = wrench_stamped_from_cdr(data)
         self.force_stamps.append(sec * 1_000_000_000 + nanosec)
         self.forces.append(wrench[0])
@@ -138,7 +138,7 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     """Retune (model.alpha_o) during an 8 mN hold: accepted, swapped bumplessly at a
     sample the node reports, the run equal to the in-process loop swapped at that sample;
     an invalid, a non-converging and an unstable change: refused, loop untouched."""
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._params import RemoteParameters
     from piezo_force_control.physics import CantileverPlant
     from piezo_force_control.sim.closed_loop import run_closed_loop
     n = 20000
@@ -196,7 +196,7 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
 def test_ros2_run_path_parameters_and_bad_input(launcher, ros_node):
     from std_srvs.srv import SetBool
 
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._params import RemoteParameters
     node = launcher.start('controller', params_file=CONTROLLER,
                           parameters={'clock_mode': 'wall', 'enabled': False},
                           remappings={'cantilever/voltage': 'piezo/voltage'})

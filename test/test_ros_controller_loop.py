@@ -27,7 +27,7 @@ def context(ros_env):
 
 @pytest.fixture(scope='module')
 def design():
-    from piezo_force_control.nodes.controller_designer import design_in_process
+    from piezo_force_control.control.designer import design_in_process
     from piezo_force_control.params import load_params_file
     return design_in_process(load_params_file(CONTROLLER, 'controller'))
 
@@ -186,5 +186,5 @@ def test_node_parameters_limits_redesign_and_refusals(context):
     finally:
         node.destroy_node()
     assert not node.loop.running
-    from piezo_force_control.sim.launch import pid_alive
+    from piezo_force_control.bringup.launch import pid_alive
     assert not pid_alive(worker_pid)

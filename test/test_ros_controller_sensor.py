@@ -208,7 +208,7 @@ def test_wall_clock_sensor_timeout_and_hand_over(launcher, ros_node):
     from std_msgs.msg import Float64
     from std_srvs.srv import SetBool
 
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._params import RemoteParameters
     diag = DiagnosticsLog(ros_node)
     sensor = WallSensor(ros_node)
     node = launcher.start('controller', params_file=CONTROLLER, parameters={

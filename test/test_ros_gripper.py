@@ -17,7 +17,7 @@ SHORT = {'grasp.start_delay': 0.002, 'grasp.settle_time': 0.01, 'grasp.regulate_
 
 
 def _setup(tmp_path, name, preset='flexible', namespace='', record=True, **controller):
-    from piezo_force_control.sim.bringup import GripperSetup
+    from piezo_force_control.bringup.graph import GripperSetup
     over = dict(SHORT)
     over.update(controller)
     return GripperSetup.default(object_preset=preset, gap=4e-6,
@@ -38,7 +38,7 @@ def _bag(path):
 
 def _check_reproduction(setup, tmp_path):
     """The bag against the in-process gripper: every sample, exactly (<= 1e-9 rel)."""
-    from piezo_force_control.sim.bringup import run_in_process
+    from piezo_force_control.bringup.graph import run_in_process
     rec, stamps, data = _bag(setup.bag)
     n = stamps.size
     # no lost, duplicated or reordered sample: stamps are k T, k = 0..n-1, in order
@@ -58,7 +58,7 @@ def _check_reproduction(setup, tmp_path):
 
 
 def test_graph_reproduces_the_in_process_gripper_and_grasps(tmp_path):
-    from piezo_force_control.sim.bringup import run_graph
+    from piezo_force_control.bringup.graph import run_graph
     setup = _setup(tmp_path, 'flexible')
     result = run_graph(setup, log_dir=str(tmp_path / 'logs'))
     assert result.ok, result.error
@@ -72,7 +72,8 @@ def test_graph_reproduces_the_in_process_gripper_and_grasps(tmp_path):
     assert seq.phase == 'done' and seq.contact_sample is not None
     fig = ref.figures()
     assert fig['final'] == pytest.approx(8e-3, rel=2e-3) and fig['overshoot'] < 0.005
-    from piezo_force_control.sim.launch import leaked_shm, pid_alive
+    from piezo_force_control.fastdds import leaked_shm
+    from piezo_force_control.bringup.launch import pid_alive
     assert not any(pid_alive(pid) for pid in result.pids.values())
     assert not leaked_shm(result.shm_files)
     rec, stamps, data = _bag(setup.bag)
@@ -82,8 +83,8 @@ def test_graph_reproduces_the_in_process_gripper_and_grasps(tmp_path):
 
 
 def test_two_grippers_in_namespaces_do_not_interfere(tmp_path):
-    from piezo_force_control.sim.bringup import run_graph
-    from piezo_force_control.sim.launch import DomainLease
+    from piezo_force_control.bringup.graph import run_graph
+    from piezo_force_control.bringup.launch import DomainLease
     setups = {'g1': _setup(tmp_path, 'g1', 'flexible', '/g1'),
               'g2': _setup(tmp_path, 'g2', 'rigid', '/g2', **{'grasp.force_setpoint': 5e-3})}
     results = {}
@@ -111,8 +112,9 @@ def test_two_grippers_in_namespaces_do_not_interfere(tmp_path):
 
 def test_a_node_crash_stops_the_graph_and_leaves_nothing(tmp_path):
     from piezo_force_control.bag import read_bag
-    from piezo_force_control.sim.bringup import run_graph
-    from piezo_force_control.sim.launch import leaked_shm, pid_alive
+    from piezo_force_control.bringup.graph import run_graph
+    from piezo_force_control.fastdds import leaked_shm
+    from piezo_force_control.bringup.launch import pid_alive
     setup = _setup(tmp_path, 'crash', **{'grasp.hold_time': 2.0})
     victims = {}
 
@@ -142,7 +144,7 @@ def test_a_node_crash_stops_the_graph_and_leaves_nothing(tmp_path):
 
 def test_bringup_cli_composed_and_bad_input(tmp_path, capfd):
     from piezo_force_control.cli import main
-    from piezo_force_control.sim.launch import DomainLease
+    from piezo_force_control.bringup.launch import DomainLease
     out = tmp_path / 'run.json'
     extra = tmp_path / 'short.yaml'
     body = ''.join(f'      {k.split(".", 1)[1]}: {v}\n' for k, v in SHORT.items()
@@ -171,8 +173,8 @@ def test_finger_node_wall_clock_mode_follows_its_reference(launcher, ros_node):
 
     from std_msgs.msg import Float64
 
-    from piezo_force_control.nodes._ros import spin_until, wait_for_matched
-    from piezo_force_control.sim.bringup import config_path
+    from piezo_force_control.nodes._running import spin_until, wait_for_matched
+    from piezo_force_control.bringup.graph import config_path
     proc = launcher.start('finger', params_file=config_path('finger.yaml'),
                           parameters={'clock_mode': 'wall', 'contact.stiffness': 0.0})
     assert proc.wait_for_output('finger ready: wall', 60), proc.output()[-2000:]

@@ -33,7 +33,7 @@ SHORT = {'experiment.frequency': 2.0, 'experiment.periods': 2.5, 'experiment.pau
 
 
 def _truth() -> dict[str, float]:
-    from piezo_force_control.ident.synthetic import true_slopes
+    from synthetic_cantilevers import true_slopes
     from piezo_force_control.params import load_params_file
     from piezo_force_control.physics import CantileverPlant
     names = {s.name for s in CantileverPlant.parameter_specs()}
@@ -62,7 +62,7 @@ def _plant_diag(probe, where=lambda d: True):
 
 @pytest.mark.ros
 def test_live_identification_handover_push_and_retuned_loop(launcher, ros_node, tmp_path):
-    from piezo_force_control.nodes._ros import RemoteParameters
+    from piezo_force_control.nodes._params import RemoteParameters
     from piezo_force_control.params import load_params_file
     probe = Probe(ros_node, forces=True)
     ctrl, plant = _start_graph(launcher)

@@ -1,4 +1,4 @@
-"""The process launcher and domain allocator (piezo_force_control.sim.launch), with the
+"""The process launcher and domain allocator (piezo_force_control.bringup.launch), with the
 ``echo`` node started through the ament index as ``ros2 run`` does."""
 from __future__ import annotations
 
@@ -15,9 +15,10 @@ import time
 import pytest
 
 from piezo_force_control.errors import InputError
-from piezo_force_control.sim.launch import (VALID_DOMAIN_IDS, DomainLease, Launcher,
-                                            NodeCrashed, find_executable, leaked_shm,
-                                            pid_alive, ros_arguments)
+from piezo_force_control.bringup.launch import (VALID_DOMAIN_IDS, DomainLease, Launcher,
+                                                NodeCrashed, find_executable, pid_alive,
+                                                ros_arguments)
+from piezo_force_control.fastdds import leaked_shm
 
 READY = r'echo ready'
 
@@ -37,7 +38,7 @@ class Pinger:
                                             lambda m: self.replies.append(m.data), 10)
 
     def wait_matched(self, timeout: float = 15.0) -> bool:
-        from piezo_force_control.nodes._ros import wait_for_matched
+        from piezo_force_control.nodes._running import wait_for_matched
         return (wait_for_matched(self.node, self.pub, 1, timeout)
                 and wait_for_matched(self.node, self.sub, 1, timeout))
 
@@ -46,7 +47,7 @@ class Pinger:
         publisher has matched our subscription, its answers go nowhere)."""
         import time
 
-        from piezo_force_control.nodes._ros import spin_until
+        from piezo_force_control.nodes._running import spin_until
         before = len(self.replies)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -73,7 +74,7 @@ def test_domain_leases_are_unique_across_processes():
         assert all(i in VALID_DOMAIN_IDS and i != 0 for i in ids)
         code = textwrap.dedent('''
             import json
-            from piezo_force_control.sim.launch import DomainLease
+            from piezo_force_control.bringup.launch import DomainLease
             leases = [DomainLease() for _ in range(6)]
             print(json.dumps([lease.id for lease in leases]))
         ''')
@@ -182,7 +183,7 @@ def test_echo_node_runs_and_sigint_stops_it_with_exit_0(launcher, ros_node):
 @pytest.mark.ros
 def test_two_domains_do_not_see_each_other(tmp_path):
     import rclpy
-    from piezo_force_control.nodes._ros import close_executor, make_executor
+    from piezo_force_control.nodes._running import close_executor, make_executor
 
     with DomainLease() as lease_a, DomainLease() as lease_b, \
             Launcher(domain_id=lease_a.id, log_dir=tmp_path / 'a') as launch_a, \
@@ -298,7 +299,7 @@ def test_nodes_stop_when_their_launcher_is_killed(ros_env, tmp_path):
     """A launcher killed with SIGKILL cannot stop its nodes: they notice and exit."""
     code = textwrap.dedent(f'''
         import time
-        from piezo_force_control.sim.launch import Launcher
+        from piezo_force_control.bringup.launch import Launcher
         launch = Launcher(log_dir={str(tmp_path)!r})
         echo = launch.start('echo')
         assert echo.wait_for_output('echo ready', 60)

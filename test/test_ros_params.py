@@ -1,4 +1,4 @@
-"""Parameter declaration and the refusal adapter of nodes._ros, through the ``echo`` node
+"""Parameter declaration and the refusal adapter of nodes._params, through the ``echo`` node
 and rclpy's parameter services (as ``ros2 param set`` uses them)."""
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ def test_bad_change_is_refused_with_reason_and_old_value_kept(launcher, ros_node
     from rcl_interfaces.msg import ParameterType
     from std_msgs.msg import Float64
 
-    from piezo_force_control.nodes._ros import RemoteParameters, spin_until, wait_for_matched
+    from piezo_force_control.nodes._params import RemoteParameters
+    from piezo_force_control.nodes._running import spin_until, wait_for_matched
 
     params = tmp_path / 'echo.yaml'
     params.write_text('echo:\n  ros__parameters:\n    gain: 3\n')   # YAML int for a float
@@ -93,7 +94,7 @@ def test_declare_params_in_process(ros_env):
     import rclpy
     from rclpy.parameter import Parameter
 
-    from piezo_force_control.nodes._ros import add_param_validator, declare_params
+    from piezo_force_control.nodes._params import add_param_validator, declare_params
 
     specs = [ParamSpec('object.stiffness', 4000.0, 'N/m', 'contact stiffness', (positive,)),
              ParamSpec('object.preset', 'flexible', '', 'preset',

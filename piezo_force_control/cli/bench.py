@@ -15,7 +15,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ._common import write_json
+from ..files import write_json
 
 HELP = 'run the benchmarks (bench/bench_*.py) and write their figures as JSON'
 

@@ -16,7 +16,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ._common import write_json
+from ..files import write_json
 
 HELP = 'start the gripper graph (cantilever, finger, controller, recorder), run, stop'
 
@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..sim.bringup import GripperSetup, run_graph
+    from ..bringup.graph import GripperSetup, run_graph
     if args.duration is not None and not args.duration > 0:
         raise InputError(f'--duration: must be > 0, got {args.duration!r}')
     bag = None

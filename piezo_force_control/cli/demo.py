@@ -23,9 +23,9 @@ from ..errors import InputError
 from ..params import load_params_file
 from ..physics import PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_SP
 from ..report import plots
-from ..sim import experiments
+from ..ident import experiments
 from ..sim.recording import write_simulation_bag
-from ._common import write_json
+from ..files import write_json
 
 HELP = "run the simulated gripper through the paper's experiments (bags, PNG plots, table)"
 MARKER = '.piezo-force-demo'
@@ -152,8 +152,8 @@ def run_graph_part(out: str, first: int, total: int) -> tuple[list, dict]:
     """The grasp script on the gripper graph, flexible then rigid object."""
     import numpy as np
 
-    from ..sim.bringup import GripperSetup, run_graph, run_in_process
-    from ..sim.grasp import grasp_figures, multisine_magnitude
+    from ..bringup.graph import GripperSetup, run_graph, run_in_process
+    from ..control.grasp import grasp_figures, multisine_magnitude
     rows, summary = [], {'objects': {}}
     fig15, fig16 = {}, {}
     frequencies = None

@@ -12,7 +12,8 @@ import sys
 
 from ..errors import InputError
 from ..params import load_params_file
-from ._common import Progress, write_json
+from ..files import write_json
+from ._common import Progress
 
 HELP = ('locate where a recording and the model differ, name the missing physics, fit it '
         'and show the held-out fit improve')

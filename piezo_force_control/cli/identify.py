@@ -20,7 +20,7 @@ from ..ident.identify import PARAMETERS, identify_recording
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..ident.segments import parse_window
 from ..params import dump_params_file
-from ._common import write_json
+from ..files import write_json
 
 HELP = 'identify alpha_o, alpha_e, sp, a, b (and the simulator blocks) from a bag'
 

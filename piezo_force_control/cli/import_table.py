@@ -17,7 +17,7 @@ from ..bag import BagWriter
 from ..errors import InputError
 from ..ident.bag_input import DEFAULT_TOPICS
 from ..ident.table import UNITS, read_npy_signal, read_table, unit_factor
-from ._common import write_json
+from ..files import write_json
 
 HELP = 'turn a DAQ table (CSV, whitespace columns, .npy) into a bag with the contract topics'
 

@@ -5,7 +5,7 @@ import argparse
 import dataclasses
 
 from ..bag.repair import repair_bag
-from ._common import write_json
+from ..files import write_json
 
 HELP = ('repair a truncated/damaged bag (keeps every intact chunk, rebuilds indexes and '
         'metadata.yaml)')

@@ -10,7 +10,7 @@ from ..params import load_params_file
 from ..physics import CantileverPlant
 from ..sim.recording import write_simulation_bag
 from ..sim.signals import read_signal_csv
-from ._common import write_json
+from ..files import write_json
 
 HELP = ('simulate the cantilever into a bag: open loop for a voltage CSV (t,voltage in s,V), '
         'or closed loop for a force reference CSV (t,force in s,N) with a controller')

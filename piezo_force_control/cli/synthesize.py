@@ -19,7 +19,7 @@ import yaml
 
 from ..errors import InputError
 from ..params import load_params_file
-from ._common import write_json
+from ..files import write_json
 
 HELP = 'design the H-infinity force controller from a params file and print its figures'
 

@@ -1,20 +1,18 @@
 """The synthesis worker process (see :mod:`.timelimit`): ``python -m`` this module.
 
 Imports only numpy and slycot (the package ``__init__`` files are light and lazy), so a
-worker starts in about 0.3 s. Protocol on stdin/stdout: length-prefixed pickles, request
-``(job, args)``, reply ``(status, payload, seconds)``; EOF on stdin ends the worker.
+worker starts in about 0.3 s. Protocol (:mod:`.worker_process`): request ``(job, args)``,
+reply ``(status, payload, seconds)``; EOF on stdin ends the worker.
 """
 from __future__ import annotations
 
 import os
-import pickle
-import struct
 import sys
 import time
 
 import numpy as np
 
-_HEADER = struct.Struct('!Q')
+from .worker_process import die_with_parent, quiet_interrupts, read_frame, write_frame
 
 
 def sb10ad_job(A, B, C, D, ncon: int, nmeas: int, gamma_backoff: float) -> dict:
@@ -71,48 +69,14 @@ def crash_job() -> None:
 JOBS = {'sb10ad': sb10ad_job, 'sb10ad_bare': sb10ad_bare_job, 'sleep': sleep_job, 'spin': spin_job, 'crash': crash_job}
 
 
-def read_frame(stream):
-    """One length-prefixed pickle from ``stream``; None at EOF."""
-    header = stream.read(_HEADER.size)
-    if len(header) < _HEADER.size:
-        return None
-    (size,) = _HEADER.unpack(header)
-    data = stream.read(size)
-    if len(data) < size:
-        return None
-    return pickle.loads(data)
-
-
-def write_frame(stream, obj) -> None:
-    """Write ``obj`` as one length-prefixed pickle and flush."""
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(_HEADER.pack(len(data)) + data)
-    stream.flush()
-
-
-def _die_with_parent() -> None:
-    """Linux: SIGKILL this worker when the thread that started it ends (prctl
-    PR_SET_PDEATHSIG), so a worker stuck in compiled code never outlives its parent."""
-    if not sys.platform.startswith('linux'):
-        return
-    try:
-        import ctypes
-        import signal
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)   # PR_SET_PDEATHSIG = 1
-        if os.getppid() == 1:       # parent already gone
-            os._exit(0)
-    except Exception:  # pragma: no cover - best effort
-        pass
-
-
 def main() -> int:
     """Serve requests until EOF on stdin."""
-    _die_with_parent()
+    die_with_parent()
+    quiet_interrupts()
     import slycot  # noqa: F401  (preload: the first synthesis does not pay for it)
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr            # stray prints must not corrupt the protocol
-    write_frame(stdout, ('ready', os.getpid(), 0.0))
+    write_frame(stdout, ('ready', os.getpid()))
     while True:
         request = read_frame(stdin)
         if request is None:

@@ -359,7 +359,7 @@ def details(d: Diagnosis) -> dict:
 def write_report(d: Diagnosis, directory: str, model_path: str = '',
                  augmented_path: str = '') -> list[str]:
     """Write the report directory atomically (see module docstring); returns its files."""
-    from ..cli._common import _jsonable
+    from ..files import jsonable
     directory = os.path.abspath(directory)
     if os.path.exists(directory) and (not os.path.isdir(directory) or os.listdir(directory)):
         raise InputError(f'{directory}: already exists (choose another --report or remove it)')
@@ -372,10 +372,10 @@ def write_report(d: Diagnosis, directory: str, model_path: str = '',
         with open(os.path.join(work, 'summary.md'), 'w', encoding='utf-8') as stream:
             stream.write(summary_markdown(d, model_path, files, augmented_path))
         with open(os.path.join(work, 'details.json'), 'w', encoding='utf-8') as stream:
-            json.dump(_jsonable(details(d)), stream, indent=1)
+            json.dump(jsonable(details(d)), stream, indent=1)
             stream.write('\n')
         with open(os.path.join(work, 'diagnosis.json'), 'w', encoding='utf-8') as stream:
-            json.dump(_jsonable(d.to_json()), stream, indent=2)
+            json.dump(jsonable(d.to_json()), stream, indent=2)
             stream.write('\n')
         if os.path.isdir(directory):
             os.rmdir(directory)

@@ -18,11 +18,11 @@ import numpy as np
 
 from ..bag import read_bag
 from ..errors import InputError
-from .experiment import TIP_LOAD_TOPIC
+from ..contract import TIP_LOAD
 from .timebase import UniformRecording, time_map, to_uniform
 
 DEFAULT_TOPICS = {'voltage': 'cantilever/voltage', 'deflection': 'cantilever/deflection',
-                  'force': 'cantilever/force', 'tip_load': TIP_LOAD_TOPIC}
+                  'force': 'cantilever/force', 'tip_load': TIP_LOAD.name}
 REQUIRED = ('voltage', 'deflection')
 
 

@@ -1,5 +1,7 @@
 """Thin rclpy adapters: parameters in, a core call, messages out.
 
-Only this subpackage imports rclpy. :mod:`._ros` holds what every node shares
-(parameter declaration and validation, the executor main loop, graph waits).
+With :mod:`piezo_force_control.bringup` above it, the only subpackage that imports rclpy.
+What every node shares is split by concern: :mod:`._params` (parameter declaration and
+validation), :mod:`._running` (the executor main loop, stop, diagnostics, graph waits) and
+:mod:`._wire` (the data QoS and the serialized-message hot path).
 """

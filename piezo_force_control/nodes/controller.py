@@ -59,11 +59,13 @@ from std_srvs.srv import SetBool
 
 from ..control.parameters import controller_parameter_specs, resolve_controller_params
 from ..errors import InputError, SynthesisError
-from ..sim.grasp import PREFIX as GRASP_PREFIX
-from ..sim.grasp import GraspSequencer, grasp_parameter_specs
+from ..control.grasp import PREFIX as GRASP_PREFIX
+from ..control.grasp import GraspSequencer, grasp_parameter_specs
 from ..params import ParamSpec, finite, non_negative, one_of, positive
-from ._ros import add_param_validator, declare_params, one_line, run_node, run_nodes
-from .controller_designer import DesignResult, DesignWorker, design_in_process
+from ._params import add_param_validator, declare_params
+from ..errors import one_line
+from ._running import run_node, run_nodes
+from ..control.designer import DesignResult, DesignWorker, design_in_process
 from .controller_loop import ControlLoop
 
 __all__ = ['ControllerNode', 'NODE_SPECS', 'RUNTIME_LIMITS', 'SCHEME_ENV', 'SCHEMES', 'main']

@@ -47,8 +47,8 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
 
-from ._ros import DATA_QOS, CdrTemplate, clock_from_cdr, float64_from_cdr, force_from_cdr
-from ._ros import make_executor
+from ._wire import DATA_QOS, CdrTemplate, clock_from_cdr, float64_from_cdr, force_from_cdr
+from ._running import make_executor
 
 __all__ = ['ControlLoop', 'DATA_QOS', 'VOLTAGE_QOS', 'PHASE_QOS', 'SENSOR_STATES']
 #: the outputs (cantilever/voltage, the grasp references): a deep writer history, so that
@@ -58,7 +58,7 @@ __all__ = ['ControlLoop', 'DATA_QOS', 'VOLTAGE_QOS', 'PHASE_QOS', 'SENSOR_STATES
 VOLTAGE_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 #: ``grasp/phase`` (std_msgs/String): reliable, transient local (a late subscriber gets
-#: the current phase), as nodes/gripper_graph.py's PhaseWatcher listens
+#: the current phase), as bringup/composed.py's PhaseWatcher listens
 PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -113,7 +113,7 @@ class ControlLoop(Node):
         Lockstep: ``cantilever/voltage`` (which lets the plant start) is advertised only
         once ``cantilever/force`` has this many subscribers on the graph.
     sequencer : GraspSequencer, optional
-        The grasp script (:mod:`piezo_force_control.sim.grasp`): one step per force
+        The grasp script (:mod:`piezo_force_control.control.grasp`): one step per force
         sample gives the set-point, the finger's reference and hold/regulate, as
         :func:`~piezo_force_control.sim.gripper.run_gripper` does; ``force/reference``
         and ``finger/position_reference`` are then published (one each per sample)

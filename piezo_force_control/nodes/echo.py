@@ -13,7 +13,8 @@ from std_msgs.msg import Float64
 
 from ..errors import InputError
 from ..params import ParamSpec, positive
-from ._ros import add_param_validator, declare_params, run_node
+from ._params import add_param_validator, declare_params
+from ._running import run_node
 
 PARAMS = [
     ParamSpec('gain', 1.0, '1', 'factor applied to every echoed value', (positive,)),

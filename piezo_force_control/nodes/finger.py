@@ -49,9 +49,9 @@ from std_msgs.msg import Float64
 
 from ..errors import InputError
 from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
-from ._ros import (CLOCK_MODES, DATA_QOS, AdapterParams, CdrTemplate,
-                   diagnostics_array, float64_from_cdr, force_from_cdr,
-                   publish_final_diagnostics, request_shutdown, run_node)
+from ._params import CLOCK_MODES, AdapterParams
+from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr, force_from_cdr
+from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
 __all__ = ['FingerNode', 'main', 'LOCKSTEP_INPUTS', 'CLOCK_MODES']
 

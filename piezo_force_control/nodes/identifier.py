@@ -1,5 +1,5 @@
 """``identifier``: the identification experiments of Section III run live on the graph (a
-thin adapter of :class:`~piezo_force_control.ident.experiment.IdentificationExperiment`
+thin adapter of :class:`~piezo_force_control.ident.experiments.IdentificationExperiment`
 and :func:`~piezo_force_control.ident.identify.identify_recording`).
 
 One run (at start with ``run_on_start``, or on the ``~/run`` service, std_srvs/Trigger):
@@ -55,12 +55,15 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from ..errors import InputError
-from ..ident.experiment import TIP_LOAD_TOPIC, IdentificationExperiment
+from ..contract import TIP_LOAD
+from ..ident.experiments import IdentificationExperiment
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..params import ParamSpec, non_negative, positive
-from ._ros import (CdrTemplate, RemoteParameters, close_executor, declare_params,
-                   float64_from_cdr, make_executor, one_line, request_shutdown, run_node,
-                   spin_until, wrench_stamped_from_cdr)
+from ._wire import CdrTemplate, float64_from_cdr, wrench_stamped_from_cdr
+from ._params import RemoteParameters
+from ._running import close_executor, make_executor, request_shutdown, run_node, spin_until
+from ._params import declare_params
+from ..errors import one_line
 
 __all__ = ['IdentifierNode', 'NODE_SPECS', 'EXPERIMENT_SPECS', 'RunError', 'main']
 
@@ -160,7 +163,7 @@ class IdentifierNode(Node):
 
         self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
         self.voltage_pub = None
-        self.tip_load_pub = self.create_publisher(Float64, TIP_LOAD_TOPIC, DATA_QOS)
+        self.tip_load_pub = self.create_publisher(Float64, TIP_LOAD.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.deflection_sub = self.create_subscription(
             Float64, 'cantilever/deflection', self._on_deflection, DATA_QOS, raw=True)
@@ -459,7 +462,7 @@ class IdentifierNode(Node):
         payload['params_file'] = self.params['output']
         payload['experiment'] = self.experiment.as_dict()
         if self.params['json_output']:
-            from ..cli._common import write_json
+            from ..files import write_json
             write_json(self.params['json_output'], payload)
         self.figures = {}
         for name in MODEL_NAMES:

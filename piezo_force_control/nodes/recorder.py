@@ -73,8 +73,11 @@ from rcl_interfaces.msg import SetParametersResult
 from ..bag import BagWriter, DEFAULT_CHUNK_SIZE
 from ..bag.msgdefs import normalize_type
 from ..errors import InputError
+from ..fastdds import FASTDDS_PROFILE_ENV, own_profile_wanted, write_fastdds_profile
 from ..params import ParamSpec, non_negative, one_of, positive
-from ._ros import add_param_validator, declare_params, one_line, request_shutdown, run_node
+from ._params import add_param_validator, declare_params
+from ..errors import one_line
+from ._running import request_shutdown, run_node
 
 #: The package's contract topics (relative) plus /clock and /diagnostics.
 DEFAULT_TOPICS = ['cantilever/voltage', 'cantilever/force', 'cantilever/deflection',
@@ -463,65 +466,13 @@ class RecorderNode(Node):
                                f'{self.output}: {counts}')
 
 
-#: Fast DDS profile the recorder gives its own participant (unless the user has one): a
-#: deep shared-memory port queue, so that a recorder stalled for a moment (a chunk being
-#: compressed, a busy machine) does not make the transport drop samples. A dropped sample
-#: of a reliable topic is re-sent only after the writer's next heartbeat, and every later
-#: sample of that writer waits for it: measured here, one topic then arrives 0.25-0.6 s
-#: late while the others flow, and under sim time those samples get a stale log time.
-#: Giving the same profile to the publishing nodes (their segment holds every sample until
-#: all readers took it) removes the remaining drops: see :func:`write_fastdds_profile`.
-FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
-FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- piezo_force_control: deep shared-memory buffers for kHz-rate topics -->
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>pfc_shm_deep</transport_id>
-      <type>SHM</type>
-      <segment_size>4194304</segment_size>
-      <port_queue_capacity>16384</port_queue_capacity>
-    </transport_descriptor>
-    <transport_descriptor>
-      <transport_id>pfc_udpv4</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="pfc_deep_shm" is_default_profile="true">
-    <rtps>
-      <userTransports>
-        <transport_id>pfc_shm_deep</transport_id>
-        <transport_id>pfc_udpv4</transport_id>
-      </userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-    </rtps>
-  </participant>
-</profiles>
-"""
-
-
-def write_fastdds_profile(path: str | os.PathLike) -> str:
-    """Write :data:`FASTDDS_PROFILE_XML` to ``path`` (for ``FASTRTPS_DEFAULT_PROFILES_FILE``
-    of other node processes, e.g. in bringup); returns the path."""
-    path = os.fspath(path)
-    with open(path, 'w', encoding='utf-8') as stream:
-        stream.write(FASTDDS_PROFILE_XML)
-    return path
-
-
-def _own_profile_wanted() -> bool:
-    """True unless the user configures Fast DDS (env or DEFAULT_FASTRTPS_PROFILES.xml) or
-    runs another rmw."""
-    if os.environ.get(FASTDDS_PROFILE_ENV) or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
-        return False
-    if os.path.exists('DEFAULT_FASTRTPS_PROFILES.xml'):
-        return False
-    return os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp').startswith('rmw_fastrtps')
 
 
 def main(args=None) -> int:
     profile = None
-    if _own_profile_wanted():
+    # the deep-buffer profile for its own participant (unless the user has one): a
+    # recorder stalled for a moment must not make the transport drop samples
+    if own_profile_wanted():
         fd, profile = tempfile.mkstemp(prefix='pfc_recorder_fastdds_', suffix='.xml')
         os.close(fd)
         write_fastdds_profile(profile)

@@ -58,7 +58,7 @@ from ..errors import InputError
 from ..params import ParamSpec, non_negative, positive, resolve_params
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
 from ..physics import OBJECT_PRESETS, CantileverPlant, SimResult
-from .grasp import PHASE_CODES, GraspSequencer, grasp_figures
+from ..control.grasp import PHASE_CODES, GraspSequencer, grasp_figures
 
 __all__ = ['Finger', 'FINGER_NODE_SPECS', 'CONTACT_SPECS', 'finger_parameter_specs',
            'contact_from_cantilever', 'GripperResult', 'run_gripper', 'PHASE_NAMES']

@@ -47,7 +47,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..control.metrics import step_figures
+from .metrics import step_figures
 from ..errors import InputError
 from ..params import ParamSpec, finite, non_negative, positive, resolve_params
 

@@ -1,7 +1,7 @@
 """Bring the gripper graph up and down: cantilever, finger, controller, recorder.
 
 ``ros2 launch`` is not installable here, so this module is the launch file, in Python,
-on :class:`~piezo_force_control.sim.launch.Launcher`:
+on :class:`~piezo_force_control.bringup.launch.Launcher`:
 
 :class:`GripperSetup`
     One gripper's parameters: the params files of each node (package defaults, then
@@ -35,7 +35,7 @@ on :class:`~piezo_force_control.sim.launch.Launcher`:
     A node that exits during the run stops the others the same way; the error is one
     line (:class:`GraphError`), the bag is finalized.
 
-No rclpy at import time: the graph probe (:mod:`piezo_force_control.nodes.gripper_graph`)
+No rclpy at import time: the graph probe (:mod:`piezo_force_control.bringup.composed`)
 is imported when a graph runs.
 """
 from __future__ import annotations
@@ -53,7 +53,7 @@ from typing import Any, Callable, Mapping, Sequence
 from ..errors import InputError
 from ..params import load_params_sections
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
-from .gripper import FINGER_NODE_SPECS, contact_from_cantilever
+from ..sim.gripper import FINGER_NODE_SPECS, contact_from_cantilever
 from .launch import DomainLease, LaunchError, Launcher, pid_alive
 
 __all__ = ['GripperSetup', 'GraphError', 'GraphResult', 'run_graph', 'run_in_process',
@@ -206,13 +206,13 @@ class GripperSetup:
             return float(self.duration)
         if not self.grasp:
             raise InputError('no duration and no grasp sequence: give a duration')
-        from .grasp import GraspSequencer
+        from ..control.grasp import GraspSequencer
         return GraspSequencer(self.grasp_params(), self.sample_period()).upper_bound_duration()
 
     def validate(self) -> None:
         """Check the parameters as the nodes will (one InputError line)."""
         from ..physics import CantileverPlant
-        from .gripper import Finger
+        from ..sim.gripper import Finger
         where = self.files['cantilever'][-1]
         plant = CantileverPlant(self.cantilever_plant_params(), where=where)
         finger = Finger(self.finger_params(), where=self.files['finger'][-1])
@@ -221,7 +221,7 @@ class GripperSetup:
                              f'{1 / finger.sample_period:g} Hz must equal the cantilever\'s '
                              f'{1 / plant.sample_period:g} Hz')
         if self.grasp:
-            from .grasp import GraspSequencer
+            from ..control.grasp import GraspSequencer
             GraspSequencer(self.grasp_params(), plant.sample_period,
                            where=self.files['controller'][-1])
         if self.duration is not None and not (self.duration > 0 and math.isfinite(
@@ -384,7 +384,7 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     Parameters
     ----------
     composed : bool
-        All nodes in one process (:mod:`~piezo_force_control.nodes.gripper_graph`).
+        All nodes in one process (:mod:`~piezo_force_control.bringup.composed`).
     domain_id : int, optional
         ``ROS_DOMAIN_ID``; default: a free one (:class:`DomainLease`).
     log_dir : str, optional
@@ -404,7 +404,7 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
         ``ok`` False with ``error`` (one line) if a node failed or a connection never
         came; the processes are stopped either way.
     """
-    from ..nodes.recorder import write_fastdds_profile
+    from ..fastdds import write_fastdds_profile
     say = progress or (lambda message: None)
     lease = None
     if domain_id is None:
@@ -430,7 +430,7 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     t_first = time.monotonic()
     t_run = t_end = None
     try:
-        from ..nodes.gripper_graph import GraphProbe
+        from .composed import GraphProbe
         probe = GraphProbe(domain_id, setup.ns)
         if composed:
             spec = {'nodes': [{'kind': n, 'args': setup.ros_args(n)} for n in setup.nodes()],
@@ -446,7 +446,7 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
             if 'PIEZO_FORCE_CONTROLLER_SCHEME' not in os.environ:
                 composed_env['PIEZO_FORCE_CONTROLLER_SCHEME'] = 'one-executor'
             processes['composed'] = launcher.start_command(
-                [sys.executable, '-m', 'piezo_force_control.nodes.gripper_graph', spec_path],
+                [sys.executable, '-m', 'piezo_force_control.bringup.composed', spec_path],
                 name='composed', env=composed_env)
         else:
             rec = 1 if setup.bag is not None else 0
@@ -605,12 +605,12 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
     """The in-process gripper (:func:`~piezo_force_control.sim.gripper.run_gripper`) for
     ``setup``: the reference a graph run reproduces. Returns (result, sequencer or None)."""
     from ..physics import CantileverPlant
-    from .gripper import Finger, run_gripper
-    from .grasp import GraspSequencer
+    from ..sim.gripper import Finger, run_gripper
+    from ..control.grasp import GraspSequencer
     plant = CantileverPlant(setup.cantilever_plant_params())
     finger = Finger(setup.finger_params())
     if controller is None:
-        from ..nodes.controller_designer import design_in_process
+        from ..control.designer import design_in_process
         controller = design_in_process(setup.controller_design_params()).controller()
     sequencer = (GraspSequencer(setup.grasp_params(), plant.sample_period)
                  if setup.grasp else None)

@@ -1,20 +1,30 @@
-"""The paper's experiments (Section III and Fig. 6, 7) as input signals + runs of the plant.
+"""The paper's experiments, in one place: the per-figure runs of the demo and the
+identification run (Section III) of ``identify``, the live ``identifier`` and the benchmark.
 
-Each function takes a plant (or its params), runs one experiment in-process and returns
-an :class:`Experiment`: the input signals, the simulation and the figures that the paper
-reports for it. The same signals serve the live identifier and the demo.
+- :func:`slow_sine`, :func:`weight_test`, :func:`step_response`, :func:`creep`,
+  :func:`harmonic`: one experiment of the paper each (Fig. 6, 7, 10, 11, 12), run
+  in-process on a plant, returned as an :class:`Experiment` with the figures the paper
+  reports for it.
+- :class:`IdentificationExperiment`: the three tests in one run, the same excitation for
+  the tests, the benchmark and the ``identifier`` node:
+
+  1. weight test: U = 0, the tip load ``load`` (N) hung from ``load_on`` for ``load_hold`` s;
+  2. slow sine: ``amplitude`` V at ``frequency`` Hz for ``periods`` periods (Fig. 10);
+  3. step: 0 -> ``step_voltage`` V held ``step_hold`` s (D(s) from its first milliseconds,
+     creep from the rest, Fig. 7 and 12), then back to 0 V for ``rest`` s.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
 import scipy.signal
 
-from ..ident.quadrilateral import quadrilateral_slopes
+from .. import contract
 from ..physics import CantileverPlant, SimResult
-
+from ..sim.recording import write_simulation_bag
+from .quadrilateral import quadrilateral_slopes
 
 @dataclass
 class Experiment:
@@ -131,3 +141,78 @@ def harmonic(params: Mapping[str, Any], presets=('flexible', 'rigid'),
     s = 2j * np.pi * out['D_frequency_hz']
     out['D'] = np.abs(1.0 / (prm['dynamics.a'] * s ** 2 + prm['dynamics.b'] * s + 1.0))
     return out
+
+
+@dataclass
+class IdentificationExperiment:
+    """Timing and amplitudes of the identification run (SI units)."""
+
+    load: float = 20.72e-3          #: N, the paper's weight
+    load_on: float = 0.2            #: s
+    load_hold: float = 0.8          #: s
+    amplitude: float = 50.0         #: V, the documented working range
+    frequency: float = 0.1          #: Hz, the paper's slow sine
+    periods: float = 2.5            #: four complete branches after the run-in quarter
+    pause: float = 1.5              #: s at 0 V after the sine
+    step_voltage: float = 30.0      #: V
+    step_hold: float = 20.0         #: s
+    rest: float = 5.0               #: s at 0 V at the end
+
+    def schedule(self) -> dict[str, tuple[float, float]]:
+        """(start, stop) in s of each part."""
+        w0, w1 = 0.0, self.load_on + self.load_hold + 0.5
+        s0 = w1
+        s1 = s0 + self.periods / self.frequency
+        p1 = s1 + self.pause
+        t1 = p1 + self.step_hold
+        return {'weight': (w0, w1), 'sine': (s0, s1), 'step': (p1, t1),
+                'end': (t1, t1 + self.rest)}
+
+    @property
+    def duration(self) -> float:
+        return self.schedule()['end'][1]
+
+    def signals(self, sample_rate: float = 10000.0,
+                duration: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t s, voltage V, tip load N) sampled at ``sample_rate``; with ``duration`` longer
+        than one run, the run is repeated."""
+        sch = self.schedule()
+        total = self.duration if duration is None else float(duration)
+        n = int(round(total * sample_rate))
+        t = np.arange(n) / sample_rate
+        tau = np.mod(t, self.duration)
+        u = np.zeros(n)
+        s0, s1 = sch['sine']
+        in_sine = (tau >= s0) & (tau < s1)
+        u[in_sine] = self.amplitude * np.sin(2 * np.pi * self.frequency * (tau[in_sine] - s0))
+        p0, p1 = sch['step']
+        u[(tau >= p0) & (tau < p1)] = self.step_voltage
+        load = np.where((tau >= self.load_on) & (tau < self.load_on + self.load_hold),
+                        self.load, 0.0)
+        return t, u, load
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def simulate_experiment(params: Mapping[str, Any] | None = None,
+                        experiment: IdentificationExperiment | None = None,
+                        seed: int = 0, duration: float | None = None):
+    """Run the experiment on the free simulated cantilever.
+
+    Returns
+    -------
+    (SimResult, voltage V, tip load N)
+    """
+    experiment = experiment or IdentificationExperiment()
+    merged = dict(params or {})
+    merged['object.preset'] = 'none'
+    plant = CantileverPlant(merged, seed=seed)
+    _, u, load = experiment.signals(1.0 / plant.sample_period, duration)
+    res = plant.simulate(u, tip_force=load)
+    return res, u, load
+
+
+def write_experiment_bag(path, result, voltage, tip_load) -> None:
+    """The experiment as a bag with the contract's topics plus ``cantilever/tip_load``."""
+    write_simulation_bag(path, result, voltage, extra_float64={contract.TIP_LOAD.name: tip_load})

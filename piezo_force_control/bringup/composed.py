@@ -4,10 +4,10 @@ mode (every node of the gripper in one process, one EventsExecutor).
 - :class:`GraphProbe`: a small rclpy node of the bringup process itself, in the graph's
   domain: counts publishers and subscribers per topic (bounded waits) and follows the
   grasp sequence's ``grasp/phase`` (std_msgs/String: the phase, ``aborted: <reason>``).
-- :func:`main` (``python -m piezo_force_control.nodes.gripper_graph SPEC.json``): the same
+- :func:`main` (``python -m piezo_force_control.bringup.composed SPEC.json``): the same
   node classes as the separate executables (cantilever, finger, controller, recorder),
   each with its own ROS arguments (params files, ``-p``, namespace, remaps), spun by
-  :func:`~piezo_force_control.nodes._ros.run_nodes`; ends when the cantilever's
+  :func:`~piezo_force_control.nodes._running.run_nodes`; ends when the cantilever's
   ``duration`` is reached, the grasp sequence finishes, or on SIGINT/SIGTERM.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from ..errors import InputError
-from ._ros import close_executor, make_executor, request_shutdown, run_nodes
+from ..nodes._running import close_executor, make_executor, request_shutdown, run_nodes
 
 __all__ = ['GraphProbe', 'PhaseWatcher', 'PHASE_QOS', 'main', 'NODE_CLASSES']
 
@@ -35,16 +35,16 @@ PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 
 def _node_class(kind: str):
     if kind == 'cantilever':
-        from .cantilever import CantileverNode
+        from ..nodes.cantilever import CantileverNode
         return CantileverNode
     if kind == 'finger':
-        from .finger import FingerNode
+        from ..nodes.finger import FingerNode
         return FingerNode
     if kind == 'controller':
-        from .controller import ControllerNode
+        from ..nodes.controller import ControllerNode
         return ControllerNode
     if kind == 'recorder':
-        from .recorder import RecorderNode
+        from ..nodes.recorder import RecorderNode
         return RecorderNode
     raise InputError(f'unknown node kind {kind!r}')
 
@@ -144,14 +144,14 @@ class _StopOnPhase(Node):
 
 
 def main(args=None) -> int:
-    """``python -m piezo_force_control.nodes.gripper_graph SPEC.json``: the composed mode.
+    """``python -m piezo_force_control.bringup.composed SPEC.json``: the composed mode.
 
     SPEC: ``{"nodes": [{"kind": "cantilever", "args": ["--ros-args", ...]}, ...],
     "phase_topic": "/ns/grasp/phase" or null}``.
     """
     argv = list(sys.argv[1:] if args is None else args)
     if len(argv) != 1:
-        print('usage: python -m piezo_force_control.nodes.gripper_graph SPEC.json',
+        print('usage: python -m piezo_force_control.bringup.composed SPEC.json',
               file=sys.stderr)
         return 2
     with open(argv[0], encoding='utf-8') as stream:
@@ -169,7 +169,7 @@ def main(args=None) -> int:
             return made[kind]
         factories.append(factory)
         if kind == 'controller':
-            from .controller import SCHEME_ENV
+            from ..nodes.controller import SCHEME_ENV
             if os.environ.get(SCHEME_ENV, '').strip() == 'one-executor':
                 # the controller's fast path on this process's one executor (no thread)
                 factories.append(lambda: made['controller'].loop)

@@ -38,26 +38,21 @@ import weakref
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
+from ..contract import PARENT_PID_ENV
 from ..errors import InputError
+from ..fastdds import clean_shm, domain_in_use, shm_owned_by
 
-__all__ = ['PACKAGE', 'BOOTSTRAP_ENV', 'PARENT_PID_ENV', 'VALID_DOMAIN_IDS',
-           'find_executable', 'ros_arguments', 'child_environment', 'DomainLease',
-           'allocate_domain_id', 'ManagedProcess', 'ProcessResult', 'LaunchReport',
-           'Launcher', 'NodeCrashed', 'LaunchError', 'shm_files_of', 'domain_shm_ports',
-           'shm_owned_by', 'shm_mapped', 'leaked_shm', 'clean_shm',
-           'pid_alive']
+__all__ = ['PACKAGE', 'BOOTSTRAP_ENV', 'VALID_DOMAIN_IDS', 'find_executable',
+           'ros_arguments', 'child_environment', 'DomainLease', 'allocate_domain_id',
+           'ManagedProcess', 'ProcessResult', 'LaunchReport', 'Launcher', 'NodeCrashed',
+           'LaunchError', 'pid_alive']
 
 PACKAGE = 'piezo_force_control'
 #: Set by the pip ROS wheels after they re-exec Python with LD_LIBRARY_PATH; a child that
 #: inherits it skips its own bootstrap, which breaks it in any other venv.
 BOOTSTRAP_ENV = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'
-#: The launcher's PID, given to every child: ``nodes._ros.run_node`` stops the node when
-#: its parent is gone, so a launcher killed with SIGKILL leaves no orphaned node behind.
-PARENT_PID_ENV = 'PIEZO_FORCE_PARENT_PID'
 #: Domain ids whose RTPS ports fit below 65535 with several participants per host (Linux).
 VALID_DOMAIN_IDS = tuple(range(0, 102)) + tuple(range(215, 233))
-#: Where Fast DDS keeps its shared-memory transport files on Linux.
-SHM_DIR = '/dev/shm'
 
 _DOMAIN_LOCK_DIR = os.path.join(tempfile.gettempdir(), 'piezo_force_control-domains')
 
@@ -188,27 +183,6 @@ _domain_counter = 0
 _domain_counter_lock = threading.Lock()
 
 
-def domain_shm_ports(domain_id: int) -> range:
-    """The RTPS port range of ``domain_id`` (7400 + 250·id, 250 ports): Fast DDS names its
-    shared-memory port files after these (``/dev/shm/fastrtps_port<N>``)."""
-    base = 7400 + 250 * int(domain_id)
-    return range(base, base + 250)
-
-
-def _domain_busy(domain_id: int) -> bool:
-    """True if some participant on this host has (or leaked) a SHM port of this domain."""
-    try:
-        names = os.listdir(SHM_DIR)
-    except OSError:
-        return False
-    ports = domain_shm_ports(domain_id)
-    for name in names:
-        match = _PORT_RE.match(name)
-        if match and int(match.group(1)) in ports:
-            return True
-    return False
-
-
 class DomainLease:
     """A ``ROS_DOMAIN_ID`` held for this process until :meth:`release`.
 
@@ -227,7 +201,7 @@ class DomainLease:
         order = list(candidates[offset:]) + list(candidates[:offset])
         for check_busy in (True, False):
             for domain_id in order:
-                if check_busy and _domain_busy(domain_id):
+                if check_busy and domain_in_use(domain_id):
                     continue
                 fd = self._try_lock(domain_id)
                 if fd is not None:
@@ -279,8 +253,6 @@ def allocate_domain_id() -> DomainLease:
 # --- shared memory -----------------------------------------------------------------
 
 _ERROR_RE = re.compile(r'Error|Exception|error:|\[(ERROR|FATAL)\]|Segmentation fault|Aborted')
-_PORT_RE = re.compile(r'^fastrtps_port(\d{1,5})$')
-_SEGMENT_RE = re.compile(r'^fastrtps_[0-9a-z]{16}$')
 
 
 def pid_alive(pid: int) -> bool:
@@ -297,170 +269,6 @@ def pid_alive(pid: int) -> bool:
     except (OSError, IndexError):
         return True
     return state not in ('Z', 'X')
-
-
-def shm_files_of(pid: int) -> set[str]:
-    """Names of the Fast DDS shared-memory files (in /dev/shm) that process ``pid`` maps."""
-    names = set()
-    try:
-        with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as maps:
-            for line in maps:
-                start = line.find('/dev/shm/fastrtps_')
-                if start >= 0:
-                    path = line[start:].rstrip('\n').removesuffix(' (deleted)')
-                    names.add(os.path.basename(path))
-    except OSError:
-        pass
-    return names
-
-
-def shm_owned_by(pids: Iterable[int]) -> dict[int, set[str]]:
-    """The Fast DDS shared-memory files that each of ``pids`` owns, ``{pid: names}``.
-
-    A Fast DDS participant holds an ``flock`` on ``<file>_el`` (or ``_sl``) of every
-    segment and port it created, as long as it lives; ``/proc/locks`` names the holder.
-    (Mapping a file is not owning it: readers map the writers' segments.)
-    """
-    wanted = {int(pid) for pid in pids}
-    owned: dict[int, set[str]] = {pid: set() for pid in wanted}
-    if not wanted:
-        return owned
-    try:
-        shm_dev = os.stat(SHM_DIR).st_dev
-        inodes = {entry.inode(): entry.name for entry in os.scandir(SHM_DIR)
-                  if entry.name.startswith('fastrtps_')
-                  and entry.name.endswith(('_el', '_sl'))}
-        with open('/proc/locks', encoding='ascii', errors='replace') as locks:
-            lines = locks.read().splitlines()
-    except OSError:
-        return owned
-    major, minor = os.major(shm_dev), os.minor(shm_dev)
-    for line in lines:
-        fields = line.split()
-        if len(fields) < 6 or fields[1] != 'FLOCK' or '->' in fields:
-            continue
-        try:
-            pid = int(fields[4])
-            dev_major, dev_minor, inode = fields[5].split(':')
-            same_dev = (int(dev_major, 16), int(dev_minor, 16)) == (major, minor)
-            inode = int(inode)
-        except ValueError:
-            continue
-        if pid in wanted and same_dev and inode in inodes:
-            owned[pid].add(inodes[inode][:-3])
-    return owned
-
-
-def shm_mapped() -> set[str]:
-    """Names of the Fast DDS shared-memory files that any live process maps now."""
-    names: set[str] = set()
-    try:
-        pids = [entry for entry in os.listdir('/proc') if entry.isdigit()]
-    except OSError:
-        return names
-    for pid in pids:
-        try:
-            with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as maps:
-                for line in maps:
-                    start = line.find('/dev/shm/fastrtps_')
-                    if start >= 0:
-                        path = line[start:].rstrip('\n').removesuffix(' (deleted)')
-                        names.add(os.path.basename(path))
-        except OSError:
-            continue
-    return names
-
-
-def leaked_shm(names: Iterable[str]) -> list[str]:
-    """Those of ``names`` still in /dev/shm although no live process holds their lock or
-    maps them (a port file that a peer still maps is in use, not leaked)."""
-    present = set(os.listdir(SHM_DIR)) if os.path.isdir(SHM_DIR) else set()
-    mapped = shm_mapped()
-    out = []
-    for name in sorted(set(names)):
-        if name not in present or name in mapped:
-            continue
-        base = os.path.join(SHM_DIR, name)
-        if not any(_locked(f'{base}{suffix}') for suffix in ('_el', '_sl')):
-            out.append(name)
-    return out
-
-
-def _locked(path: str) -> bool:
-    """True if a live process holds the Fast DDS lock file ``path`` (flock), as
-    ``fastdds shm clean`` checks it; a missing file counts as not locked."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
-    except OSError:
-        return False
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        return True
-    finally:
-        os.close(fd)
-    return False
-
-
-def _remove(path: str) -> bool:
-    try:
-        os.remove(path)
-        return True
-    except OSError:
-        return False
-
-
-def clean_shm(domain_id: int | None = None, segments: Iterable[str] = (),
-              min_age: float = 1.0) -> list[str]:
-    """Remove leaked (unlocked) Fast DDS shared-memory files; return the removed names.
-
-    Only files that belong to us are touched: the port files of ``domain_id`` (which
-    :class:`DomainLease` reserves for one test) and the files named in ``segments``
-    (those our processes owned, see :func:`shm_owned_by`). A file is removed only when no
-    live process holds its lock and it is older than ``min_age`` seconds, so a
-    participant that is just starting is never disturbed. A port file that a live peer
-    still maps is kept: a restarted listener reuses the port's name, and the peer would
-    go on writing into the unlinked old file (its messages lost).
-    """
-    removed: list[str] = []
-    now = time.time()
-
-    def old_enough(path: str) -> bool:
-        try:
-            return now - os.stat(path).st_mtime >= min_age
-        except OSError:
-            return False
-
-    try:
-        names = set(os.listdir(SHM_DIR))
-    except OSError:
-        return removed
-    ports = domain_shm_ports(domain_id) if domain_id is not None else range(0)
-    mapped = shm_mapped()
-    for name in sorted(names):
-        match = _PORT_RE.match(name)
-        if match and int(match.group(1)) in ports:
-            base = os.path.join(SHM_DIR, name)
-            locks = [f'{base}_el', f'{base}_sl']
-            if any(_locked(lock) for lock in locks) or not old_enough(base) \
-                    or name in mapped:
-                continue
-            for path in [base, *locks, os.path.join(SHM_DIR, f'sem.{name}_mutex')]:
-                if _remove(path):
-                    removed.append(os.path.basename(path))
-    for name in sorted(set(segments)):
-        if not (_SEGMENT_RE.match(name) or _PORT_RE.match(name)) or name not in names:
-            continue
-        base = os.path.join(SHM_DIR, name)
-        locks = [f'{base}_el', f'{base}_sl']
-        if any(_locked(lock) for lock in locks) or not old_enough(base) \
-                or (_PORT_RE.match(name) and name in mapped):
-            continue
-        mutex = [os.path.join(SHM_DIR, f'sem.{name}_mutex')] if _PORT_RE.match(name) else []
-        for path in [base, *locks, *mutex]:
-            if _remove(path):
-                removed.append(os.path.basename(path))
-    return removed
 
 
 # --- processes ---------------------------------------------------------------------

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import __version__
+from .. import __version__, contract
 from ..errors import InputError
 from . import _mcap as M
 from . import cdr
@@ -329,7 +329,7 @@ class BagWriter:
                                                                    wrench[sl], frame_id),
                            itemsize)
 
-    def write_clock_series(self, t_s, topic: str = '/clock') -> None:
+    def write_clock_series(self, t_s, topic: str = contract.CLOCK.name) -> None:
         """``rosgraph_msgs/msg/Clock`` messages with clock = log time = ``t_s`` (s)."""
         t_ns = cdr.seconds_to_ns(t_s, f'{topic}: t_s')
         self._write_series(topic, cdr.CLOCK, t_ns,

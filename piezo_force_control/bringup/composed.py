@@ -19,18 +19,14 @@ from typing import Callable
 
 import rclpy
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from .. import contract
 from ..errors import InputError
 from ..nodes._running import close_executor, make_executor, request_shutdown, run_nodes
+from ..nodes._wire import PHASE_QOS
 
-__all__ = ['GraphProbe', 'PhaseWatcher', 'PHASE_QOS', 'main', 'NODE_CLASSES']
-
-#: ``grasp/phase``: reliable, transient local (a late subscriber gets the current phase)
-PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                       history=HistoryPolicy.KEEP_LAST,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+__all__ = ['GraphProbe', 'PhaseWatcher', 'main', 'NODE_CLASSES']
 
 
 def _node_class(kind: str):
@@ -97,7 +93,7 @@ class GraphProbe:
         except (OSError, ValueError):      # EventsExecutor's faulthandler needs a real
             self.executor = make_executor('single', context=self.context)   # stderr fd
         self.executor.add_node(self.node)
-        self.phase = PhaseWatcher(self.node, self.topic('grasp/phase'))
+        self.phase = PhaseWatcher(self.node, self.topic(contract.GRASP_PHASE.name))
 
     def topic(self, name: str) -> str:
         return name if name.startswith('/') else f'{self.namespace}/{name}'

@@ -19,6 +19,7 @@ import shutil
 import sys
 import time
 
+from .. import contract
 from ..errors import InputError
 from ..params import load_params_file
 from ..physics import PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_SP
@@ -80,7 +81,8 @@ def run_open_loop(params: dict, out: str, total: int | None = None) -> list[dict
         start = time.monotonic()
         _say(f'[demo] {i}/{total or len(steps) + 1} {title} ...')
         exp = fn(params)
-        extra = {'cantilever/tip_load': exp.tip_load} if exp.tip_load is not None else None
+        extra = ({contract.TIP_LOAD.name: exp.tip_load} if exp.tip_load is not None
+                 else None)
         write_simulation_bag(os.path.join(out, 'bags', exp.name), exp.result, exp.voltage,
                              extra_float64=extra)
         f = exp.figures
@@ -124,14 +126,14 @@ def _bag_arrays(path: str) -> dict:
 
     from ..bag import read_bag
     rec = read_bag(path, strict=True)
-    force = rec['cantilever/force']
+    force = rec[contract.FORCE.name]
     order = np.argsort(force.stamp_ns, kind='stable')
     out = {'t': force.stamp_ns[order] * 1e-9, 'force': force.values[order]}
-    for key, topic in (('finger', 'finger/position'),
-                       ('finger_reference', 'finger/position_reference'),
-                       ('force_reference', 'force/reference'),
-                       ('voltage', 'cantilever/voltage')):
-        out[key] = rec[topic].values
+    for key, topic in (('finger', contract.FINGER_POSITION),
+                       ('finger_reference', contract.FINGER_REFERENCE),
+                       ('force_reference', contract.FORCE_REFERENCE),
+                       ('voltage', contract.VOLTAGE)):
+        out[key] = rec[topic.name].values
     n = min(v.size for v in out.values())
     out = {k: v[:n] for k, v in out.items()}
     out['counts'] = dict(rec.counts)

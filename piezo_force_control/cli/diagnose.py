@@ -10,6 +10,7 @@ import argparse
 import os
 import sys
 
+from .. import contract
 from ..errors import InputError
 from ..params import load_params_file
 from ..files import write_json
@@ -21,8 +22,8 @@ HELP = ('locate where a recording and the model differ, name the missing physics
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', metavar='BAG',
-                        help='recording: bag directory or .mcap with cantilever/voltage and '
-                             'cantilever/force and/or cantilever/deflection')
+                        help=f'recording: bag directory or .mcap with {contract.VOLTAGE} and '
+                             f'{contract.FORCE} and/or {contract.DEFLECTION}')
     parser.add_argument('--model', required=True, metavar='MODEL.yaml',
                         help='simulator params file (its "cantilever" section)')
     parser.add_argument('--out', metavar='AUGMENTED.yaml',

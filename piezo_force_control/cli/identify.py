@@ -14,6 +14,7 @@ import datetime
 import os
 import sys
 
+from .. import contract
 from ..errors import InputError
 from ..ident.bag_input import DEFAULT_TOPICS, load_recording
 from ..ident.identify import PARAMETERS, identify_recording
@@ -24,9 +25,9 @@ from ..files import write_json
 
 HELP = 'identify alpha_o, alpha_e, sp, a, b (and the simulator blocks) from a bag'
 
-EPILOG = """\
-topics: cantilever/voltage (Float64, V), cantilever/deflection (Float64, m), optional
-cantilever/force (WrenchStamped force.x, N) and cantilever/tip_load (Float64, N: the load
+EPILOG = f"""\
+topics: {contract.VOLTAGE} (Float64, V), {contract.DEFLECTION} (Float64, m), optional
+{contract.FORCE} (WrenchStamped force.x, N) and {contract.TIP_LOAD} (Float64, N: the load
 hung at the tip in the weight test; without it give --weight-force N). Relative names
 match a namespaced bag by suffix.
 

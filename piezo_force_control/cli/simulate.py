@@ -5,6 +5,7 @@ import argparse
 import os
 import sys
 
+from .. import contract
 from ..errors import InputError
 from ..params import load_params_file
 from ..physics import CantileverPlant
@@ -80,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         t, reference = signal.zoh(plant.sample_period)
         loop = run_closed_loop(plant, design.controller(), reference)
         result, voltage = loop.sim, loop.voltage_command
-        extra['/force/reference'] = reference
+        extra[contract.absolute(contract.FORCE_REFERENCE)] = reference
     result.t = t
     write_simulation_bag(args.out, result, voltage, extra_float64=extra)
     summary = {'samples': int(t.size), 'duration_s': float(t[-1] - t[0]),

@@ -48,6 +48,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .metrics import step_figures
+from .. import contract
 from ..errors import InputError
 from ..params import ParamSpec, finite, non_negative, positive, resolve_params
 
@@ -72,7 +73,7 @@ def grasp_parameter_specs() -> list[ParamSpec]:
     p = PREFIX
     return [
         ParamSpec(p + 'enabled', False, '', 'run the grasp sequence (the controller node '
-                  'then publishes finger/position_reference and force/reference)'),
+                  f'then publishes {contract.FINGER_REFERENCE} and {contract.FORCE_REFERENCE})'),
         ParamSpec(p + 'force_setpoint', 8e-3, 'N', 'force to squeeze the object with '
                   '(Fig. 15: 8 mN)', (positive,)),
         ParamSpec(p + 'max_force', 15e-3, 'N', 'a measured force above this at any moment '

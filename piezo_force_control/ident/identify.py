@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import contract
 from ..physics import CantileverPlant
 from .._blas import single_blas_thread
 from .dynamics_frf import fit_frequency_response
@@ -274,7 +275,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                              f'stays constant')
     else:
         if rec.signals.get('tip_load') is None and weight_force is None:
-            why = 'no weight test: no cantilever/tip_load topic and no --weight-force'
+            why = f'no weight test: no {contract.TIP_LOAD} topic and no --weight-force'
         else:
             why = 'no weight test found (tip load changing while the voltage is held)'
         est['sp'] = Estimate.null('sp', why, 'm/N')

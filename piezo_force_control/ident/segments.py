@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import contract
 from ..errors import InputError
 from ._kernels import held_runs, run_lengths_within, turning_points
 from .timebase import UniformRecording
@@ -427,7 +428,7 @@ def detect_segments(rec: UniformRecording, windows: dict[str, Any] | None = None
         seg = Segment('weight', i0, i1, 'flag', {})
         if load is None:
             if weight_force is None:
-                raise InputError('--weight: the recording has no cantilever/tip_load topic; '
+                raise InputError(f'--weight: the recording has no {contract.TIP_LOAD} topic; '
                                  'give the hung load with --weight-force N')
             rebuilt, why = reconstruct_load(rec.signals['deflection'][i0:i1], weight_force)
             full = np.zeros(rec.n)

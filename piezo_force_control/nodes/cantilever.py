@@ -50,6 +50,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
+from .. import contract
 from ..errors import InputError
 from ..physics import NODE_SPECS, CantileverPlant
 from ._params import CLOCK_MODES, AdapterParams
@@ -150,17 +151,18 @@ class CantileverNode(Node):
         self._pack_clock = CdrTemplate(Clock(), {'sec': ('i', _set_clock_sec),
                                                  'nanosec': ('I', _set_clock_nanosec)}
                                        ).packer('sec', 'nanosec')
-        self.force_pub = self.create_publisher(WrenchStamped, 'cantilever/force', DATA_QOS)
-        self.deflection_pub = self.create_publisher(Float64, 'cantilever/deflection',
+        self.force_pub = self.create_publisher(WrenchStamped, contract.FORCE.name, DATA_QOS)
+        self.deflection_pub = self.create_publisher(Float64, contract.DEFLECTION.name,
                                                     DATA_QOS)
-        self.clock_pub = (self.create_publisher(Clock, '/clock', 10)
+        self.clock_pub = (self.create_publisher(Clock, contract.CLOCK.name, 10)
                           if self.mode == 'lockstep' else None)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.voltage_sub = self.create_subscription(Float64, 'cantilever/voltage',
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray,
+                                                     contract.DIAGNOSTICS.name, 10)
+        self.voltage_sub = self.create_subscription(Float64, contract.VOLTAGE.name,
                                                     self._on_voltage, DATA_QOS, raw=True)
-        self.finger_sub = self.create_subscription(Float64, 'finger/position',
+        self.finger_sub = self.create_subscription(Float64, contract.FINGER_POSITION.name,
                                                    self._on_finger, DATA_QOS, raw=True)
-        self.tip_load_sub = self.create_subscription(Float64, 'cantilever/tip_load',
+        self.tip_load_sub = self.create_subscription(Float64, contract.TIP_LOAD.name,
                                                      self._on_tip_load, DATA_QOS, raw=True)
 
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)

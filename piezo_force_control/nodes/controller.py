@@ -57,6 +57,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool
 
+from .. import contract
 from ..control.parameters import controller_parameter_specs, resolve_controller_params
 from ..errors import InputError, SynthesisError
 from ..control.grasp import PREFIX as GRASP_PREFIX
@@ -114,21 +115,21 @@ NODE_SPECS = (
     ParamSpec('sensor_timeout', 5e-4, 's', 'no valid force sample for this long (sample '
               'time in lockstep, wall time in wall mode) applies safe_voltage and reports '
               'ERROR; 5 periods at 10 kHz', (positive,)),
-    ParamSpec('diagnostics_rate', 1.0, 'Hz', 'rate of /diagnostics (0: only on changes '
-              'and at shutdown)', (non_negative,)),
-    ParamSpec('enabled', True, '', 'publish cantilever/voltage; false hands the piezo '
+    ParamSpec('diagnostics_rate', 1.0, 'Hz', f'rate of {contract.DIAGNOSTICS} (0: only on '
+              'changes and at shutdown)', (non_negative,)),
+    ParamSpec('enabled', True, '', f'publish {contract.VOLTAGE}; false hands the piezo '
               'over to another node (nothing published), true takes it back bumplessly'),
-    ParamSpec('reference', 0.0, 'N', 'force set-point until force/reference publishes '
-              'one (setting it changes the set-point)', (finite,)),
+    ParamSpec('reference', 0.0, 'N', f'force set-point until {contract.FORCE_REFERENCE} '
+              'publishes one (setting it changes the set-point)', (finite,)),
     ParamSpec('reference_file', '', '', 'CSV with columns t,force (s, N): the set-point '
               'follows it (zero-order hold; sim time in lockstep, s since the first sample '
-              'in wall mode) and force/reference is ignored; empty: none'),
+              f'in wall mode) and {contract.FORCE_REFERENCE} is ignored; empty: none'),
     ParamSpec('start_subscribers', 1, '', 'lockstep: matched subscribers of each output '
-              '(cantilever/voltage; with the grasp sequence also force/reference and '
-              'finger/position_reference) awaited (at most 10 s) before the first answer '
-              '(2 with a recorder)', (_int_at_least(0),)),
-    ParamSpec('start_force_subscribers', 0, '', 'lockstep: cantilever/voltage (which lets '
-              'the plant start) is advertised only once cantilever/force has this many '
+              f'({contract.VOLTAGE}; with the grasp sequence also '
+              f'{contract.FORCE_REFERENCE} and {contract.FINGER_REFERENCE}) awaited (at most '
+              '10 s) before the first answer (2 with a recorder)', (_int_at_least(0),)),
+    ParamSpec('start_force_subscribers', 0, '', f'lockstep: {contract.VOLTAGE} (which lets '
+              f'the plant start) is advertised only once {contract.FORCE} has this many '
               'subscribers on the graph (this node, a finger, a recorder), so that none '
               'misses sample 0', (_int_at_least(0),)),
 )
@@ -185,18 +186,18 @@ class ControllerNode(Node):
         self.last_retune_s = 0.0
         self.retuning = ''
 
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray,
+                                                     contract.DIAGNOSTICS.name, 10)
         self._diag_event = threading.Event()
         self._diag_stop = threading.Event()
         self._diag_lock = threading.Lock()
         self._timing_total = (0, 0, 0)         # (steps, step ns, callback ns) at last msg
 
-        topics = {'force': self.resolve_topic_name('cantilever/force'),
-                  'reference': self.resolve_topic_name('force/reference'),
-                  'voltage': self.resolve_topic_name('cantilever/voltage'),
-                  'clock': self.resolve_topic_name('/clock'),
-                  'finger_reference': self.resolve_topic_name('finger/position_reference'),
-                  'phase': self.resolve_topic_name('grasp/phase')}
+        topics = {key: self.resolve_topic_name(topic.name) for key, topic in (
+            ('force', contract.FORCE), ('reference', contract.FORCE_REFERENCE),
+            ('voltage', contract.VOLTAGE), ('clock', contract.CLOCK),
+            ('finger_reference', contract.FINGER_REFERENCE),
+            ('phase', contract.GRASP_PHASE))}
         self.loop = ControlLoop(
             name=f'_{self.get_name()}_loop', namespace=self.get_namespace(),
             topics=topics, controller=self.controller, mode=self.mode,
@@ -382,8 +383,8 @@ class ControllerNode(Node):
             [Parameter('enabled', value=bool(request.data))])[0]
         response.success = bool(result.successful)
         if result.successful:
-            response.message = ('enabled: publishing cantilever/voltage' if request.data
-                                else 'disabled: cantilever/voltage handed over (nothing '
+            response.message = (f'enabled: publishing {contract.VOLTAGE}' if request.data
+                                else f'disabled: {contract.VOLTAGE} handed over (nothing '
                                      'published)')
         else:
             response.message = result.reason
@@ -463,7 +464,7 @@ class ControllerNode(Node):
             return DiagnosticStatus.ERROR, f'force sensor: {loop.sensor_reason}', values
         warn = []
         if not loop.enabled:
-            warn.append('disabled: cantilever/voltage handed over, nothing published')
+            warn.append(f'disabled: {contract.VOLTAGE} handed over, nothing published')
         if loop.sensor_state == 'waiting':
             warn.append('waiting for the first force sample')
         elif loop.sensor_state == 'invalid':

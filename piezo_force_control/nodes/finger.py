@@ -47,6 +47,7 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
+from .. import contract
 from ..errors import InputError
 from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
 from ._params import CLOCK_MODES, AdapterParams
@@ -123,18 +124,19 @@ class FingerNode(Node):
         self._last_step = None          # monotonic s: the last step
 
         self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
-        self.position_pub = self.create_publisher(Float64, 'finger/position', DATA_QOS)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.force_sub = self.create_subscription(WrenchStamped, 'cantilever/force',
+        self.position_pub = self.create_publisher(Float64, contract.FINGER_POSITION.name, DATA_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray,
+                                                     contract.DIAGNOSTICS.name, 10)
+        self.force_sub = self.create_subscription(WrenchStamped, contract.FORCE.name,
                                                   self._on_force, DATA_QOS, raw=True)
         self.deflection_sub = self.create_subscription(
-            Float64, 'cantilever/deflection',
+            Float64, contract.DEFLECTION.name,
             self._on_deflection, DATA_QOS, raw=True)
         self.reference_sub = self.create_subscription(
-            Float64, 'finger/position_reference',
+            Float64, contract.FINGER_REFERENCE.name,
             self._on_position_reference, DATA_QOS, raw=True)
         self.force_reference_sub = self.create_subscription(
-            Float64, 'force/reference',
+            Float64, contract.FORCE_REFERENCE.name,
             self._on_force_reference, DATA_QOS, raw=True)
 
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)

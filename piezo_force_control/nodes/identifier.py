@@ -50,16 +50,15 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
+from .. import contract
 from ..errors import InputError
-from ..contract import TIP_LOAD
 from ..ident.experiments import IdentificationExperiment
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..params import ParamSpec, non_negative, positive
-from ._wire import CdrTemplate, float64_from_cdr, wrench_stamped_from_cdr
+from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr, wrench_stamped_from_cdr
 from ._params import RemoteParameters
 from ._running import close_executor, make_executor, request_shutdown, run_node, spin_until
 from ._params import declare_params
@@ -67,8 +66,6 @@ from ..errors import one_line
 
 __all__ = ['IdentifierNode', 'NODE_SPECS', 'EXPERIMENT_SPECS', 'RunError', 'main']
 
-DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                      history=HistoryPolicy.KEEP_LAST)
 #: what the model.* names of the controller are made of
 MODEL_NAMES = ('alpha_o', 'alpha_e', 'sp', 'a', 'b')
 
@@ -91,7 +88,7 @@ EXPERIMENT_SPECS = tuple(
     for name in _EXPERIMENT_UNITS)
 
 NODE_SPECS = (
-    ParamSpec('controller_node', 'controller', '', 'node that hands cantilever/voltage '
+    ParamSpec('controller_node', 'controller', '', f'node that hands {contract.VOLTAGE} '
               'over through its ~/enable service (relative to this namespace)'),
     ParamSpec('cantilever_node', 'cantilever', '', 'simulated cantilever whose sample_rate '
               'parameter gives the sample period when sample_rate is 0'),
@@ -146,7 +143,7 @@ class IdentifierNode(Node):
         self.controller_fqn = ctrl if ctrl.startswith('/') else f'{ns}/{ctrl}'
         cant = self.params['cantilever_node']
         self.cantilever_fqn = cant if cant.startswith('/') else f'{ns}/{cant}'
-        self.voltage_topic = self.resolve_topic_name('cantilever/voltage')
+        self.voltage_topic = self.resolve_topic_name(contract.VOLTAGE.name)
 
         self._lock = threading.Lock()
         # idle | handover | running | estimating | done | failed
@@ -163,12 +160,13 @@ class IdentifierNode(Node):
 
         self._cdr = CdrTemplate(Float64(), {'data': ('d', _set_data)})
         self.voltage_pub = None
-        self.tip_load_pub = self.create_publisher(Float64, TIP_LOAD.name, DATA_QOS)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.tip_load_pub = self.create_publisher(Float64, contract.TIP_LOAD.name, DATA_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray,
+                                                     contract.DIAGNOSTICS.name, 10)
         self.deflection_sub = self.create_subscription(
-            Float64, 'cantilever/deflection', self._on_deflection, DATA_QOS, raw=True)
+            Float64, contract.DEFLECTION.name, self._on_deflection, DATA_QOS, raw=True)
         self.force_sub = self.create_subscription(
-            WrenchStamped, 'cantilever/force', self._on_force, DATA_QOS, raw=True)
+            WrenchStamped, contract.FORCE.name, self._on_force, DATA_QOS, raw=True)
         self.run_srv = self.create_service(Trigger, '~/run', self._on_run)
         # service and parameter clients live on a private node spun by the worker thread
         self._client_node = rclpy.create_node(f'_{self.get_name()}_client',
@@ -196,7 +194,7 @@ class IdentifierNode(Node):
             if self._worker is not None and self._worker.is_alive():
                 return False, f'a run is already going on ({self.state})'
             self.runs += 1
-            self._set_state('handover', 'handing cantilever/voltage over')
+            self._set_state('handover', f'handing {contract.VOLTAGE} over')
             self._worker = threading.Thread(target=self._run_guarded, name='identifier-run',
                                             daemon=True)
             self._worker.start()
@@ -234,7 +232,8 @@ class IdentifierNode(Node):
             self._reset_recording(u, load)
             disabled = self._hand_over()
             self._check_publishers(disabled)
-            self.voltage_pub = self.create_publisher(Float64, 'cantilever/voltage', DATA_QOS)
+            self.voltage_pub = self.create_publisher(Float64, contract.VOLTAGE.name,
+                                                     DATA_QOS)
             self._arm()
             self._wait_experiment(disabled)
             self._estimate(period)
@@ -345,7 +344,7 @@ class IdentifierNode(Node):
                 raise RunError('shut down during the experiment')
             last = self._last_rx if self._last_rx is not None else self._armed_at
             if time.monotonic() - last > timeout:
-                raise RunError(f'cantilever/deflection: no sample for {timeout:g} s after '
+                raise RunError(f'{contract.DEFLECTION}: no sample for {timeout:g} s after '
                                f'{len(self._y)} of {self._u.size}: is the cantilever in '
                                f'lockstep and running?')
             if time.monotonic() >= next_check:
@@ -431,7 +430,7 @@ class IdentifierNode(Node):
                 elif 0 <= kk < n:
                     force[kk] = fx
         if off_grid:
-            raise RunError(f'cantilever/force: {off_grid} samples off the {1 / period:g} Hz '
+            raise RunError(f'{contract.FORCE}: {off_grid} samples off the {1 / period:g} Hz '
                            f'grid: the cantilever is not in lockstep at that rate')
         seen = int(np.count_nonzero(np.isfinite(force)))
         notes = [f'live run of the identifier node, {n} samples at {1 / period:g} Hz, '

@@ -70,6 +70,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
                        ReliabilityPolicy)
 from rcl_interfaces.msg import SetParametersResult
 
+from .. import contract
 from ..bag import BagWriter, DEFAULT_CHUNK_SIZE
 from ..bag.msgdefs import normalize_type
 from ..errors import InputError
@@ -79,12 +80,10 @@ from ._params import add_param_validator, declare_params
 from ..errors import one_line
 from ._running import request_shutdown, run_node
 
-#: The package's contract topics (relative) plus /clock and /diagnostics.
-DEFAULT_TOPICS = ['cantilever/voltage', 'cantilever/force', 'cantilever/deflection',
-                  'force/reference', 'finger/position_reference', 'finger/position',
-                  '/clock', '/diagnostics']
-
-CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+#: The contract's recorded topics but ``grasp/phase`` (which only bringup's grasp runs
+#: add): the lockstep data (relative names), ``/clock`` and ``/diagnostics``.
+DEFAULT_TOPICS = [topic.name for topic in contract.RECORDED_TOPICS
+                  if topic != contract.GRASP_PHASE]
 
 
 def _at_least_one(value) -> str | None:
@@ -211,7 +210,7 @@ class RecorderNode(Node):
         self._warned: set[str] = set()
         self._failed = ''
         self._clock_only = None            # /clock read for the time but not recorded
-        self.diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.diagnostics = self.create_publisher(DiagnosticArray, contract.DIAGNOSTICS.name, 10)
         self._scan()
         self._discovery = self.create_timer(self.params['discovery_interval'], self._scan,
                                             clock=self._wall)
@@ -280,13 +279,14 @@ class RecorderNode(Node):
 
     def _scan(self) -> None:
         """Subscribe to every wanted topic that the graph now shows with a type."""
-        if self.use_sim_time and '/clock' not in self.subscriptions_by_topic \
-                and self._clock_only is None and not self._records('/clock'):
+        clock = contract.CLOCK.name
+        if self.use_sim_time and clock not in self.subscriptions_by_topic \
+                and self._clock_only is None and not self._records(clock):
             self._clock_only = self.create_subscription(
-                import_message(CLOCK_TYPE), '/clock', self._on_clock_only,
+                import_message(contract.CLOCK.type), clock, self._on_clock_only,
                 QoSProfile(history=HistoryPolicy.KEEP_LAST,
                            depth=self.params['queue_depth'],
-                           reliability=self._reliability('/clock')), raw=True)
+                           reliability=self._reliability(clock)), raw=True)
         for topic, types in self._candidates().items():
             if topic in self.subscriptions_by_topic or topic in self._warned or not types:
                 continue
@@ -330,7 +330,7 @@ class RecorderNode(Node):
         # inversion, ros2/rmw_fastrtps#890), which would freeze the recorder.
         sub = self.create_subscription(msg_class, topic, callback, qos, raw=True)
         self.subscriptions_by_topic[topic] = sub
-        if topic == '/clock' and self._clock_only is not None:
+        if topic == contract.CLOCK.name and self._clock_only is not None:
             self.destroy_subscription(self._clock_only)
             self._clock_only = None
         self.get_logger().info(
@@ -341,7 +341,8 @@ class RecorderNode(Node):
         """The hot path: bytes in, one ``write_raw``; no deserialization."""
         write = self.writer.write_raw
         counts = self.counts
-        if topic == '/clock' and self.use_sim_time and msg_type == CLOCK_TYPE:
+        if topic == contract.CLOCK.name and self.use_sim_time \
+                and msg_type == contract.CLOCK.type:
             def on_clock(data: bytes) -> None:
                 try:
                     self._sim_ns = t = clock_ns(data)

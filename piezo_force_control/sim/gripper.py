@@ -52,6 +52,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from .. import contract
 from ..control.position_loop import PREFIX as LOOP_PREFIX
 from ..control.position_loop import PositionLoop, position_loop_parameter_specs
 from ..errors import InputError
@@ -77,9 +78,9 @@ FINGER_NODE_SPECS = (
               'position_reference and force_reference (one per force sample, from the '
               'grasp sequence)'),
     ParamSpec('reference', 0.0, 'm', 'finger position reference until '
-              'finger/position_reference publishes one'),
-    ParamSpec('start_subscribers', 1, '', 'matched finger/position subscribers awaited '
-              '(at most 10 s) before the first position goes out (2 with a recorder)',
+              f'{contract.FINGER_REFERENCE} publishes one'),
+    ParamSpec('start_subscribers', 1, '', f'matched {contract.FINGER_POSITION} subscribers '
+              'awaited (at most 10 s) before the first position goes out (2 with a recorder)',
               (non_negative,)),
     ParamSpec('duration', 0.0, 's', 'simulated time after which the node stops (0: never)',
               (non_negative,)),

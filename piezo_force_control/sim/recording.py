@@ -1,4 +1,5 @@
-"""Write a simulation into a bag with the contract's topics (see DESIGN.md).
+"""Write a simulation into a bag with the contract's topics
+(:mod:`piezo_force_control.contract`; docs/ARCHITECTURE.md, "Topics").
 
 Topic names are absolute, as `ros2 bag record` stores them; readers resolve
 `cantilever/force` to `/cantilever/force` or `/ns/cantilever/force`.
@@ -10,13 +11,9 @@ from typing import Mapping
 
 import numpy as np
 
+from .. import contract
 from ..bag.writer import BagWriter
 from ..physics import SimResult
-
-VOLTAGE = '/cantilever/voltage'
-FORCE = '/cantilever/force'
-DEFLECTION = '/cantilever/deflection'
-REFERENCE = '/force/reference'
 
 
 def write_simulation_bag(path: str | os.PathLike, result: SimResult, voltage_command: np.ndarray,
@@ -30,8 +27,11 @@ def write_simulation_bag(path: str | os.PathLike, result: SimResult, voltage_com
     t = result.t
     with BagWriter(path) as bag:
         bag.write_clock_series(t)
-        bag.write_float64_series(VOLTAGE, t, np.asarray(voltage_command, dtype=float))
-        bag.write_wrench_force_series(FORCE, t, result.force, frame_id=frame_id)
-        bag.write_float64_series(DEFLECTION, t, result.deflection)
+        bag.write_float64_series(contract.absolute(contract.VOLTAGE), t,
+                                 np.asarray(voltage_command, dtype=float))
+        bag.write_wrench_force_series(contract.absolute(contract.FORCE), t, result.force,
+                                      frame_id=frame_id)
+        bag.write_float64_series(contract.absolute(contract.DEFLECTION), t,
+                                 result.deflection)
         for topic, values in (extra_float64 or {}).items():
             bag.write_float64_series(topic, t, np.asarray(values, dtype=float))

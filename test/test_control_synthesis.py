@@ -74,7 +74,8 @@ def test_stable_before_and_after_reduction_and_discretization(design):
 
 
 def test_first_try_gamma_reproduced():
-    """DESIGN.md: effort 1e-6 with Eq. 23 gave gamma ~ 1.0006 and a pole near 1e10."""
+    """The first try, effort 1e-6 with Eq. 23: gamma ~ 1.0006 and a pole near 1e10 (why
+    the defaults differ: README.md, "The H∞ force controller")."""
     P = generalized_plant(G, Weights.paper(effort=1e-6))
     result = hinf_synthesis(P, gamma_backoff=0.0, time_limit=20.0)
     assert result.gamma_optimal == pytest.approx(1.0006, abs=2e-4)

@@ -30,11 +30,12 @@ write_experiment_bag(sys.argv[1], res, u, load)
 _IDENTIFY = '''
 import json, resource, sys, time
 t0 = time.perf_counter()
-from piezo_force_control.ident.bag_input import load_recording
+from piezo_force_control.recording import load_recording
 from piezo_force_control.ident.identify import identify_recording
 from piezo_force_control.params import dump_params_file
 t1 = time.perf_counter()
-rec = load_recording(sys.argv[1])
+rec = load_recording(sys.argv[1], required=("voltage", "deflection"),
+                     signals=("voltage", "deflection", "force", "tip_load"))
 t2 = time.perf_counter()
 result = identify_recording(rec)
 t3 = time.perf_counter()
@@ -43,7 +44,7 @@ t4 = time.perf_counter()
 hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM")][0]
 print(json.dumps({
     "import_s": t1 - t0, "read_and_grid_s": t2 - t1, "identify_s": t3 - t2,
-    "write_s": t4 - t3, "total_s": t4 - t1, "samples": rec.n,
+    "write_s": t4 - t3, "total_s": t4 - t1, "samples": len(rec),
     "ru_maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     "vm_hwm_mb": int(hwm.split()[1]) / 1024.0,
     "identified": {k: v.value for k, v in result.estimates.items()},

@@ -63,9 +63,9 @@ def _fix_model(path: str, out: str, dp_from: tuple[str, str] | None = None,
                         'dynamics.dp': float(sections['controller']['model.alpha_o'])})
     cant.update(changes)
     if dp_from is not None:
-        from piezo_force_control.diagnose import load_recording
+        from piezo_force_control.recording import load_recording
         from piezo_force_control.diagnose.replay import Replay
-        rec = load_recording(dp_from[0])
+        rec = load_recording(dp_from[0], signals=('voltage', 'force', 'deflection'))
         replay = Replay(cant, rec)
         p = replay.run().outputs['deflection']
         y = rec.outputs['deflection']

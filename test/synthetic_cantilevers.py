@@ -15,9 +15,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..physics.dynamics import PAPER_A, PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_B, PAPER_SP
-from .bouc_wen_calibration import calibrate_bouc_wen, simulate_loop
-from .quadrilateral import quadrilateral_slopes
+from piezo_force_control.physics.dynamics import PAPER_A, PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_B, PAPER_SP
+from piezo_force_control.ident.bouc_wen_calibration import calibrate_bouc_wen, simulate_loop
+from piezo_force_control.ident.quadrilateral import quadrilateral_slopes
 
 
 def draw_parameters(seed: int, spread: float = 0.3, noise_scale: float = 1.0

@@ -9,7 +9,9 @@ import pytest
 
 from piezo_force_control.bag import BagWriter
 from piezo_force_control.cli import main
-from piezo_force_control.diagnose import VOCABULARY, load_recording, nrmse_fit
+from piezo_force_control.diagnose import VOCABULARY
+from piezo_force_control.metrics import nrmse_fit
+from piezo_force_control.recording import load_recording
 from piezo_force_control.diagnose.replay import NOISE_FREE
 from piezo_force_control.diagnose.suite import CaseSpec, generate_case, write_case
 from piezo_force_control.params import load_params_file, resolve_params

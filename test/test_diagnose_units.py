@@ -4,16 +4,17 @@ import math
 import numpy as np
 import pytest
 
-from piezo_force_control.diagnose import (CANDIDATES, VOCABULARY, DiagnosisContext,
-                                          Recording, Replay, diagnose, nrmse_fit,
-                                          residual_tests)
+from piezo_force_control.diagnose import (CANDIDATES, VOCABULARY, DiagnosisContext, Replay,
+                                          diagnose, require_diagnosable, residual_tests)
 from piezo_force_control.diagnose.localize import (mismatch_bands, mismatch_windows,
                                                    regimes)
 from piezo_force_control.diagnose.metrics import noise_std, split_masks
 from piezo_force_control.diagnose.suite import (CaseSpec, _noise_free, generate_case,
                                                 simulate)
 from piezo_force_control.errors import InputError
+from piezo_force_control.metrics import nrmse_fit
 from piezo_force_control.physics import CantileverPlant
+from piezo_force_control.recording import Recording
 
 FS = 10_000.0
 
@@ -99,7 +100,7 @@ def test_windows_locate_a_burst_and_stay_empty_on_noise():
     t = rec.t
     burst = (t >= 1.20) & (t < 1.35)
     y[burst] += 2e-7 * np.sin(2 * np.pi * 300 * t[burst])
-    rec2 = Recording(t=t, voltage=rec.voltage, outputs={'deflection': y})
+    rec2 = Recording(t=t, voltage=rec.voltage, deflection=y)
     ctx = DiagnosisContext(rec2, Replay(model, rec2))
     windows = mismatch_windows(ctx)
     assert windows and windows[0]['share'] > 0.8
@@ -244,17 +245,17 @@ def test_json_has_exactly_the_contract_schema():
 
 def test_recording_rejects_bad_arrays():
     with pytest.raises(InputError, match='only 10 samples'):
-        Recording.from_arrays(np.zeros(10), FS, deflection=np.zeros(10))
+        require_diagnosable(Recording.from_arrays(np.zeros(10), FS, deflection=np.zeros(10)))
     with pytest.raises(InputError, match='no measured output'):
-        Recording.from_arrays(np.zeros(500), FS)
+        require_diagnosable(Recording.from_arrays(np.zeros(500), FS))
     with pytest.raises(InputError, match='non-finite'):
         y = np.zeros(500)
         y[3] = np.nan
-        Recording.from_arrays(np.zeros(500), FS, deflection=y)
+        require_diagnosable(Recording.from_arrays(np.zeros(500), FS, deflection=y))
     t = np.cumsum(np.r_[0, np.full(499, 1e-4)])
     t[300:] += 5e-4
     with pytest.raises(InputError, match='not uniform'):
-        Recording(t=t, voltage=np.zeros(500), outputs={'deflection': np.zeros(500)})
+        Recording(t=t, voltage=np.zeros(500), deflection=np.zeros(500))
 
 
 def test_unknown_candidate_is_an_input_error():
@@ -264,16 +265,20 @@ def test_unknown_candidate_is_an_input_error():
         diagnose(rec, free_model(), candidates=['gravity'])
 
 
-def test_single_blas_thread_limits_openblas_inside_the_block_and_restores_it():
-    from piezo_force_control._blas import _libraries, single_blas_thread
-    libs = _libraries()
-    if not libs:
-        pytest.skip('no OpenBLAS mapped into this process')
-    setter, getter = libs[0]
-    setter(2)
-    try:
-        with single_blas_thread():
-            assert all(g() == 1 for _, g in libs)
-        assert getter() == 2
-    finally:
-        setter(1)
+def test_diagnosis_runs_on_one_blas_thread_and_restores_the_pool(monkeypatch):
+    from threadpoolctl import ThreadpoolController, threadpool_limits
+    import piezo_force_control.diagnose.engine as engine
+    controller = ThreadpoolController()
+    if not controller.select(user_api='blas').lib_controllers:
+        pytest.skip('no BLAS mapped into this process')
+
+    def blas_threads():
+        return [i['num_threads'] for i in ThreadpoolController().select(user_api='blas').info()]
+
+    seen = []
+    monkeypatch.setattr(engine, '_diagnose', lambda *a, **k: seen.append(blas_threads()))
+    with threadpool_limits(limits=2, user_api='blas'):
+        diagnose(recording_of(free_model(), steps(0.2)), free_model())
+        after = blas_threads()
+    assert seen and all(n == 1 for n in seen[0])
+    assert all(n == 2 for n in after)

@@ -129,7 +129,7 @@ def test_identified_file_retunes_the_controller_and_refits_the_simulator(short_r
                                                                         tmp_path):
     """identify -> params file -> the controller's design and the simulator read it."""
     from piezo_force_control.control.design import design_controller
-    from piezo_force_control.ident.dynamics_model import nrmse_fit
+    from piezo_force_control.metrics import nrmse_fit
     from piezo_force_control.physics import CantileverPlant
     res, u, load = short_recording
     bag = tmp_path / 'exp'

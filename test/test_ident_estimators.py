@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from piezo_force_control.ident.dynamics_frf import fit_frequency_response
-from piezo_force_control.ident.dynamics_model import nrmse_fit, respond
+from piezo_force_control.ident.dynamics_model import respond
 from piezo_force_control.ident.dynamics_step import fit_step_response
 from piezo_force_control.ident.elastic_gain import estimate_elastic_gain
 from piezo_force_control.ident.experiments import IdentificationExperiment, simulate_experiment
@@ -12,8 +12,9 @@ from piezo_force_control.ident.piezo_gain import estimate_piezo_gain
 from piezo_force_control.ident.quadrilateral import quadrilateral_slopes, split_branches
 from piezo_force_control.ident.result import Estimate
 from piezo_force_control.ident.segments import detect_segments
-from piezo_force_control.ident.timebase import UniformRecording, to_uniform
+from piezo_force_control.metrics import nrmse_fit
 from piezo_force_control.physics import PAPER_A, PAPER_B, CantileverPlant
+from piezo_force_control.recording import Recording, to_uniform
 
 FREE_CLEAN = {'object.preset': 'none', 'deflection_sensor.noise_std': 0.0,
               'deflection_sensor.resolution': 0.0}
@@ -150,23 +151,22 @@ def test_timebase_snaps_jitter_exactly_resamples_uneven_and_counts_nan():
     assert rec.timing == 'snapped'
     assert rec.period == pytest.approx(1e-4, rel=1e-6)
     assert rec.nan_dropped == {'deflection': 3}
-    assert np.array_equal(rec.signals['voltage'], v[:rec.n])
+    assert np.array_equal(rec.signals['voltage'], v[:len(rec)])
     ok = np.isfinite(rec.signals['deflection'])
     assert ok.all()     # 1- and 2-sample holes interpolated
-    assert np.max(np.abs(rec.signals['deflection'] - d[:rec.n])) < 1e-3
+    assert np.max(np.abs(rec.signals['deflection'] - d[:len(rec)])) < 1e-3
     # uneven (random intervals): resampled, values follow the signal
     tu = np.cumsum(rng.uniform(0.5e-4, 1.5e-4, n))
     un = to_uniform({'voltage': (tu, np.sin(tu)), 'deflection': (tu, np.cos(tu))})
     assert un.timing == 'resampled'
-    grid = un.time()
+    grid = un.start_time + un.t
     assert np.nanmax(np.abs(un.signals['deflection'] - np.cos(grid))) < 1e-6
 
 
 def test_segments_of_the_identification_experiment_are_found():
     exp = IdentificationExperiment(frequency=1.0, periods=2.5, step_hold=1.0, rest=0.3)
     res, u, load = simulate_experiment({}, exp, seed=1)
-    rec = UniformRecording.from_arrays(1e-4, voltage=u, deflection=res.deflection,
-                                       tip_load=load)
+    rec = Recording.from_arrays(u, 1e4, deflection=res.deflection, tip_load=load)
     segs = detect_segments(rec)
     sch = exp.schedule()
     (sine,) = segs.sine
@@ -179,7 +179,7 @@ def test_segments_of_the_identification_experiment_are_found():
         weight.window(rec)[1] <= sch['sine'][0] + 0.01
     assert segs.excitation == []
     # without the tip-load topic, --weight-force rebuilds the load from the deflection
-    rec2 = UniformRecording.from_arrays(1e-4, voltage=u, deflection=res.deflection)
+    rec2 = Recording.from_arrays(u, 1e4, deflection=res.deflection)
     segs2 = detect_segments(rec2, weight_force=exp.load)
     assert len(segs2.weight) == 1
     on = segs2.tip_load > 0
@@ -188,8 +188,8 @@ def test_segments_of_the_identification_experiment_are_found():
 
 def test_identify_recording_in_memory_and_params_sections():
     res, u, load = simulate_experiment({}, seed=2)
-    rec = UniformRecording.from_arrays(1e-4, voltage=u, deflection=res.deflection,
-                                       force=res.force, tip_load=load)
+    rec = Recording.from_arrays(u, 1e4, deflection=res.deflection, force=res.force,
+                                tip_load=load)
     result = identify_recording(rec)
     est = result.estimates
     assert est['sp'].value == pytest.approx(1.931e-3, rel=0.002)
@@ -215,8 +215,8 @@ def test_identify_recording_in_memory_and_params_sections():
 def test_identify_keeps_the_object_when_the_force_sensor_saw_a_contact():
     res, u, load = simulate_experiment({}, seed=2)
     force = res.force + 5e-3 * (np.abs(u) > 0.9 * np.max(np.abs(u)))  # touches at the peaks
-    rec = UniformRecording.from_arrays(1e-4, voltage=u, deflection=res.deflection,
-                                       force=force, tip_load=load)
+    rec = Recording.from_arrays(u, 1e4, deflection=res.deflection, force=force,
+                                tip_load=load)
     result = identify_recording(rec, fit_simulator_blocks=False)
     assert result.contact_seen
     assert any('the cantilever was not free' in note for note in result.notes)

@@ -18,8 +18,9 @@ ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 #: bottom to top; each entry a layer, a layer a set of top-level parts of the package
 LAYERS = (
     {'errors', 'contract'},
-    {'params', 'fastdds', '_blas', 'metrics', 'files'},
+    {'params', 'fastdds', 'metrics', 'files'},
     {'bag', 'report'},
+    {'recording'},
     {'physics'},
     {'control'},
     {'sim'},

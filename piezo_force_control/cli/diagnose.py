@@ -59,8 +59,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
+#: the signals diagnose reads (the tip load is not replayed)
+DIAGNOSE_SIGNALS = ('voltage', 'force', 'deflection', 'finger_position')
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..diagnose import MIN_GAIN, VOCABULARY, diagnose, load_recording
+    from ..diagnose import MIN_GAIN, VOCABULARY, diagnose
+    from ..recording import load_recording
     from ..diagnose.report import augmented_params_file, write_report
 
     model = load_params_file(args.model, 'cantilever')
@@ -87,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
                              f'remove it)')
     if args.out and os.path.abspath(args.out) == os.path.abspath(args.model):
         raise InputError(f'{args.out}: --out must not overwrite the model file')
-    recording = load_recording(args.bag, namespace=args.namespace)
+    recording = load_recording(args.bag, namespace=args.namespace, signals=DIAGNOSE_SIGNALS)
     progress = None if args.quiet else Progress('diagnose')
     result = diagnose(recording, model, candidates=candidates, max_effects=args.max_effects,
                       min_gain=min_gain, workers=args.workers, preroll_s=args.preroll,

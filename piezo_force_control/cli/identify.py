@@ -15,12 +15,15 @@ import os
 import sys
 
 from ..errors import InputError
-from ..ident.bag_input import DEFAULT_TOPICS, load_recording
+from ..recording import SIGNAL_TOPICS, load_recording
 from ..ident.identify import PARAMETERS, identify_recording
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..ident.segments import parse_window
 from ..params import dump_params_file
 from ..files import write_json
+
+#: the signals identify reads
+IDENTIFY_SIGNALS = ('voltage', 'deflection', 'force', 'tip_load')
 
 HELP = 'identify alpha_o, alpha_e, sp, a, b (and the simulator blocks) from a bag'
 
@@ -58,7 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--weight-force', type=float, metavar='N',
                         help='tip load of the weight test (N) when there is no tip_load topic')
     parser.add_argument('--namespace', metavar='NS', help='topic namespace, e.g. /gripper1')
-    for signal, topic in DEFAULT_TOPICS.items():
+    for signal in IDENTIFY_SIGNALS:
+        topic = SIGNAL_TOPICS[signal].name
         parser.add_argument(f'--{signal.replace("_", "-")}-topic', metavar='TOPIC',
                             default=topic, help=f'{signal} topic (default {topic})')
     parser.add_argument('--allow-damaged', action='store_true',
@@ -95,8 +99,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError('--max-relative-uncertainty: must be > 0')
     windows = {kind: parse_window(getattr(args, kind), f'--{kind}')
                for kind in ('sine', 'step', 'weight') if getattr(args, kind)}
-    topics = {signal: getattr(args, f'{signal}_topic') for signal in DEFAULT_TOPICS}
-    rec = load_recording(args.bag, topics, args.namespace, args.allow_damaged)
+    topics = {signal: getattr(args, f'{signal}_topic') for signal in IDENTIFY_SIGNALS}
+    rec = load_recording(args.bag, topics, args.namespace, args.allow_damaged,
+                         required=('voltage', 'deflection'), signals=IDENTIFY_SIGNALS)
     result = identify_recording(rec, windows, args.weight_force,
                                 fit_simulator_blocks=not args.no_simulator_fit,
                                 max_relative_uncertainty=args.max_relative_uncertainty)

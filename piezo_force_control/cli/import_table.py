@@ -15,7 +15,7 @@ import numpy as np
 
 from ..bag import BagWriter
 from ..errors import InputError
-from ..ident.bag_input import DEFAULT_TOPICS
+from ..recording import SIGNAL_TOPICS
 from ..ident.table import UNITS, read_npy_signal, read_table, unit_factor
 from ..files import write_json
 
@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
             nan_counts[signal] = nan
     with BagWriter(args.out, custom_data={'source': os.path.basename(str(args.table))}) as bag:
         for signal, values in signals.items():
-            topic = DEFAULT_TOPICS[signal]
+            topic = SIGNAL_TOPICS[signal].name
             if signal == 'force':
                 bag.write_wrench_force_series(topic, t, values, frame_id='force_cantilever_tip')
             else:
@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     rate = 1.0 / float(np.median(steps)) if steps.size else float('nan')
     summary = {'bag': args.out, 'source': str(args.table), 'samples': int(n),
                'duration_s': float(t[-1] - t[0]), 'sample_rate_hz': rate,
-               'topics': {DEFAULT_TOPICS[s]: s for s in signals} | {k: 'extra' for k in extras},
+               'topics': {SIGNAL_TOPICS[s].name: s for s in signals} | {k: 'extra' for k in extras},
                'nan_samples': nan_counts, 'notes': notes}
     print(f'imported {n} samples ({summary["duration_s"]:.6g} s at {rate:.6g} Hz; '
           f'{", ".join(signals)}) -> {args.out}', file=sys.stderr)

@@ -7,7 +7,8 @@ with that block switched on, shows the held-out fit improve, and repeats while a
 pays for itself. ``piezo-force diagnose`` is the command line; :mod:`.suite` the seeded
 proof suite.
 
-    from piezo_force_control.diagnose import diagnose, load_recording
+    from piezo_force_control.diagnose import diagnose
+    from piezo_force_control.recording import load_recording
     result = diagnose(load_recording('run1'), model_params)
     result.to_json()      # fit_before, fit_after, mismatch_windows, findings, verdict
 """
@@ -15,11 +16,10 @@ from .candidate import CandidateEffect, CandidateFit, Evidence
 from .candidates import CANDIDATES, VOCABULARY
 from .context import DiagnosisContext, Evaluation
 from .engine import MIN_GAIN, CandidateResult, Diagnosis, Finding, diagnose
-from .metrics import nrmse_fit, residual_tests
-from .recording import Recording, load_recording
-from .replay import Prediction, Replay
+from .metrics import residual_tests
+from .replay import Prediction, Replay, require_diagnosable
 
 __all__ = ['CANDIDATES', 'MIN_GAIN', 'VOCABULARY', 'CandidateEffect', 'CandidateFit',
            'CandidateResult', 'Diagnosis', 'DiagnosisContext', 'Evaluation', 'Evidence',
-           'Finding', 'Prediction', 'Recording', 'Replay', 'diagnose', 'load_recording',
-           'nrmse_fit', 'residual_tests']
+           'Finding', 'Prediction', 'Replay', 'diagnose', 'require_diagnosable',
+           'residual_tests']

@@ -18,8 +18,9 @@ from typing import Any, Mapping
 import numpy as np
 from scipy import signal as sps
 
-from .metrics import noise_std, nrmse_fit, split_masks, welch_nperseg
-from .recording import Recording
+from ..metrics import nrmse_fit
+from .metrics import noise_std, split_masks, welch_nperseg
+from ..recording import Recording
 from .replay import Prediction, Replay
 
 #: a signal is compared only if the model or the recording moves it this many noise stds
@@ -84,7 +85,7 @@ class DiagnosisContext:
         self.blocks = blocks
         self.n = len(recording)
         self.fs = recording.sample_rate
-        self.T = recording.sample_period
+        self.T = recording.period
         self.t = recording.t                       # s, as in the recording
         self.u = recording.voltage
         self.est, self.val = split_masks(self.n, blocks)

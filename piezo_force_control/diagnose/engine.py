@@ -1,7 +1,8 @@
 """The diagnosis: replay, locate, name, model, repeat while an added block pays for itself.
 
-:func:`diagnose` runs the whole procedure on a :class:`~.recording.Recording` and a model
-(flat ``cantilever`` parameters) and returns a :class:`Diagnosis`:
+:func:`diagnose` runs the whole procedure on a
+:class:`~piezo_force_control.recording.Recording` and a model (flat ``cantilever``
+parameters) and returns a :class:`Diagnosis`:
 
 1. replay the recording's voltage through the model (noise-free) and form the residual of
    every output the recording has (a constant sensor offset fitted per output);
@@ -33,16 +34,16 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import InputError
+from ..recording import Recording
 from .candidate import CandidateFit, Evidence
 from .candidates import CANDIDATES
 from .context import DiagnosisContext
 from .localize import mismatch_bands, mismatch_windows, regimes
 from .metrics import residual_tests
-from .recording import Recording
 from .replay import Replay
-from .._blas import single_blas_thread
 
 #: an added block must remove at least this share of the held-out residual energy
 MIN_GAIN = 0.05
@@ -315,7 +316,9 @@ def diagnose(recording: Recording, model: Mapping[str, Any], *,
     progress : callable, optional
         ``progress(fraction, message)``.
     """
-    with single_blas_thread():
+    # one BLAS thread: thousands of tiny matrix operations, each 10-1000x slower on a loaded
+    # machine with OpenBLAS's thread pool (the parallelism that pays is the candidate fits')
+    with threadpool_limits(limits=1, user_api='blas'):
         return _diagnose(recording, model, candidates=candidates, max_effects=max_effects,
                          min_gain=min_gain, blocks=blocks, workers=workers,
                          preroll_s=preroll_s, skip_s=skip_s, progress=progress, where=where)

@@ -1,22 +1,11 @@
-"""Goodness of fit and residual tests, as MATLAB's ``compare`` and ``resid`` report them."""
+"""Residual tests (as MATLAB's ``resid`` reports them), noise level and the estimation /
+validation split; the fit measure is :func:`piezo_force_control.metrics.nrmse_fit`."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 from scipy import signal as sps
-
-
-def nrmse_fit(measured: np.ndarray, predicted: np.ndarray) -> float:
-    """NRMSE fit (%) as MATLAB ``compare``: ``100 (1 - |y - yhat| / |y - mean(y)|)``.
-
-    100 is a perfect fit, 0 no better than the mean, negative worse than the mean.
-    """
-    measured = np.asarray(measured, dtype=float)
-    spread = np.linalg.norm(measured - measured.mean())
-    if spread == 0.0:
-        return float('nan')
-    return float(100.0 * (1.0 - np.linalg.norm(measured - predicted) / spread))
 
 
 def welch_nperseg(n: int, sample_rate: float) -> int:

@@ -17,7 +17,10 @@ import numpy as np
 
 from ..errors import InputError
 from ..physics import CantileverPlant
-from .recording import MIN_SAMPLES, Recording
+from ..recording import Recording
+
+#: fewest samples a diagnosis compares
+MIN_SAMPLES = 200
 
 #: replay overrides: the prediction is noise-free
 NOISE_FREE = {'force_sensor.noise_std': 0.0, 'force_sensor.resolution': 0.0,
@@ -48,6 +51,24 @@ def full_params(model: Mapping[str, Any], where: str = '') -> dict[str, Any]:
     return CantileverPlant(dict(model), where=where).params
 
 
+def require_diagnosable(recording: Recording) -> None:
+    """InputError unless ``recording`` can be diagnosed: at least :data:`MIN_SAMPLES`
+    samples, a measured output, and every sample finite (a recording loaded with holes
+    longer than the loader's ``max_gap`` has NaN there: cut them out or re-record)."""
+    where = recording.source or 'recording'
+    n = len(recording)
+    if n < MIN_SAMPLES:
+        raise InputError(f'{where}: only {n} samples (the diagnosis needs at least '
+                         f'{MIN_SAMPLES})')
+    if not recording.outputs:
+        raise InputError(f'{where}: no measured output (needs force and/or deflection)')
+    for name, values in {'voltage': recording.voltage, **recording.outputs}.items():
+        bad = np.count_nonzero(~np.isfinite(values))
+        if bad:
+            raise InputError(f'{where}: {name} has non-finite samples ({bad} of {n}: holes '
+                             f'in the recording)')
+
+
 class Replay:
     """The model, ready to replay one recording.
 
@@ -70,6 +91,7 @@ class Replay:
     def __init__(self, model: Mapping[str, Any], recording: Recording,
                  preroll_s: float | None = None, where: str = '', skip_s: float = 0.0):
         from ..physics.plant import NODE_SPECS
+        require_diagnosable(recording)
         node_only = {s.name for s in NODE_SPECS}
         plant_params = {k: v for k, v in dict(model).items() if k not in node_only}
         self.model = full_params(plant_params, where)
@@ -102,7 +124,7 @@ class Replay:
             self.notes.append(f'first {self.n_skip / self.sample_rate:g} s simulated as a '
                               f'burn-in, not scored')
         self.voltage = np.concatenate((np.full(n_hold, u[0]), u))
-        finger = recording.finger_position
+        finger = recording.get('finger_position')
         self.finger = (None if finger is None
                        else np.concatenate((np.full(n_hold, finger[0]), finger)))
         #: simulated samples before the first scored one (pre-roll and burn-in)
@@ -111,14 +133,7 @@ class Replay:
 
     def scored(self, recording: Recording) -> Recording:
         """The part of ``recording`` that is compared (after the burn-in)."""
-        k = self.n_skip
-        if not k:
-            return recording
-        return Recording(t=recording.t[k:], voltage=recording.voltage[k:],
-                         outputs={n: v[k:] for n, v in recording.outputs.items()},
-                         finger_position=(None if recording.finger_position is None
-                                          else recording.finger_position[k:]),
-                         source=recording.source, notes=list(recording.notes))
+        return recording.part(self.n_skip) if self.n_skip else recording
 
     def params_with(self, changes: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Replay parameters with ``changes`` applied (noise stays off)."""

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ..physics import CantileverPlant
-from .recording import Recording
+from ..recording import Recording
 from .replay import NOISE_FREE
 
 SAMPLE_RATE = 10_000.0

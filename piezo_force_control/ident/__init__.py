@@ -9,14 +9,13 @@ uncertainty, or None with the reason):
   :mod:`.dynamics_frf` D(s) from a broadband excitation;
 - :mod:`.simulator_fit` the simulator's Bouc-Wen, creep and delay blocks, by simulation.
 
-:mod:`.timebase` puts recorded signals on one grid, :mod:`.segments` finds the
-experiments, :mod:`.identify` runs everything (:func:`identify_recording`),
-:mod:`.bag_input` reads a bag, :mod:`.table` DAQ tables.
+:mod:`.segments` finds the experiments in a :class:`~piezo_force_control.recording.Recording`,
+:mod:`.identify` runs everything (:func:`identify_recording`), :mod:`.table` reads DAQ
+tables.
 """
 from .identify import Identification, identify_recording
 from .quadrilateral import QuadrilateralFit, quadrilateral_slopes, split_branches
 from .result import Estimate
-from .timebase import UniformRecording, to_uniform
 
-__all__ = ['Estimate', 'Identification', 'QuadrilateralFit', 'UniformRecording',
-           'identify_recording', 'quadrilateral_slopes', 'split_branches', 'to_uniform']
+__all__ = ['Estimate', 'Identification', 'QuadrilateralFit', 'identify_recording',
+           'quadrilateral_slopes', 'split_branches']

@@ -18,8 +18,9 @@ import numpy as np
 import scipy.signal
 from scipy.optimize import least_squares
 
+from ..metrics import nrmse_fit
 from .dynamics_model import (DynamicsFit, a_b_from, covariance_ab, frequency_response,
-                             nrmse_fit, respond)
+                             respond)
 from .result import DEFAULT_MAX_RELATIVE_UNCERTAINTY, Estimate
 
 

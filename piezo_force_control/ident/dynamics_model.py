@@ -94,18 +94,6 @@ def frequency_response(freqs: np.ndarray, a: float, b: float, period: float,
     return np.polyval(num[::-1], z1) / np.polyval(den[::-1], z1)
 
 
-def nrmse_fit(y: np.ndarray, yhat: np.ndarray) -> float:
-    """Normalized-RMSE fit in % (MATLAB ``compare``): 100 (1 - |y - yhat| / |y - mean y|)."""
-    ok = np.isfinite(y) & np.isfinite(yhat)
-    if np.count_nonzero(ok) < 2:
-        return float('nan')
-    yy, hh = y[ok], yhat[ok]
-    den = float(np.linalg.norm(yy - yy.mean()))
-    if den == 0:
-        return float('nan')
-    return float(100.0 * (1.0 - np.linalg.norm(yy - hh) / den))
-
-
 def natural_frequency_and_damping(a: float, b: float) -> tuple[float, float]:
     """(f_n Hz, zeta) of 1/(a s^2 + b s + 1)."""
     wn = 1.0 / math.sqrt(a)

@@ -25,7 +25,8 @@ import math
 import numpy as np
 from scipy.optimize import least_squares
 
-from .dynamics_model import (DynamicsFit, a_b_from, covariance_ab, nrmse_fit, respond)
+from ..metrics import nrmse_fit
+from .dynamics_model import DynamicsFit, a_b_from, covariance_ab, respond
 from .elastic_gain import correlation_inflation
 from .result import DEFAULT_MAX_RELATIVE_UNCERTAINTY, Estimate
 

@@ -15,18 +15,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from ..errors import InputError
+from ..metrics import nrmse_fit
 from ..physics import CantileverPlant
-from .._blas import single_blas_thread
+from ..recording import Recording
 from .dynamics_frf import fit_frequency_response
-from .dynamics_model import DynamicsFit, nrmse_fit, respond
+from .dynamics_model import DynamicsFit, respond
 from .dynamics_step import fit_step_response
 from .elastic_gain import estimate_elastic_gain
 from .piezo_gain import PiezoGainResult, estimate_piezo_gain
 from .result import DEFAULT_MAX_RELATIVE_UNCERTAINTY, Estimate
 from .segments import SegmentSet, detect_segments
 from .simulator_fit import SimulatorFit, fit_simulator
-from .timebase import UniformRecording
 
 #: the JSON / controller names and their units
 PARAMETERS = {'alpha_o': 'm/V', 'alpha_e': 'm/V', 'sp': 'm/N', 'a': 's^2', 'b': 's'}
@@ -38,7 +40,7 @@ class Identification:
 
     estimates: dict[str, Estimate]
     segments: SegmentSet
-    recording: UniformRecording
+    recording: Recording
     dynamics: DynamicsFit | None = None
     piezo: PiezoGainResult | None = None
     simulator: SimulatorFit | None = None
@@ -102,7 +104,7 @@ class Identification:
         out['model_fit_percent'] = self.model_fit
         out['segments'] = self.segments.as_list(rec)
         out['recording'] = {'source': rec.source, 'sample_rate_hz': rec.sample_rate,
-                            'duration_s': rec.duration, 'samples': rec.n,
+                            'duration_s': rec.duration, 'samples': len(rec),
                             'timing': rec.timing, 'nan_dropped': rec.nan_dropped,
                             'signals': sorted(rec.signals)}
         out['notes'] = list(rec.notes) + list(self.segments.notes) + list(self.notes)
@@ -122,8 +124,8 @@ class Identification:
         return lines
 
 
-def _dynamics(rec: UniformRecording, segs: SegmentSet, max_rel: float) -> DynamicsFit:
-    u, y = rec.signals['voltage'], rec.signals['deflection']
+def _dynamics(rec: Recording, segs: SegmentSet, max_rel: float) -> DynamicsFit:
+    u, y = rec.voltage, rec.deflection
     first_failure = None
     for seg in segs.step[:3]:
         s_idx = seg.info.get('step_index')
@@ -155,10 +157,10 @@ def _dynamics(rec: UniformRecording, segs: SegmentSet, max_rel: float) -> Dynami
     return DynamicsFit(Estimate.null('a', reason, 's^2'), Estimate.null('b', reason, 's'), '')
 
 
-def _nominal_fit(rec: UniformRecording, segs: SegmentSet, est: dict[str, Estimate],
+def _nominal_fit(rec: Recording, segs: SegmentSet, est: dict[str, Estimate],
                  dyn: DynamicsFit | None, load: np.ndarray | None) -> dict[str, Any]:
     """NRMSE fit % of alpha_o D(s) U + sp D(s) F + offset per segment kind and overall."""
-    u, y = rec.signals['voltage'], rec.signals['deflection']
+    u, y = rec.voltage, rec.deflection
     gain = est['alpha_o'].value if est['alpha_o'].ok else (dyn.gain if dyn and dyn.gain
                                                            else None)
     if gain is None:
@@ -193,11 +195,11 @@ def _nominal_fit(rec: UniformRecording, segs: SegmentSet, est: dict[str, Estimat
         if seg_list:
             s = seg_list[0]
             out[kind] = fit_on(slice(s.start, s.stop))
-    out['recording'] = fit_on(slice(0, rec.n))
+    out['recording'] = fit_on(slice(0, len(rec)))
     return out
 
 
-def identify_recording(rec: UniformRecording, windows: dict | None = None,
+def identify_recording(rec: Recording, windows: dict | None = None,
                        weight_force: float | None = None, fit_simulator_blocks: bool = True,
                        max_relative_uncertainty: float = DEFAULT_MAX_RELATIVE_UNCERTAINTY
                        ) -> Identification:
@@ -211,15 +213,25 @@ def identify_recording(rec: UniformRecording, windows: dict | None = None,
         Tip load (N) of the weight test when there is no tip-load signal.
     fit_simulator_blocks : bool
         Also fit the simulator's Bouc-Wen and creep blocks (a few seconds).
+
+    Raises
+    ------
+    InputError
+        The recording has no deflection (every estimator works on it).
     """
-    with single_blas_thread():
+    if rec.deflection is None:
+        raise InputError(f'{rec.source or "recording"}: no deflection signal')
+    # one BLAS thread: the estimators do thousands of tiny matrix operations (2x2 to 8x8
+    # exponentials, 3-column least squares), each 10-1000x slower with OpenBLAS's thread
+    # pool on a loaded machine (scipy expm of a 5x5: 13.8 ms vs 0.013 ms, measured here)
+    with threadpool_limits(limits=1, user_api='blas'):
         return _identify(rec, windows, weight_force, fit_simulator_blocks,
                          max_relative_uncertainty)
 
 
 def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_uncertainty):
     segs = detect_segments(rec, windows, weight_force)
-    u, y = rec.signals['voltage'], rec.signals['deflection']
+    u, y = rec.voltage, rec.deflection
     notes: list[str] = []
     est: dict[str, Estimate] = {}
 
@@ -273,7 +285,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                 notes.append(f'weight test at {v_med:.3g} V, not 0 V: sp assumes the voltage '
                              f'stays constant')
     else:
-        if rec.signals.get('tip_load') is None and weight_force is None:
+        if rec.get('tip_load') is None and weight_force is None:
             why = 'no weight test: no cantilever/tip_load topic and no --weight-force'
         else:
             why = 'no weight test found (tip load changing while the voltage is held)'
@@ -287,7 +299,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
         sim = fit_simulator(rec, segs.sine[0] if segs.sine else None, segs.step, base,
                             est['alpha_o'].value if est['alpha_o'].ok else None,
                             est['alpha_e'].value if est['alpha_e'].ok else None)
-    force = rec.signals.get('force')
+    force = rec.force
     contact = False
     if force is not None:
         for seg in segs.sine[:1] + segs.step[:1]:

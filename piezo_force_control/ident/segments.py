@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..recording import Recording
 from ._kernels import held_runs, run_lengths_within, turning_points
-from .timebase import UniformRecording
 
 KINDS = ('sine', 'step', 'weight', 'excitation')
 
@@ -57,11 +57,11 @@ class Segment:
     def length(self) -> int:
         return self.stop - self.start
 
-    def window(self, rec: UniformRecording) -> tuple[float, float]:
+    def window(self, rec: Recording) -> tuple[float, float]:
         """(start, stop) in s from the start of the recording."""
         return self.start * rec.period, self.stop * rec.period
 
-    def as_dict(self, rec: UniformRecording) -> dict[str, Any]:
+    def as_dict(self, rec: Recording) -> dict[str, Any]:
         t0, t1 = self.window(rec)
         out = {'kind': self.kind, 'start_s': t0, 'stop_s': t1, 'samples': self.length,
                'source': self.source}
@@ -87,7 +87,7 @@ class SegmentSet:
         segs = self.sine + self.step + self.weight + self.excitation
         return sorted(segs, key=lambda s: s.start)
 
-    def as_list(self, rec: UniformRecording) -> list[dict]:
+    def as_list(self, rec: Recording) -> list[dict]:
         return [s.as_dict(rec) for s in self.all()]
 
 
@@ -307,10 +307,10 @@ def reconstruct_load(y: np.ndarray, force: float, min_states: int = 10
     return np.where(on, float(force), 0.0), ''
 
 
-def _weight_from_deflection(rec: UniformRecording, st: _Stats, lo: int, hi: int,
+def _weight_from_deflection(rec: Recording, st: _Stats, lo: int, hi: int,
                             force: float, source: str) -> tuple[list[Segment], np.ndarray]:
-    y = rec.signals['deflection']
-    load = np.zeros(rec.n)
+    y = rec.deflection
+    load = np.zeros(len(rec))
     out = []
     for a, b in st.runs:
         if b <= lo or a >= hi:
@@ -375,17 +375,17 @@ def parse_window(text: str, flag: str) -> tuple[float | None, float | None]:
     return vals[0], vals[1]
 
 
-def _window_indices(rec: UniformRecording, window, flag: str) -> tuple[int, int]:
+def _window_indices(rec: Recording, window, flag: str) -> tuple[int, int]:
     t0, t1 = window
-    i0 = 0 if t0 is None else int(np.clip(round(t0 / rec.period), 0, rec.n))
-    i1 = rec.n if t1 is None else int(np.clip(round(t1 / rec.period), 0, rec.n))
+    i0 = 0 if t0 is None else int(np.clip(round(t0 / rec.period), 0, len(rec)))
+    i1 = len(rec) if t1 is None else int(np.clip(round(t1 / rec.period), 0, len(rec)))
     if i1 - i0 < 2:
         raise InputError(f'{flag}: window {t0}:{t1} s holds no samples (recording: 0 to '
                          f'{rec.duration:.6g} s)')
     return i0, i1
 
 
-def detect_segments(rec: UniformRecording, windows: dict[str, Any] | None = None,
+def detect_segments(rec: Recording, windows: dict[str, Any] | None = None,
                     weight_force: float | None = None) -> SegmentSet:
     """The experiment segments of ``rec`` (rules in the module doc).
 
@@ -398,10 +398,10 @@ def detect_segments(rec: UniformRecording, windows: dict[str, Any] | None = None
         Known tip load (N) of the weight test when the recording has no tip-load signal.
     """
     windows = {k: v for k, v in (windows or {}).items() if v is not None}
-    u = rec.signals['voltage']
+    u = rec.voltage
     st = _stats(u)
     result = SegmentSet()
-    load = rec.signals.get('tip_load')
+    load = rec.get('tip_load')
 
     if 'step' in windows:
         i0, i1 = _window_indices(rec, windows['step'], '--step')
@@ -429,8 +429,8 @@ def detect_segments(rec: UniformRecording, windows: dict[str, Any] | None = None
             if weight_force is None:
                 raise InputError('--weight: the recording has no cantilever/tip_load topic; '
                                  'give the hung load with --weight-force N')
-            rebuilt, why = reconstruct_load(rec.signals['deflection'][i0:i1], weight_force)
-            full = np.zeros(rec.n)
+            rebuilt, why = reconstruct_load(rec.deflection[i0:i1], weight_force)
+            full = np.zeros(len(rec))
             if rebuilt is not None:
                 full[i0:i1] = rebuilt
             else:
@@ -445,10 +445,10 @@ def detect_segments(rec: UniformRecording, windows: dict[str, Any] | None = None
             result.tip_load = load
         result.weight = [seg]
     elif load is not None:
-        result.weight = _weight_from_load(load, u, st, 0, rec.n, 'detected', rec.period)
+        result.weight = _weight_from_load(load, u, st, 0, len(rec), 'detected', rec.period)
         result.tip_load = load
     elif weight_force is not None:
-        result.weight, result.tip_load = _weight_from_deflection(rec, st, 0, rec.n,
+        result.weight, result.tip_load = _weight_from_deflection(rec, st, 0, len(rec),
                                                                  weight_force, 'detected')
     # a weight test is not a step of the voltage: nothing to exclude
     result.excitation = find_excitation(u, st, result.sine + result.step + result.weight)

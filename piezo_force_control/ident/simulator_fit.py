@@ -29,13 +29,13 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.optimize import least_squares
 
+from ..metrics import nrmse_fit
 from ..physics import CantileverPlant
+from ..recording import Recording
 from ..physics.dynamics import CALIBRATED_DP, PAPER_ALPHA_E, PAPER_ALPHA_O
-from .dynamics_model import nrmse_fit
 from .elastic_gain import correlation_inflation
 from .result import Estimate
 from .segments import Segment
-from .timebase import UniformRecording
 
 DEFAULT_ALPHA = 0.24378013     # the simulator's calibrated default (config/cantilever.yaml)
 
@@ -86,7 +86,7 @@ def _block_mean(x: np.ndarray, start: int, q: int, m: int) -> np.ndarray:
     return np.nanmean(seg.reshape(m, q), axis=1) if q > 1 else seg.copy()
 
 
-def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segment],
+def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                   base_params: Mapping[str, Any] | None = None,
                   alpha_o: float | None = None, alpha_e: float | None = None,
                   fit_rate: float = 200.0, warmup: float = 30.0,
@@ -101,8 +101,8 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
         The quadrilateral slopes (m/V), for the start values.
     """
     base = dict(base_params or {})
-    u_all = rec.signals['voltage']
-    y_all = rec.signals['deflection']
+    u_all = rec.voltage
+    y_all = rec.deflection
     if sine is None:
         return SimulatorFit({}, {}, {}, 0, False, 'no slow-sine segment: the hysteresis '
                             'parameters need one (the simulator keeps its defaults)')

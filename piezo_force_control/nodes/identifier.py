@@ -414,7 +414,7 @@ class IdentifierNode(Node):
 
     # --- estimation, file, push -------------------------------------------------------
     def _recording(self, period: float):
-        from ..ident.timebase import UniformRecording
+        from ..recording import Recording
         n = self._u.size
         y = np.asarray(self._y[:n], dtype=float)
         if y.size != n:
@@ -436,9 +436,9 @@ class IdentifierNode(Node):
         seen = int(np.count_nonzero(np.isfinite(force)))
         notes = [f'live run of the identifier node, {n} samples at {1 / period:g} Hz, '
                  f'{seen} force samples on the grid']
-        return UniformRecording(0.0, period, {'voltage': self._u.copy(), 'deflection': y,
-                                              'force': force, 'tip_load': self._load.copy()},
-                                source='identifier (live)', notes=notes)
+        return Recording(t=period * np.arange(n), voltage=self._u.copy(), deflection=y,
+                         force=force, others={'tip_load': self._load.copy()},
+                         source='identifier (live)', notes=notes)
 
     def _estimate(self, period: float) -> None:
         from ..ident.identify import identify_recording

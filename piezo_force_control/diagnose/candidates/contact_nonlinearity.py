@@ -75,7 +75,8 @@ class ContactNonlinearity(CandidateEffect):
 
     def _compression(self, ctx: DiagnosisContext) -> np.ndarray:
         o = self._object(ctx)
-        q = 0.0 if ctx.recording.finger_position is None else ctx.recording.finger_position
+        q = ctx.recording.get('finger_position')
+        q = 0.0 if q is None else q
         return np.where(ctx.prediction.in_contact,
                         ctx.prediction.deflection_true + q - o['gap'], 0.0)
 

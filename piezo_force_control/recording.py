@@ -40,6 +40,8 @@ The time rule (the same for every reader):
    (voltage, tip load) are held (zero-order hold); measurements (deflection, force, finger
    position) are interpolated linearly across holes of at most ``max_gap`` grid points and
    NaN beyond (estimators and :func:`~piezo_force_control.metrics.nrmse_fit` skip NaN).
+   ``timing`` says which: ``uniform`` (every signal on the grid), ``snapped`` (some
+   jittered) or ``resampled``.
 5. Extent: from the later of the first voltage and first reference sample to the earlier of
    their last ones. ``t`` starts at 0; ``start_time`` is where that is on the stamp timeline.
    A signal that lands nowhere on the grid is left out and said so in ``missing``.
@@ -231,9 +233,9 @@ def time_map(log_s: np.ndarray, stamp_s: np.ndarray, period: float):
 def _log_to_stamp(force, clock, notes: list[str]):
     """The map of rule 1 (None when the log times are the sample times)."""
     if force is not None and force.count >= 4:
-        ref_log, ref_stamp, what = force.log_time, force.stamp, 'the force stamps'
+        ref_log, ref_stamp, what = force.log_time, force.stamp, 'the force'
     elif clock is not None and clock.count >= 4:
-        ref_log, ref_stamp, what = clock.log_time, clock.values, '/clock'
+        ref_log, ref_stamp, what = clock.log_time, clock.values, CLOCK.name
     else:
         return None
     period = float(np.median(np.diff(ref_stamp))) if ref_stamp.size > 1 else 0.0
@@ -242,8 +244,8 @@ def _log_to_stamp(force, clock, notes: list[str]):
         return None
     mapping, kind = time_map(ref_log, ref_stamp, period)
     notes.append(f'log times are not sample times (median offset '
-                 f'{float(np.median(offset)):.6g} s): Float64 topics mapped onto '
-                 f'{what} ({kind} map)')
+                 f'{float(np.median(offset)):.6g} s): Float64 topics mapped onto the '
+                 f'stamps of {what} ({kind} map)')
     return mapping
 
 
@@ -343,11 +345,12 @@ def _snap_place(t, v, t0, T, shift, n, held, max_gap):
 
 
 def _place(name: str, t: np.ndarray, v: np.ndarray, t0: float, T: float, n: int,
-           max_gap: int) -> tuple[np.ndarray, str]:
-    """Values of one signal on the grid ``t0 + T k``, k < n, and how they were placed."""
+           max_gap: int) -> tuple[np.ndarray, str, float]:
+    """Values of one signal on the grid ``t0 + T k``, k < n, how they were placed, and how
+    far (periods) the samples were off the grid."""
     out = np.full(n, np.nan)
     if t.size == 0:
-        return out, 'empty'
+        return out, 'empty', 0.0
     held = name in HELD
     head = t[:200_001]
     own = float(np.median(np.diff(head))) if head.size > 1 else T
@@ -356,16 +359,16 @@ def _place(name: str, t: np.ndarray, v: np.ndarray, t0: float, T: float, n: int,
     shift = float(np.median(r_sub - np.rint(r_sub)))
     frac = _snap_max_fraction(t, t0, T, shift)
     if own < 1.5 * T and frac < 0.35:
-        return _snap_place(t, v, t0, T, shift, n, held, max_gap), 'snapped'
+        return _snap_place(t, v, t0, T, shift, n, held, max_gap), 'snapped', frac
     grid_t = t0 + T * np.arange(n)
     if held:
         i = np.searchsorted(t, grid_t, side='right') - 1
-        return np.where(i >= 0, v[np.maximum(i, 0)], np.nan), 'held'
+        return np.where(i >= 0, v[np.maximum(i, 0)], np.nan), 'held', frac
     out = np.interp(grid_t, t, v, left=np.nan, right=np.nan)
     if t.size > 1:
         j = np.clip(np.searchsorted(t, grid_t), 1, t.size - 1)
         out[(t[j] - t[j - 1]) > (max_gap + 1) * max(own, T)] = np.nan
-    return out, 'interpolated'
+    return out, 'interpolated', frac
 
 
 def to_uniform(channels: dict[str, tuple[np.ndarray, np.ndarray]], source: str = '',
@@ -434,7 +437,7 @@ def to_uniform(channels: dict[str, tuple[np.ndarray, np.ndarray]], source: str =
     n = k1 - k0 + 1
     signals = {}
     for name, (t, v) in cleaned.items():
-        signals[name], how = _place(name, t, v, g0, T, n, max_gap)
+        signals[name], how, off = _place(name, t, v, g0, T, n, max_gap)
         if not np.any(np.isfinite(signals[name])):
             del signals[name]
             missing[name] = (f'no sample within the grid\'s {n * T:.6g} s '
@@ -443,6 +446,10 @@ def to_uniform(channels: dict[str, tuple[np.ndarray, np.ndarray]], source: str =
             continue
         if how != 'snapped' and timing != 'resampled':
             notes.append(f'{name}: not on the grid of the {reference}: {how}')
+        elif how == 'snapped' and off >= 1e-3 and timing == 'uniform':
+            timing = 'snapped'
+            notes.append(f'jittered fixed-rate sampling ({name} up to {off:.2f} periods off '
+                         f'the {1 / T:.6g} Hz grid): samples snapped to the grid')
     return Recording(t=T * np.arange(n), voltage=signals.pop('voltage'),
                      force=signals.pop('force', None),
                      deflection=signals.pop('deflection', None), others=signals,
@@ -500,7 +507,9 @@ def load_recording(path, topics: dict[str, str] | None = None, namespace: str | 
             missing[signal] = f'no topic {topic!r}' + (
                 ' (ambiguous)' if 'ambiguous' in str(exc) else '')
     if not any(k in full_names for k in OUTPUTS):
-        listing.resolve(names['deflection'], namespace)     # phrases the error: the topics
+        raise InputError(f'{listing.path}: no {names.get("force", FORCE.name)} or '
+                         f'{names.get("deflection", DEFLECTION.name)} topic (topics in the '
+                         f'bag: {", ".join(sorted(listing.types)) or "none"})')
     wanted = ['/' + n.lstrip('/') for n in full_names.values()]
     # /clock is the time reference only without a force (rule 1): decoded only then
     has_clock = 'force' not in full_names and CLOCK.name in {

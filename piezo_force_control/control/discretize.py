@@ -159,7 +159,9 @@ def loop_margins(L: ct.LTI, points: int = 3000) -> tuple[float, float, float]:
     Gain margin: smallest 1/|L| where L crosses the negative real axis inside the unit
     circle (inf if none); phase margin: smallest 180 deg - |arg L| at |L| = 1 (inf if |L|
     never crosses 1); modulus margin: min |1 + L|. Crossings are located by linear
-    interpolation between grid points.
+    interpolation between grid points. Not ``control.stability_margins``: it agrees to 1e-4
+    dB on the designed loops, but on the high-order sampled loops of the robustness sweep
+    it warns and falls back to a coarse frequency grid of its own.
     """
     if L.isdtime(strict=True):
         top = math.pi / float(L.dt)

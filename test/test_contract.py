@@ -24,7 +24,6 @@ NAMESPACE = '/gripper1'
 
 #: switched by the loader/long-function work (to be removed at the merge)
 NOT_YET_ON_THE_CONTRACT = frozenset({
-    'ident/bag_input.py', 'ident/timebase.py', 'diagnose/recording.py',
     'bringup/graph.py', 'nodes/controller_loop.py'})
 
 

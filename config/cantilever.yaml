@@ -47,7 +47,7 @@ cantilever:
       damping: 0.02  # damping ratio zeta of the second mode
       weight: 0.05  # share w of the static deflection in the mode
     object:  # micro-object in contact
-      preset: flexible  # none | flexible | rigid | custom (custom uses stiffness/damping/mass)
+      preset: flexible  # none | soft | flexible | rigid | custom (custom uses stiffness/damping/mass)
       stiffness: 4000.0  # ke of a custom object [N/m]
       damping: 0.2  # ce of a custom object [N s/m]
       mass: 1.0e-06  # effective mass me of a custom object [kg]

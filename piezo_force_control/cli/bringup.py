@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--duration', type=float, default=None, metavar='S',
                         help='run S seconds of sim time without the grasp sequence '
                              '(default: the grasp sequence, until it finishes)')
-    parser.add_argument('--object', choices=('none', 'flexible', 'rigid', 'custom'),
+    from ..physics import PRESET_NAMES
+    parser.add_argument('--object', choices=PRESET_NAMES,
                         default=None, help='the object between the tips (default: the '
                                            'params file\'s)')
     parser.add_argument('--gap', type=float, default=None, metavar='M',

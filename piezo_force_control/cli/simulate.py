@@ -8,7 +8,7 @@ import sys
 from .. import contract
 from ..errors import InputError
 from ..params import load_params_file
-from ..physics import CantileverPlant
+from ..physics import PRESET_NAMES, CantileverPlant
 from ..sim.recording import write_simulation_bag
 from ..sim.signals import read_signal_csv
 from ..files import write_json
@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--model', required=True, metavar='MODEL.yaml',
                         help='simulator params file (its "cantilever" section)')
     parser.add_argument('--object', metavar='NAME',
-                        help='micro-object preset: none, flexible, rigid, custom')
+                        help='micro-object preset: ' + ', '.join(PRESET_NAMES))
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--voltage', metavar='CSV',
                         help='open loop: voltage signal, columns t,voltage (s, V); held '

@@ -7,7 +7,7 @@ from .delay import TransportDelay
 from .dynamics import (CantileverDynamics, PAPER_A, PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_B,
                        PAPER_SP)
 from .hysteresis import BoucWenHysteresis
-from .micro_object import OBJECT_PRESETS, MicroObject
+from .micro_object import OBJECT_PRESETS, PRESET_NAMES, MicroObject
 from .plant import BLOCKS, NODE_SPECS, CantileverPlant, PlantConfig, PlantSample, SimResult
 from .second_mode import SecondMode
 from .sensor import DeflectionSensor, ForceSensor, Sensor
@@ -15,7 +15,7 @@ from .sensor_dynamics import SensorDynamics
 from .thermal_drift import ThermalDrift
 
 __all__ = [
-    'BLOCKS', 'NODE_SPECS', 'OBJECT_PRESETS', 'PAPER_A', 'PAPER_ALPHA_E', 'PAPER_ALPHA_O',
+    'BLOCKS', 'NODE_SPECS', 'OBJECT_PRESETS', 'PRESET_NAMES', 'PAPER_A', 'PAPER_ALPHA_E', 'PAPER_ALPHA_O',
     'PAPER_B', 'PAPER_SP', 'BoucWenHysteresis', 'CantileverDynamics', 'CantileverPlant',
     'ContactNonlinearity', 'DeflectionSensor', 'ForceSensor', 'LinearCreep', 'MicroObject',
     'PhysicsBlock', 'PlantConfig', 'PlantSample', 'SecondMode', 'Sensor', 'SensorDynamics',

@@ -18,13 +18,21 @@ from ..errors import InputError
 from ..params import ParamSpec, non_negative, one_of
 from .block import PhysicsBlock
 
-#: preset -> (stiffness N/m, damping N s/m, mass kg). See README "Micro-object presets":
-#: the flexible object lowers the static gain to sp/(se+sp) = 0.885, the softest object
-#: inside the +-alpha_e/alpha_o = +-12.7 % gain uncertainty the H-infinity design covers.
+#: preset -> (stiffness N/m, damping N s/m, mass kg). See README "Micro-object presets".
+#: - soft: a 100 um polymer/elastomer bead (E ~ 14 MPa) pressed 10 um between flat tips
+#:   (Hertz, two contacts in series: ke = E* sqrt(R c/2) ~ 300 N/m; PDMS of the same size
+#:   is ~10x softer), loss factor 0.15 at 100 Hz (ce = 0.15 ke / (2 pi 100 Hz)), and about
+#:   its own mass; sp/(se+sp) = 0.37: the fixed design's loop gain falls to a third;
+#: - flexible: sp/(se+sp) = 0.885, the softest object inside the +-alpha_e/alpha_o =
+#:   +-12.7 % gain uncertainty the paper's fixed H-infinity design covers;
+#: - rigid: glass or silicon, sp/(se+sp) = 0.995.
 OBJECT_PRESETS = {
+    'soft': (3.0e2, 0.07, 1.0e-9),
     'flexible': (4.0e3, 0.2, 1.0e-6),
     'rigid': (1.0e5, 1.0, 1.0e-7),
 }
+#: the preset names, softest first (every list of presets is built from this)
+PRESET_NAMES = ('none', *OBJECT_PRESETS, 'custom')
 
 
 def _at_least_one(value) -> str | None:
@@ -38,8 +46,8 @@ class MicroObject(PhysicsBlock):
     summary = 'micro-object in contact'
     PARAMETERS = (
         ParamSpec('preset', 'flexible', '',
-                  'none | flexible | rigid | custom (custom uses stiffness/damping/mass)',
-                  (one_of('none', 'flexible', 'rigid', 'custom'),)),
+                  ' | '.join(PRESET_NAMES) + ' (custom uses stiffness/damping/mass)',
+                  (one_of(*PRESET_NAMES),)),
         ParamSpec('stiffness', 4.0e3, 'N/m', 'ke of a custom object', (non_negative,)),
         ParamSpec('damping', 0.2, 'N s/m', 'ce of a custom object', (non_negative,)),
         ParamSpec('mass', 1.0e-6, 'kg', 'effective mass me of a custom object',

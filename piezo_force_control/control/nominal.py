@@ -8,8 +8,9 @@
 
       H(s) = alpha / ( (a s² + b s + 1)/(me s² + ce s + ke) + sp )
 
-  used for the robustness checks; it is what the simulator computes with hysteresis and
-  creep switched off.
+  what the simulator computes with hysteresis and creep switched off; the robustness
+  checks use it, and a design matched to a measured object (``model.object.*``, Eq. 15)
+  is posed with it.
 """
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ from ..physics.micro_object import OBJECT_PRESETS as _PHYSICS_PRESETS
 from ..errors import InputError
 
 __all__ = ['nominal_model', 'object_model', 'ObjectParams', 'OBJECT_PRESETS',
-           'resonance_frequency', 'interpolate_object', 'nominal_from_params']
+           'resonance_frequency', 'interpolate_object', 'nominal_from_params',
+           'design_object', 'static_gain', 'loop_gain_floor']
 
 
 @dataclass(frozen=True)
@@ -72,11 +74,44 @@ def nominal_model(alpha_o: float, sp: float, a: float, b: float) -> ct.TransferF
     return ct.tf([alpha_o / sp], [a, b, 1.0], inputs='U', outputs='Fm', name='G')
 
 
+def design_object(params: Mapping[str, Any]) -> ObjectParams | None:
+    """The object the design is matched to (``model.object.*``), or None (Eq. 17)."""
+    ke = params.get('model.object.stiffness', 0.0)
+    if not ke:
+        return None
+    return ObjectParams(stiffness=float(ke), damping=float(params['model.object.damping']),
+                        mass=float(params['model.object.mass']))
+
+
 def nominal_from_params(params: Mapping[str, Any], alpha: float | None = None
                         ) -> ct.TransferFunction:
-    """:func:`nominal_model` from flat ``model.*`` parameters (``alpha`` overrides alpha_o)."""
-    return nominal_model(params['model.alpha_o'] if alpha is None else alpha,
-                         params['model.sp'], params['model.a'], params['model.b'])
+    """The design model from flat ``model.*`` parameters (``alpha`` overrides alpha_o):
+    :func:`nominal_model` (Eq. 18), or :func:`object_model` (Eq. 15) when
+    ``model.object.stiffness`` names the object in contact."""
+    alpha = params['model.alpha_o'] if alpha is None else alpha
+    obj = design_object(params)
+    if obj is None:
+        return nominal_model(alpha, params['model.sp'], params['model.a'], params['model.b'])
+    return object_model(alpha, params['model.sp'], params['model.a'], params['model.b'], obj)
+
+
+def static_gain(alpha: float, sp: float, stiffness: float | None) -> float:
+    """Static voltage -> force gain alpha/(se + sp) in N/V (se = 1/ke; None or 0: rigid)."""
+    se = 1.0 / stiffness if stiffness else 0.0
+    return alpha / (se + sp)
+
+
+def loop_gain_floor(params: Mapping[str, Any]) -> float:
+    """Lowest loop gain relative to the design model that the design must tolerate:
+    alpha_o - alpha_e, and for a matched object also its stiffness (1 - uncertainty)."""
+    floor = 1.0 - params['model.alpha_e'] / params['model.alpha_o']
+    obj = design_object(params)
+    if obj is not None:
+        u = params['model.object.stiffness_uncertainty']
+        sp = params['model.sp']
+        floor *= static_gain(1.0, sp, obj.stiffness * (1.0 - u)) / static_gain(
+            1.0, sp, obj.stiffness)
+    return floor
 
 
 def object_model(alpha: float, sp: float, a: float, b: float, obj: ObjectParams | None
@@ -89,10 +124,10 @@ def object_model(alpha: float, sp: float, a: float, b: float, obj: ObjectParams 
     """
     if obj is None:
         return nominal_model(alpha, sp, a, b)
-    _check_positive(alpha=alpha, sp=sp, a=a, b=b, **{'object.stiffness': obj.stiffness,
-                                                     'object.mass': obj.mass})
-    if not (math.isfinite(obj.damping) and obj.damping >= 0):
-        raise InputError(f'object.damping: must be >= 0, got {obj.damping!r}')
+    _check_positive(alpha=alpha, sp=sp, a=a, b=b, **{'object.stiffness': obj.stiffness})
+    for name, value in (('object.damping', obj.damping), ('object.mass', obj.mass)):
+        if not (math.isfinite(value) and value >= 0):
+            raise InputError(f'{name}: must be >= 0, got {value!r}')
     me, ce, ke = obj.mass, obj.damping, obj.stiffness
     # H = alpha (me s² + ce s + ke) / ((a s² + b s + 1) + sp (me s² + ce s + ke))
     num = alpha * np.array([me, ce, ke])

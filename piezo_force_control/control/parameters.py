@@ -55,6 +55,15 @@ def controller_parameter_specs() -> list[ParamSpec]:
         P('model.a', 4.722e-8, 's^2', 'inertial coefficient of D(s) = 1/(a s^2 + b s + 1)',
           (positive,)),
         P('model.b', 1.304e-5, 's', 'viscous coefficient of D(s)', (positive,)),
+        # --- the object the design is matched to (Eq. 15); stiffness 0: Eq. 17, se = 0 --
+        P('model.object.stiffness', 0.0, 'N/m', 'ke of the object the H-infinity problem '
+          'is posed with (Eq. 15); 0: the paper\'s Eq. 17 (se = 0, the object only a gain '
+          'uncertainty)', (non_negative,)),
+        P('model.object.damping', 0.0, 'N s/m', 'ce of that object', (non_negative,)),
+        P('model.object.mass', 0.0, 'kg', 'me of that object', (non_negative,)),
+        P('model.object.stiffness_uncertainty', 0.3, '1', 'relative error of the stiffness '
+          'estimate the matched design must tolerate (its loop-gain margin covers ke '
+          '(1 +- this) on top of alpha_o +- alpha_e)', (non_negative, _below(1.0))),
         # --- weights (Eq. 23) ----------------------------------------------------------
         P('weights.source', 'specs', '', 'specs: derive W1, W2 from specs.* (robust over '
           'alpha_o +- alpha_e); explicit: use weights.w1_inv.* and weights.w1w2_inv.* '

@@ -230,7 +230,8 @@ class Weights:
         """From resolved controller parameters (``weights.source`` chooses the form)."""
         prefix = f'{where}: ' if where else ''
         if params['weights.source'] == 'specs':
-            gain_min = 1.0 - params['model.alpha_e'] / params['model.alpha_o']
+            from .nominal import loop_gain_floor
+            gain_min = loop_gain_floor(params)
             try:
                 return cls.from_specs(
                     params['specs.response_time'], params['specs.static_error'],

@@ -15,7 +15,10 @@ from piezo_force_control.errors import SynthesisError
 
 MODEL = dict(alpha=502e-9, sp=1.931e-3, a=4.722e-8, b=1.304e-5)
 STEP = 0.008           # N
-PLANTS = {'nominal': None, **OBJECT_PRESETS}
+#: the objects the fixed (Eq. 17) design is specified for: the soft preset is 3x below its
+#: loop gain (see test_fixed_design_is_slow_on_the_soft_object, and the matched design)
+PLANTS = {'nominal': None, 'flexible': OBJECT_PRESETS['flexible'],
+          'rigid': OBJECT_PRESETS['rigid']}
 
 
 def plant(name, alpha=MODEL['alpha']):
@@ -50,6 +53,17 @@ def test_hinf_step_specs(designs, name):
     lti = check_sampled_loop(plant(name), designs['hinf'].K_discrete).step
     assert fig['settling_time_s'] == pytest.approx(lti['settling_time_s'], abs=1e-4)
     assert fig['static_error'] == pytest.approx(lti['static_error'], rel=1e-6)
+
+
+def test_fixed_design_is_slow_on_the_soft_object(designs):
+    """Why issue 14 matches the design to the object: sp/(se+sp) = 0.37 on the soft
+    preset, so the fixed design's loop gain, and its speed, fall to about a third."""
+    PLANTS['soft'] = OBJECT_PRESETS['soft']
+    try:
+        fig = runtime_step(designs['hinf'], 'soft')[3]
+    finally:
+        del PLANTS['soft']
+    assert fig['settling_time_s'] > 0.015
 
 
 def test_presets_settle_alike(designs):

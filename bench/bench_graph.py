@@ -51,7 +51,8 @@ def _cpu_seconds(pid: int) -> float:
 
 def graph_rate(work: str, composed: bool, record: bool, name: str) -> dict:
     """One grasp run of the graph: steps/s, and the recorder's figures."""
-    from piezo_force_control.bringup.graph import GripperSetup, run_graph
+    from piezo_force_control.bringup.graph import run_graph
+    from piezo_force_control.bringup.setup import GripperSetup
     bag = os.path.join(work, f'bag_{name}') if record else None
     setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
                                  overrides={'controller': SCRIPT}, bag=bag)

@@ -6,7 +6,7 @@ import pytest
 from piezo_force_control.control.position_loop import PositionLoop
 from piezo_force_control.errors import InputError
 from piezo_force_control.physics import CantileverPlant
-from piezo_force_control.bringup.graph import GripperSetup, run_in_process
+from piezo_force_control.bringup.setup import GripperSetup, run_in_process
 from piezo_force_control.control.grasp import PHASE_CODES, GraspSequencer
 from piezo_force_control.sim.gripper import Finger, run_gripper
 

@@ -17,7 +17,7 @@ SHORT = {'grasp.start_delay': 0.002, 'grasp.settle_time': 0.01, 'grasp.regulate_
 
 
 def _setup(tmp_path, name, preset='flexible', namespace='', record=True, **controller):
-    from piezo_force_control.bringup.graph import GripperSetup
+    from piezo_force_control.bringup.setup import GripperSetup
     over = dict(SHORT)
     over.update(controller)
     return GripperSetup.default(object_preset=preset, gap=4e-6,
@@ -38,7 +38,7 @@ def _bag(path):
 
 def _check_reproduction(setup, tmp_path):
     """The bag against the in-process gripper: every sample, exactly (<= 1e-9 rel)."""
-    from piezo_force_control.bringup.graph import run_in_process
+    from piezo_force_control.bringup.setup import run_in_process
     rec, stamps, data = _bag(setup.bag)
     n = stamps.size
     # no lost, duplicated or reordered sample: stamps are k T, k = 0..n-1, in order
@@ -80,6 +80,29 @@ def test_graph_reproduces_the_in_process_gripper_and_grasps(tmp_path):
     assert rec.types['/grasp/phase'] == 'std_msgs/msg/String'
     assert rec.counts['/grasp/phase'] >= 8                 # one message per phase
     assert rec.counts['/clock'] >= stamps.size
+    # the counters are the nodes' final /diagnostics (as the recorder, stopped last, got
+    # them), not their log text
+    assert result.counters == _final_counters(setup.bag)
+    assert result.counters['finger_steps'] == result.steps > 500
+
+
+def _final_counters(bag):
+    """run_graph's counters from the last /diagnostics of each node in ``bag``."""
+    from pathlib import Path
+
+    from rosbags.highlevel import AnyReader
+
+    from piezo_force_control.bringup.graph import lockstep_counters
+    statuses = {}
+    with AnyReader([Path(bag)]) as reader:
+        connections = [c for c in reader.connections if c.topic == '/diagnostics']
+        for connection, _, raw in reader.messages(connections=connections):
+            for status in reader.deserialize(raw, connection.msgtype).status:
+                statuses.setdefault(status.hardware_id, {})[status.name] = {
+                    kv.key: kv.value for kv in status.values}
+    counters, unheard = lockstep_counters(statuses)
+    assert not unheard
+    return counters
 
 
 def test_two_grippers_in_namespaces_do_not_interfere(tmp_path):
@@ -174,7 +197,7 @@ def test_finger_node_wall_clock_mode_follows_its_reference(launcher, ros_node):
     from std_msgs.msg import Float64
 
     from piezo_force_control.nodes._running import spin_until, wait_for_matched
-    from piezo_force_control.bringup.graph import config_path
+    from piezo_force_control.bringup.setup import config_path
     proc = launcher.start('finger', params_file=config_path('finger.yaml'),
                           parameters={'clock_mode': 'wall', 'contact.stiffness': 0.0})
     assert proc.wait_for_output('finger ready: wall', 60), proc.output()[-2000:]

@@ -2,8 +2,11 @@
 mode (every node of the gripper in one process, one EventsExecutor).
 
 - :class:`GraphProbe`: a small rclpy node of the bringup process itself, in the graph's
-  domain: counts publishers and subscribers per topic (bounded waits) and follows the
-  grasp sequence's ``grasp/phase`` (std_msgs/String: the phase, ``aborted: <reason>``).
+  domain, made before any node starts: counts publishers and subscribers per topic
+  (bounded waits), follows the grasp sequence's ``grasp/phase`` (std_msgs/String: the
+  phase, ``aborted: <reason>``) and keeps each node's latest ``/diagnostics`` status
+  (:class:`DiagnosticsWatcher`; the last one is the node's final status, published and
+  acknowledged at its shutdown).
 - :func:`main` (``python -m piezo_force_control.bringup.composed SPEC.json``): the same
   node classes as the separate executables (cantilever, finger, controller, recorder),
   each with its own ROS arguments (params files, ``-p``, namespace, remaps), spun by
@@ -18,14 +21,16 @@ import time
 from typing import Callable
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from .. import contract
 from ..errors import InputError
 from ..nodes._running import close_executor, make_executor, request_shutdown, run_nodes
 
-__all__ = ['GraphProbe', 'PhaseWatcher', 'PHASE_QOS', 'main', 'NODE_CLASSES']
+__all__ = ['GraphProbe', 'PhaseWatcher', 'DiagnosticsWatcher', 'PHASE_QOS', 'main', 'NODE_CLASSES']
 
 #: ``grasp/phase``: reliable, transient local (a late subscriber gets the current phase)
 PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -76,6 +81,37 @@ class PhaseWatcher:
         return self.phase in ('done', 'aborted')
 
 
+class DiagnosticsWatcher:
+    """Keeps the latest ``/diagnostics`` status of every node, as text key/values.
+
+    ``statuses[hardware_id][status name]`` is ``{key: value}`` (the node's fully
+    qualified name, e.g. ``/g1/cantilever``, and e.g. ``cantilever: plant``). Reliable,
+    keep last :data:`DEPTH` (no key: one history for all nodes), so that the final
+    statuses of every node stay queued while the bringup stops the others and does not
+    spin.
+    """
+
+    #: messages kept unread: every node's 1 Hz status during a stop of several s, and more
+    DEPTH = 1000
+
+    def __init__(self, node: Node, topic: str = contract.DIAGNOSTICS.name):
+        self.statuses: dict[str, dict[str, dict[str, str]]] = {}
+        self.received = 0
+        qos = QoSProfile(depth=self.DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
+        self.sub = node.create_subscription(DiagnosticArray, topic, self._on_array, qos)
+
+    def _on_array(self, msg: DiagnosticArray) -> None:
+        self.received += 1
+        for status in msg.status:
+            self.statuses.setdefault(status.hardware_id, {})[status.name] = {
+                kv.key: kv.value for kv in status.values}
+
+    def latest(self, hardware_id: str, name: str) -> dict[str, str] | None:
+        """The latest values of status ``name`` of node ``hardware_id``, or None."""
+        return self.statuses.get(hardware_id, {}).get(name)
+
+
 class GraphProbe:
     """An rclpy node in domain ``domain_id`` to watch the gripper graph (bounded waits).
 
@@ -98,6 +134,7 @@ class GraphProbe:
             self.executor = make_executor('single', context=self.context)   # stderr fd
         self.executor.add_node(self.node)
         self.phase = PhaseWatcher(self.node, self.topic('grasp/phase'))
+        self.diagnostics = DiagnosticsWatcher(self.node)
 
     def topic(self, name: str) -> str:
         return name if name.startswith('/') else f'{self.namespace}/{name}'
@@ -122,6 +159,17 @@ class GraphProbe:
 
     def spin(self, seconds: float) -> None:
         self.executor.spin_once(timeout_sec=seconds)
+
+    def drain(self, timeout: float = 1.0) -> None:
+        """Take what is queued (the final statuses and phase): spin until two rounds
+        bring nothing new, at most ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        quiet = 0
+        while quiet < 2 and time.monotonic() < deadline:
+            before = self.diagnostics.received, len(self.phase.history)
+            self.spin(0.02)
+            quiet = quiet + 1 if (self.diagnostics.received,
+                                  len(self.phase.history)) == before else 0
 
     def close(self) -> None:
         try:

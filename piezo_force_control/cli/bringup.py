@@ -51,7 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..bringup.graph import GripperSetup, run_graph
+    from ..bringup.graph import run_graph
+    from ..bringup.setup import GripperSetup
     if args.duration is not None and not args.duration > 0:
         raise InputError(f'--duration: must be > 0, got {args.duration!r}')
     bag = None

@@ -152,7 +152,8 @@ def run_graph_part(out: str, first: int, total: int) -> tuple[list, dict]:
     """The grasp script on the gripper graph, flexible then rigid object."""
     import numpy as np
 
-    from ..bringup.graph import GripperSetup, run_graph, run_in_process
+    from ..bringup.graph import run_graph
+    from ..bringup.setup import GripperSetup, run_in_process
     from ..control.grasp import grasp_figures, multisine_magnitude
     rows, summary = [], {'objects': {}}
     fig15, fig16 = {}, {}

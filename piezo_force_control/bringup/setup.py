@@ -1,0 +1,299 @@
+"""One gripper's configuration, the same for the graph and for the in-process run.
+
+:class:`GripperSetup`
+    The params files of each node (package defaults, then ``config/gripper.yaml``, then
+    the user's), per-node overrides, the namespace and the recording. It gives the
+    graph's ROS arguments (:func:`~piezo_force_control.bringup.graph.run_graph`) and the
+    flat parameters of the in-process gripper, so that both run exactly the same
+    configuration.
+:func:`run_in_process`
+    The in-process gripper for a setup: the reference a graph run reproduces bit for bit.
+:func:`config_path`
+    A ``config/`` file of the package (source tree or installed share).
+
+No rclpy here.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+from .. import contract
+from ..errors import InputError
+from ..params import load_params_sections
+from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
+from ..sim.gripper import FINGER_NODE_SPECS, contact_from_cantilever
+
+__all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
+           'LOCKSTEP_TIMEOUT']
+
+#: the nodes of one gripper, in the order their processes are listed
+NODE_ORDER = ('recorder', 'controller', 'finger', 'cantilever')
+#: s (wall), lockstep_timeout of cantilever and finger in the graph: longer than a node
+#: takes to stop (the controller first, see graph._stop_in_order), so that stopping is
+#: never mistaken for a missing answer; a crashed node is seen by the bringup long before
+LOCKSTEP_TIMEOUT = 10.0
+#: the controller node's own parameters that are not controller-design parameters
+_CONTROLLER_NODE_NAMES = ('clock_mode', 'sensor_timeout', 'diagnostics_rate', 'enabled',
+                          'reference', 'reference_file', 'start_subscribers',
+                          'start_force_subscribers')
+
+
+def config_path(name: str) -> str:
+    """``config/<name>`` of the package: the source tree, else the installed share."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    source = os.path.normpath(os.path.join(here, '..', '..', 'config', name))
+    if os.path.exists(source):
+        return source
+    from ament_index_python.packages import get_package_share_directory
+    return os.path.join(get_package_share_directory('piezo_force_control'), 'config', name)
+
+
+def _merged(files: Sequence[str], node: str) -> dict[str, Any]:
+    """The flat parameters of ``node`` from ``files`` in order (later ones win); files
+    without a section for it are skipped, but one of them must have it."""
+    out: dict[str, Any] = {}
+    found = False
+    for path in files:
+        sections = load_params_sections(path)
+        for key in ('**', *[k for k in sections if k != '**']):
+            if key in sections and (key == '**' or key == node or
+                                    key.rsplit('/', 1)[-1] == node):
+                out.update(sections[key])
+                found = True
+    if files and not found:
+        raise InputError(f'{files[0]}: no section for node "{node}"')
+    return out
+
+
+@dataclass
+class GripperSetup:
+    """The parameters of one gripper graph (see the module docstring).
+
+    Parameters
+    ----------
+    files : dict
+        ``{node: [params files]}`` for cantilever, finger and controller, in order.
+    overrides : dict
+        ``{node: {name: value}}``, applied after the files (``-p``).
+    namespace : str
+        '' or e.g. ``/gripper1``: every node and relative topic moves there, and /clock
+        becomes ``<namespace>/clock`` (each gripper its own sim time).
+    bag : str or None
+        Recorder output directory (must not exist); None: no recorder.
+    duration : float or None
+        s of sim time; None: the grasp script's upper bound (it ends earlier when the
+        sequence finishes).
+    """
+
+    files: dict[str, list[str]]
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    namespace: str = ''
+    bag: str | None = None
+    duration: float | None = None
+    #: ``{node: merged params file}`` once :meth:`write_params_files` wrote them
+    merged_files: dict[str, str] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def default(cls, *, object_preset: str | None = None, gap: float | None = None,
+                grasp: bool = True, extra_files: Mapping[str, Sequence[str]] | None = None,
+                overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                namespace: str = '', bag: str | None = None,
+                duration: float | None = None) -> 'GripperSetup':
+        """The package's params files (+ ``gripper.yaml`` with ``grasp``), then
+        ``extra_files`` and ``overrides``; ``object_preset``/``gap`` set the object."""
+        files = {'cantilever': [config_path('cantilever.yaml')],
+                 'finger': [config_path('finger.yaml')],
+                 'controller': [config_path('controller.yaml')]}
+        if grasp:
+            for node in files:
+                files[node].append(config_path('gripper.yaml'))
+        for node, paths in (extra_files or {}).items():
+            if node not in files:
+                raise InputError(f'unknown node {node!r} (cantilever, finger, controller)')
+            files[node] += [os.fspath(p) for p in paths]
+        over = {node: dict(values) for node, values in (overrides or {}).items()}
+        if object_preset is not None:
+            over.setdefault('cantilever', {})['object.preset'] = object_preset
+        if gap is not None:
+            over.setdefault('cantilever', {})['object.gap'] = float(gap)
+        setup = cls(files=files, overrides=over, namespace=namespace, bag=bag,
+                    duration=duration)
+        setup.validate()
+        return setup
+
+    # --- flat parameters (the in-process gripper) --------------------------------------
+    def params(self, node: str) -> dict[str, Any]:
+        """Flat parameters of ``node`` after files and overrides (node-only names too)."""
+        out = _merged(self.files.get(node, []), node) if node in self.files else {}
+        out.update(self.overrides.get(node, {}))
+        if node == 'finger':
+            out.update(contact_from_cantilever(self.params('cantilever')))
+            out.update(self.overrides.get('finger', {}))
+        return out
+
+    def cantilever_plant_params(self) -> dict[str, Any]:
+        node_only = {s.name for s in CANTILEVER_NODE_SPECS}
+        return {k: v for k, v in self.params('cantilever').items() if k not in node_only}
+
+    def finger_params(self) -> dict[str, Any]:
+        node_only = {s.name for s in FINGER_NODE_SPECS}
+        return {k: v for k, v in self.params('finger').items() if k not in node_only}
+
+    def controller_design_params(self) -> dict[str, Any]:
+        return {k: v for k, v in self.params('controller').items()
+                if k not in _CONTROLLER_NODE_NAMES and not k.startswith('grasp.')}
+
+    def grasp_params(self) -> dict[str, Any]:
+        return {k: v for k, v in self.params('controller').items() if k.startswith('grasp.')}
+
+    @property
+    def grasp(self) -> bool:
+        return bool(self.grasp_params().get('grasp.enabled', False))
+
+    def sample_period(self) -> float:
+        return 1.0 / float(self.params('cantilever').get('sample_rate', 10000.0))
+
+    def sim_duration(self) -> float:
+        """s of sim time the cantilever runs (``duration`` or the grasp bound)."""
+        if self.duration is not None:
+            return float(self.duration)
+        if not self.grasp:
+            raise InputError('no duration and no grasp sequence: give a duration')
+        from ..control.grasp import GraspSequencer
+        return GraspSequencer(self.grasp_params(), self.sample_period()).upper_bound_duration()
+
+    def validate(self) -> None:
+        """Check the parameters as the nodes will (one InputError line)."""
+        from ..physics import CantileverPlant
+        from ..sim.gripper import Finger
+        where = self.files['cantilever'][-1]
+        plant = CantileverPlant(self.cantilever_plant_params(), where=where)
+        finger = Finger(self.finger_params(), where=self.files['finger'][-1])
+        if abs(finger.sample_period - plant.sample_period) > 1e-15:
+            raise InputError(f'{self.files["finger"][-1]}: sample_rate: '
+                             f'{1 / finger.sample_period:g} Hz must equal the cantilever\'s '
+                             f'{1 / plant.sample_period:g} Hz')
+        if self.grasp:
+            from ..control.grasp import GraspSequencer
+            GraspSequencer(self.grasp_params(), plant.sample_period,
+                           where=self.files['controller'][-1])
+        if self.duration is not None and not (self.duration > 0 and math.isfinite(
+                self.duration)):
+            raise InputError(f'duration: must be > 0, got {self.duration!r}')
+        ns = self.namespace
+        if ns and not re.fullmatch(r'/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*/?', ns):
+            raise InputError(f'namespace: {ns!r} is not a valid ROS namespace')
+
+    # --- the graph's ROS arguments -------------------------------------------------------
+    @property
+    def ns(self) -> str:
+        ns = self.namespace.strip('/')
+        return f'/{ns}' if ns else ''
+
+    def clock_topic(self) -> str:
+        clock = contract.CLOCK.name
+        return f'{self.ns}{clock}' if self.ns else clock
+
+    def remappings(self) -> dict[str, str] | None:
+        """``/clock`` to the namespace's clock (each gripper its own sim time), or None."""
+        return {contract.CLOCK.name: self.clock_topic()} if self.ns else None
+
+    def node_overrides(self, node: str) -> dict[str, Any]:
+        """The ``-p`` values bringup gives ``node`` in the graph."""
+        rec = self.bag is not None
+        over: dict[str, Any] = {}
+        if node == 'cantilever':
+            over = {'clock_mode': 'lockstep', 'lockstep_inputs': ['voltage', 'finger'],
+                    'start_timeout': 120.0, 'duration': self.sim_duration(),
+                    'lockstep_timeout': LOCKSTEP_TIMEOUT}
+        elif node == 'finger':
+            over = dict(contact_from_cantilever(self.params('cantilever')))
+            over.update({'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
+                         'lockstep_timeout': LOCKSTEP_TIMEOUT})
+            over['lockstep_inputs'] = (['force', 'deflection', 'position_reference',
+                                        'force_reference'] if self.grasp
+                                       else ['force', 'deflection'])
+        elif node == 'controller':
+            over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
+                    'start_force_subscribers': 2 + rec}
+        elif node == 'recorder':
+            over = {'output': os.path.abspath(self.bag), 'topics': [t.name for t in contract.RECORDED_TOPICS],
+                    'use_sim_time': True}
+        over.update(self.overrides.get(node, {}) if node != 'recorder' else
+                    self.overrides.get('recorder', {}))
+        return over
+
+    def write_params_files(self, folder: str) -> dict[str, str]:
+        """One params file per node in ``folder`` (``<node>.yaml``): its files merged in
+        order, under ``/**``. (A section ``cantilever:`` of a package file matches only a
+        node without namespace; the merged file applies in any namespace and holds
+        exactly what :meth:`params` gives the in-process gripper.)"""
+        from ..params import dump_params_file
+        os.makedirs(folder, exist_ok=True)
+        paths = {}
+        for node, files in self.files.items():
+            path = os.path.join(folder, f'{node}.yaml')
+            dump_params_file(path, {'/**': _merged(files, node)},
+                             header=f'{node}: merged from ' + ', '.join(files))
+            paths[node] = path
+        self.merged_files = paths
+        return paths
+
+    def _params_file(self, node: str) -> str | None:
+        return self.merged_files.get(node)
+
+    def ros_args(self, node: str) -> list[str]:
+        """``--ros-args`` of ``node``: params file, ``-p`` overrides, namespace, remaps."""
+        from .launch import ros_arguments
+        return ros_arguments(namespace=self.ns or None, params_file=self._params_file(node),
+                             parameters=self.node_overrides(node),
+                             remappings=self.remappings())
+
+    def expected_connections(self) -> dict[str, tuple[int, int]]:
+        """``topic: (publishers, subscribers)`` the running graph must show (at least)."""
+        rec = 1 if self.bag is not None else 0
+        grasp = self.grasp
+        want = {contract.FORCE.name: (1, 2 + rec), contract.DEFLECTION.name: (1, 1 + rec),
+                contract.VOLTAGE.name: (1, 1 + rec), contract.FINGER_POSITION.name: (1, 1 + rec),
+                self.clock_topic(): (1, 1 + rec)}
+        if grasp:
+            want[contract.FINGER_REFERENCE.name] = (1, 1 + rec)
+            want[contract.FORCE_REFERENCE.name] = (1, 1 + rec)
+        return want
+
+    def start_kwargs(self, node: str) -> dict[str, Any]:
+        """The keywords of :meth:`Launcher.start <piezo_force_control.bringup.launch.Launcher.start>`
+        for ``node``: namespace, merged params file, ``-p`` overrides, remaps."""
+        return {'namespace': self.ns or None, 'params_file': self._params_file(node),
+                'parameters': self.node_overrides(node), 'remappings': self.remappings()}
+
+    def nodes(self) -> list[str]:
+        return [n for n in NODE_ORDER if n != 'recorder' or self.bag is not None]
+
+
+def run_in_process(setup: GripperSetup, controller=None, steps: int | None = None,
+                   stop_when_finished: bool = False):
+    """The in-process gripper (:func:`~piezo_force_control.sim.gripper.run_gripper`) for
+    ``setup``: the reference a graph run reproduces. Returns (result, sequencer or None)."""
+    from ..physics import CantileverPlant
+    from ..sim.gripper import Finger, run_gripper
+    from ..control.grasp import GraspSequencer
+    plant = CantileverPlant(setup.cantilever_plant_params())
+    finger = Finger(setup.finger_params())
+    if controller is None:
+        from ..control.designer import design_in_process
+        controller = design_in_process(setup.controller_design_params()).controller()
+    sequencer = (GraspSequencer(setup.grasp_params(), plant.sample_period)
+                 if setup.grasp else None)
+    n = steps if steps is not None else int(round(setup.sim_duration() /
+                                                  plant.sample_period))
+    fr = float(setup.params('controller').get('reference', 0.0))
+    pr = float(setup.params('finger').get('reference', 0.0))
+    result = run_gripper(plant, finger, controller, n, sequencer=sequencer,
+                         force_reference=fr, finger_reference=pr,
+                         stop_when_finished=stop_when_finished)
+    return result, sequencer

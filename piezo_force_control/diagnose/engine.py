@@ -339,6 +339,181 @@ def _gain_note(ctx: DiagnosisContext) -> str | None:
             f'to the model as given')
 
 
+def _merge(changes_by_effect: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """The parameter changes of several blocks as one (later blocks win)."""
+    out: dict[str, Any] = {}
+    for changes in changes_by_effect.values():
+        out.update(changes)
+    return out
+
+
+class _Search:
+    """The search for the blocks that explain the mismatch, phase by phase.
+
+    :meth:`forward` adds one block per iteration (the best that pays; a pair when no
+    single one does), :meth:`eliminate` drops a block that stopped paying once later
+    ones were in, :meth:`leave_one_out` lets each block's slot be competed for again
+    with the others in the model. The state they share is explicit: ``accepted`` (the
+    results in order), ``accepted_changes`` (their parameter changes, by effect),
+    ``iterations`` (every result of the forward phase) and ``dropped_effects``.
+    """
+
+    def __init__(self, recording, replay, fixed: dict, names: list[str], min_gain: float,
+                 workers: int, say: Callable[[float, str], None]):
+        self.recording = recording
+        self.replay = replay
+        self.fixed = fixed
+        self.names = names
+        self.min_gain = min_gain
+        self.workers = workers
+        self.say = say
+        self.accepted: list[CandidateResult] = []
+        self.accepted_changes: dict[str, dict] = {}
+        self.iterations: list[list[CandidateResult]] = []
+        self.dropped_effects: list[str] = []
+
+    def context(self, changes_by_effect: Mapping[str, Mapping[str, Any]]) -> DiagnosisContext:
+        """The diagnosis context with these blocks in the model."""
+        return DiagnosisContext(self.recording, self.replay,
+                                accepted=_merge(changes_by_effect), **self.fixed)
+
+    def _without(self, effect: str) -> dict[str, dict]:
+        return {n: c for n, c in self.accepted_changes.items() if n != effect}
+
+    def _accept(self, result: CandidateResult) -> None:
+        self.accepted.append(result)
+        self.accepted_changes[result.effect] = dict(result.fit.changes)
+
+    # --- forward selection --------------------------------------------------------
+    def forward(self, ctx: DiagnosisContext, max_effects: int) -> DiagnosisContext:
+        """Up to ``max_effects`` blocks, one per iteration; returns the last context."""
+        n_iter = max_effects + 1
+        for it in range(n_iter):
+            lo = 0.1 + 0.8 * it / n_iter
+            hi = 0.1 + 0.8 * (it + 1) / n_iter
+            todo, results = self._applicable(ctx)
+            if not todo:
+                self.iterations.append(results)
+                break
+
+            def report(done, total, name, lo=lo, hi=hi, it=it):
+                self.say(lo + (hi - lo) * done / total,
+                         f'iteration {it + 1}: {done}/{total} candidates fitted ({name})')
+
+            self.say(lo, f'iteration {it + 1}: fitting {len(todo)} candidate blocks '
+                         f'({", ".join(todo)})')
+            results.extend(_run_candidates(ctx, todo, self.workers, report))
+            _confidences(ctx, results, self.min_gain)
+            self.iterations.append(results)
+            paying = [r for r in results if r.score is not None and
+                      _pays(r.score, self.min_gain)]
+            if len(self.accepted) >= max_effects:
+                break
+            if not paying:
+                if len(self.accepted) + 2 > max_effects:
+                    break
+                self.say(hi, f'iteration {it + 1}: no single block pays; trying pairs')
+                pair = _pair_search(ctx, results, self.min_gain, self.workers, self.fixed,
+                                    self.recording, self.replay)
+                if pair is None:
+                    break
+                for r in pair:
+                    self._accept(r)
+                ctx = self.context(self.accepted_changes)
+                continue
+            self._accept(min(paying, key=_rank_key))
+            if len(self.accepted) > 1:
+                self._refit_earlier()
+            ctx = self.context(self.accepted_changes)
+        return ctx
+
+    def _applicable(self, ctx: DiagnosisContext) -> tuple[list[str], list[CandidateResult]]:
+        """The candidates not yet accepted that apply to ``ctx``, and a skipped result
+        for each one that does not."""
+        todo, skipped = [], []
+        for name in self.names:
+            if name in self.accepted_changes:
+                continue
+            reason = CANDIDATES[name]().applicable(ctx)
+            if reason:
+                skipped.append(CandidateResult(effect=name,
+                                               skipped=f'not applicable: {reason}'))
+                continue
+            todo.append(name)
+        return todo, skipped
+
+    def _refit_earlier(self) -> None:
+        """Re-fit the earlier blocks with the new one in place (once each); a re-fit is
+        kept unless its error is ten times the first fit's."""
+        for prev in self.accepted[:-1]:
+            sub = self.context(self._without(prev.effect))
+            redo = _run_candidates(sub, [prev.effect], 1, lambda *a: None)[0]
+            if redo.fit is not None and redo.fit.evaluation.sse_est < \
+                    prev.fit.evaluation.sse_est * 10:
+                self.accepted_changes[prev.effect] = dict(redo.fit.changes)
+                prev.fit.parameters = dict(redo.fit.parameters)
+                prev.fit.changes = dict(redo.fit.changes)
+
+    # --- backward elimination -----------------------------------------------------
+    def eliminate(self, ctx: DiagnosisContext) -> DiagnosisContext:
+        """Drop, one at a time, the block whose removal costs least while that is less
+        than ``min_gain`` of the held-out residual; returns the context after."""
+        while len(self.accepted) > 1:
+            full_sse = ctx.baseline.sse_val
+            worst = None
+            for r in self.accepted:
+                others = _merge(self._without(r.effect))
+                without = ctx.evaluate(self.replay.run(others).outputs).sse_val
+                worth = (without - full_sse) / without if without > 0 else 0.0
+                if worst is None or worth < worst[0]:
+                    worst = (worth, r)
+            if worst[0] >= self.min_gain:
+                break
+            r = worst[1]
+            self.accepted.remove(r)
+            del self.accepted_changes[r.effect]
+            self.dropped_effects.append(r.effect)
+            ctx = self.context(self.accepted_changes)
+        return ctx
+
+    # --- leave one out ------------------------------------------------------------
+    def leave_one_out(self) -> DiagnosisContext:
+        """Each block's evidence, fit and confidence from a last competition for its
+        slot, with the other blocks in the model (their parameters re-fitted there):
+        the incumbent keeps its slot while it still pays, else the best that does."""
+        for i, r in enumerate(list(self.accepted)):
+            sub = self.context(self._without(r.effect))
+            names_sub = [n for n in self.names
+                         if n == r.effect or n not in self.accepted_changes]
+            names_sub = [n for n in names_sub if not CANDIDATES[n]().applicable(sub)]
+            self.say(0.9, f'leave-one-out check of {r.effect} ({len(names_sub)} candidates)')
+            res = _run_candidates(sub, names_sub, self.workers, lambda *a: None)
+            _confidences(sub, res, self.min_gain)
+            paying = [c for c in res if c.score is not None and _pays(c.score, self.min_gain)]
+            if not paying:
+                continue
+            mine = [c for c in paying if c.effect == r.effect]
+            best = mine[0] if mine else min(paying, key=_rank_key)
+            del self.accepted_changes[r.effect]
+            self.accepted_changes[best.effect] = dict(best.fit.changes)
+            self.accepted[i] = best
+        return self.context(self.accepted_changes)
+
+    def prune(self, ctx: DiagnosisContext) -> DiagnosisContext:
+        """Elimination, then up to twice leave-one-out and elimination again while it
+        drops blocks."""
+        ctx = self.eliminate(ctx)
+        for _ in range(2):
+            if len(self.accepted) < 2:
+                break
+            ctx = self.leave_one_out()
+            n_before = len(self.accepted)
+            ctx = self.eliminate(ctx)
+            if len(self.accepted) == n_before:
+                break
+        return ctx
+
+
 def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, workers,
               preroll_s, skip_s, progress, where) -> Diagnosis:
     t0 = time.perf_counter()
@@ -362,160 +537,44 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
     bands = mismatch_bands(base_ctx)
     regime_rows = regimes(base_ctx)
 
-    ctx = base_ctx
-    accepted: list[CandidateResult] = []
-    accepted_changes: dict[str, dict] = {}
-    iterations: list[list[CandidateResult]] = []
-    n_iter = max_effects + 1
-    for it in range(n_iter):
-        lo = 0.1 + 0.8 * it / n_iter
-        hi = 0.1 + 0.8 * (it + 1) / n_iter
-        todo, results = [], []
-        for name in names:
-            if name in accepted_changes:
-                continue
-            reason = CANDIDATES[name]().applicable(ctx)
-            if reason:
-                results.append(CandidateResult(effect=name, skipped=f'not applicable: {reason}'))
-                continue
-            todo.append(name)
-        if not todo:
-            iterations.append(results)
-            break
+    search = _Search(recording, replay, fixed, names, min_gain, workers, say)
+    ctx = search.prune(search.forward(base_ctx, max_effects))
+    accepted, iterations = search.accepted, search.iterations
 
-        def report(done, total, name, lo=lo, hi=hi, it=it):
-            say(lo + (hi - lo) * done / total,
-                f'iteration {it + 1}: {done}/{total} candidates fitted ({name})')
-
-        say(lo, f'iteration {it + 1}: fitting {len(todo)} candidate blocks '
-                f'({", ".join(todo)})')
-        results.extend(_run_candidates(ctx, todo, workers, report))
-        _confidences(ctx, results, min_gain)
-        iterations.append(results)
-        paying = [r for r in results if r.score is not None and _pays(r.score, min_gain)]
-        if len(accepted) >= max_effects:
-            break
-        if not paying:
-            if len(accepted) + 2 > max_effects:
-                break
-            say(hi, f'iteration {it + 1}: no single block pays; trying pairs')
-            pair = _pair_search(ctx, results, min_gain, workers, fixed, recording, replay)
-            if pair is None:
-                break
-            for r in pair:
-                accepted.append(r)
-                accepted_changes[r.effect] = dict(r.fit.changes)
-            merged = {}
-            for ch in accepted_changes.values():
-                merged.update(ch)
-            ctx = DiagnosisContext(recording, replay, accepted=merged, **fixed)
-            continue
-        best = min(paying, key=_rank_key)
-        accepted.append(best)
-        accepted_changes[best.effect] = dict(best.fit.changes)
-        # re-fit the earlier blocks with the new one in place (once)
-        if len(accepted) > 1:
-            for prev in accepted[:-1]:
-                others = {}
-                for name, ch in accepted_changes.items():
-                    if name != prev.effect:
-                        others.update(ch)
-                sub = DiagnosisContext(recording, replay, accepted=others, **fixed)
-                redo = _run_candidates(sub, [prev.effect], 1, lambda *a: None)[0]
-                if redo.fit is not None and redo.fit.evaluation.sse_est < \
-                        prev.fit.evaluation.sse_est * 10:
-                    accepted_changes[prev.effect] = dict(redo.fit.changes)
-                    prev.fit.parameters = dict(redo.fit.parameters)
-                    prev.fit.changes = dict(redo.fit.changes)
-        merged = {}
-        for ch in accepted_changes.values():
-            merged.update(ch)
-        ctx = DiagnosisContext(recording, replay, accepted=merged, **fixed)
-
-    # ------------------------------------------------------------ backward elimination
-    # a block accepted early may stop paying once later ones are in: drop it
-    def merge(changes_by_effect):
-        out = {}
-        for ch in changes_by_effect.values():
-            out.update(ch)
-        return out
-
-    dropped_effects = []
-
-    def eliminate(ctx):
-        while len(accepted) > 1:
-            full_sse = ctx.baseline.sse_val
-            worst = None
-            for r in accepted:
-                others = merge({n: c for n, c in accepted_changes.items() if n != r.effect})
-                without = ctx.evaluate(replay.run(others).outputs).sse_val
-                worth = (without - full_sse) / without if without > 0 else 0.0
-                if worst is None or worth < worst[0]:
-                    worst = (worth, r)
-            if worst[0] >= min_gain:
-                break
-            r = worst[1]
-            accepted.remove(r)
-            del accepted_changes[r.effect]
-            dropped_effects.append(r.effect)
-            ctx = DiagnosisContext(recording, replay, accepted=merge(accepted_changes),
-                                   **fixed)
-        return ctx
-
-    # ------------------------------------------------------------ leave-one-out
-    # with several blocks, each one's evidence, fit and confidence come from a last
-    # competition for its slot, with the other blocks in the model (their parameters
-    # re-fitted there); then the elimination once more
-    def leave_one_out():
-        for i, r in enumerate(list(accepted)):
-            others = merge({n: c for n, c in accepted_changes.items() if n != r.effect})
-            sub = DiagnosisContext(recording, replay, accepted=others, **fixed)
-            names_sub = [n for n in names if n == r.effect or n not in accepted_changes]
-            names_sub = [n for n in names_sub if not CANDIDATES[n]().applicable(sub)]
-            say(0.9, f'leave-one-out check of {r.effect} ({len(names_sub)} candidates)')
-            res = _run_candidates(sub, names_sub, workers, lambda *a: None)
-            _confidences(sub, res, min_gain)
-            paying = [c for c in res if c.score is not None and _pays(c.score, min_gain)]
-            if not paying:
-                continue
-            mine = [c for c in paying if c.effect == r.effect]
-            # the incumbent keeps its slot while it still pays (re-fitted here, with its
-            # confidence against the others); it is replaced only when it no longer does
-            best = mine[0] if mine else min(paying, key=_rank_key)
-            del accepted_changes[r.effect]
-            accepted_changes[best.effect] = dict(best.fit.changes)
-            accepted[i] = best
-        return DiagnosisContext(recording, replay, accepted=merge(accepted_changes), **fixed)
-
-    ctx = eliminate(ctx)
-    for _ in range(2):
-        if len(accepted) < 2:
-            break
-        ctx = leave_one_out()
-        n_before = len(accepted)
-        ctx = eliminate(ctx)
-        if len(accepted) == n_before:
-            break
-
-    # ------------------------------------------------------------ final comparison
     say(0.92, 'scoring the augmented model on the held-out part')
-    merged = merge(accepted_changes)
     final = ctx if accepted else base_ctx
     before_tests = _held_out_tests(base_ctx, base_ctx.prediction.outputs,
                                    base_ctx.baseline.offsets)
     after_tests = _held_out_tests(final, final.prediction.outputs, final.baseline.offsets)
     windows_after = mismatch_windows(final) if accepted else windows
     bands_after = mismatch_bands(final) if accepted else bands
+    ordered = _findings(search, base_ctx, final, before_tests, min_gain)
+    verdict = [r.effect for r in accepted] or ['none']
+    sims = base_ctx.simulations + sum(c.simulations for it_ in iterations for c in it_)
+    notes = _notes(recording, replay, base_ctx, search.dropped_effects, min_gain)
+    say(1.0, f'done: verdict {", ".join(verdict)}')
+    return Diagnosis(recording=recording, replay=replay, signals=list(base_ctx.signals),
+                     fit_before=dict(base_ctx.baseline.fit_val),
+                     fit_after=dict(final.baseline.fit_val), windows=windows,
+                     windows_after=windows_after, bands=bands, bands_after=bands_after,
+                     regimes=regime_rows, findings=ordered, verdict=verdict,
+                     changes=_merge(search.accepted_changes), baseline=base_ctx,
+                     final=final, iterations=iterations, tests_before=before_tests,
+                     tests_after=after_tests, seconds=time.perf_counter() - t0,
+                     simulations=sims, notes=notes)
 
-    findings: list[Finding] = []
-    for r in accepted:
-        findings.append(Finding(effect=r.effect, evidence=_evidence_text(r),
-                                confidence=min(max(r.confidence, 0.0), 1.0),
-                                parameters=dict(r.fit.parameters),
-                                fit_gain=r.score['fit_gain'], accepted=True,
-                                variant=r.fit.variant))
-    first = iterations[0] if iterations else []
-    others = [r for r in first if r.effect not in accepted_changes]
+
+def _findings(search: _Search, base_ctx: DiagnosisContext, final: DiagnosisContext,
+              before_tests: dict, min_gain: float) -> list[Finding]:
+    """The findings in order: the accepted blocks first, then the others of the first
+    iteration and 'none' by confidence; without a block, 'none' first."""
+    accepted = search.accepted
+    findings = [Finding(effect=r.effect, evidence=_evidence_text(r),
+                        confidence=min(max(r.confidence, 0.0), 1.0),
+                        parameters=dict(r.fit.parameters), fit_gain=r.score['fit_gain'],
+                        accepted=True, variant=r.fit.variant) for r in accepted]
+    first = search.iterations[0] if search.iterations else []
+    others = [r for r in first if r.effect not in search.accepted_changes]
     others.sort(key=lambda r: (-r.confidence, _rank_key(r)))
     best_gain = max([r.score['gain'] for r in first if r.score is not None] or [0.0])
     if accepted:
@@ -540,32 +599,26 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
                     fit_gain=r.score['fit_gain'] if r.score else 0.0,
                     variant=r.fit.variant if r.fit else '') for r in others]
     if accepted:
-        ordered = findings + sorted(rest + [none_finding], key=lambda f: -f.confidence)
-    else:
-        ordered = [none_finding] + rest
-    verdict = [r.effect for r in accepted] or ['none']
-    fit_before = dict(base_ctx.baseline.fit_val)
-    fit_after = dict(final.baseline.fit_val)
-    sims = base_ctx.simulations + sum(c.simulations for it_ in iterations for c in it_)
+        return findings + sorted(rest + [none_finding], key=lambda f: -f.confidence)
+    return [none_finding] + rest
+
+
+def _notes(recording, replay, base_ctx: DiagnosisContext, dropped_effects: list[str],
+           min_gain: float) -> list[str]:
+    """The recording's and the replay's notes, the gain note, the outputs not compared
+    and the blocks added then dropped."""
     notes = list(recording.notes) + list(replay.notes)
     gain_note = _gain_note(base_ctx)
     if gain_note:
         notes.append(gain_note)
-    dropped = [k for k in recording.outputs if k not in base_ctx.signals]
-    for k in dropped:
-        notes.append(f'{k} not compared: neither the model nor the recording moves it above '
-                     f'the noise')
+    for k in recording.outputs:
+        if k not in base_ctx.signals:
+            notes.append(f'{k} not compared: neither the model nor the recording moves it '
+                         f'above the noise')
     for name in dropped_effects:
         notes.append(f'{name} was added, then dropped: with the other blocks in it no longer '
                      f'removed {100 * min_gain:.0f} % of the held-out residual')
-    say(1.0, f'done: verdict {", ".join(verdict)}')
-    return Diagnosis(recording=recording, replay=replay, signals=list(base_ctx.signals),
-                     fit_before=fit_before, fit_after=fit_after, windows=windows,
-                     windows_after=windows_after, bands=bands, bands_after=bands_after,
-                     regimes=regime_rows, findings=ordered, verdict=verdict, changes=merged,
-                     baseline=base_ctx, final=final, iterations=iterations,
-                     tests_before=before_tests, tests_after=after_tests,
-                     seconds=time.perf_counter() - t0, simulations=sims, notes=notes)
+    return notes
 
 
 __all__ = ['CandidateResult', 'Diagnosis', 'Finding', 'MIN_EXPLAINED', 'MIN_GAIN', 'diagnose']

@@ -86,12 +86,62 @@ def _block_mean(x: np.ndarray, start: int, q: int, m: int) -> np.ndarray:
     return np.nanmean(seg.reshape(m, q), axis=1) if q > 1 else seg.copy()
 
 
+@dataclass
+class _Blocks:
+    """One stretch on the fit grid: the voltage of block j, the measured deflection over
+    block j-1, which blocks count in the cost, and the region kind of each block."""
+
+    voltage: np.ndarray
+    measured: np.ndarray
+    mask: np.ndarray
+    names: np.ndarray
+
+
+@dataclass
+class _Plan:
+    """What the fit runs on: the grid (``q`` recording samples per block of ``Tf`` s),
+    the creep terms and the holds they are fitted on, the stretches simulated and their
+    block data."""
+
+    q: int
+    Tf: float
+    long_steps: list[Segment]
+    hold_max: float            #: s, the longest hold among ``long_steps``
+    n_creep: int
+    skip: int                  #: recording samples left out after a voltage jump
+    stretches: list[_Stretch]
+    blocks: list[_Blocks]
+
+
+@dataclass
+class _Start:
+    """The fitted vector: names, start value, bounds (log scales for positive values)."""
+
+    names: list[str]
+    x0: np.ndarray
+    lo: list[float]
+    hi: list[float]
+    max_delay: float           #: s, the delay's upper bound
+    d_lin: float               #: s, the lag of the linear cross-covariance
+
+
+#: index of the first creep parameter in the fitted vector (log_dp, alpha, log_betaA,
+#: gamma_ratio, delay_s, then log_k*, log_tau*)
+NC = 5
+
+
 def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segment],
                   base_params: Mapping[str, Any] | None = None,
                   alpha_o: float | None = None, alpha_e: float | None = None,
                   fit_rate: float = 200.0, warmup: float = 30.0,
                   max_nfev: int = 60) -> SimulatorFit:
     """Fit the Bouc-Wen and creep blocks to the sine and step segments of ``rec``.
+
+    The steps: :func:`_plan` (grid, creep terms, stretches and their blocks),
+    :func:`_start_values` (from the sine loop and the longest hold),
+    :func:`_fixed_params` (the rest of the plant), :func:`_solve` (least squares from
+    one or two starts), :func:`_uncertainty`, :func:`_fit_percent` and
+    :func:`_estimates`.
 
     Parameters
     ----------
@@ -101,12 +151,53 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
         The quadrilateral slopes (m/V), for the start values.
     """
     base = dict(base_params or {})
-    u_all = rec.signals['voltage']
-    y_all = rec.signals['deflection']
     if sine is None:
         return SimulatorFit({}, {}, {}, 0, False, 'no slow-sine segment: the hysteresis '
                             'parameters need one (the simulator keeps its defaults)')
-    # at least fit_rate, more for short recordings (about 20000 fitted samples at most)
+    plan = _plan(rec, sine, steps, fit_rate, warmup)
+    if not plan.blocks or sum(int(b.mask.sum()) for b in plan.blocks) < 20:
+        return SimulatorFit({}, {}, {}, 0, False, 'segments too short for the simulator fit')
+    u_all, y_all = rec.signals['voltage'], rec.signals['deflection']
+    us, ys = u_all[sine.start:sine.stop], y_all[sine.start:sine.stop]
+    slope = _sine_slope(us, ys)
+    if not slope > 0:
+        return SimulatorFit({}, {}, {}, 0, False, 'the sine loop has a negative or zero gain: '
+                            'the simulator needs dp > 0 (re-import with the deflection sign '
+                            'flipped)')
+    start = _start_values(rec, sine, plan, slope, alpha_o, alpha_e)
+    fixed, limits = _fixed_params(base, u_all, plan.Tf)
+    amp = max(float(sine.info.get('amplitude_v') or 0.0),
+              0.5 * float(np.nanmax(us) - np.nanmin(us)), 1e-6)
+    model = _SimulatorModel(fixed, amp, plan.n_creep, plan.Tf, plan.blocks,
+                            float(np.nanstd(ys)) or 1.0)
+    sol = _solve(model, start, max_nfev)
+    s2, r1, sd, corr = _uncertainty(sol, model.scale)
+    fit_percent = _fit_percent(model, sol.x)
+    out_params, est, creep_reason = _estimates(model.to_params(sol.x), sol.x, sd,
+                                               plan.n_creep)
+    out_params.update(limits)
+    _delay(out_params, est, sol.x, sd, base)
+    sine_fit = fit_percent.get('sine', float('nan'))
+    ok = bool(np.isfinite(sine_fit) and sine_fit >= 80.0)
+    reason = creep_reason
+    if not ok:
+        reason = (f'poor simulator fit on the sine ({sine_fit:.1f} % NRMSE): best-fit '
+                  f'parameters given, the model may lack a block. ' + reason).strip()
+    details = {'fit_rate_hz': 1.0 / plan.Tf, 'nfev': int(sol.nfev), 'cost': float(sol.cost),
+               'residual_rms_m': math.sqrt(s2), 'residual_lag1_corr': r1,
+               'parameters': start.names,
+               'correlation': np.nan_to_num(corr).round(3).tolist(),
+               'stretches_s': [[st.start * rec.period, st.stop * rec.period]
+                               for st in plan.stretches]}
+    return SimulatorFit(out_params, est, fit_percent, plan.n_creep, ok, reason, details)
+
+
+def _plan(rec: UniformRecording, sine: Segment, steps: list[Segment], fit_rate: float,
+          warmup: float) -> _Plan:
+    """The fit grid (at least ``fit_rate``, more for short recordings: about 20000
+    fitted samples at most), the creep terms from the longest holds (two for 10 s or
+    more, one for 1-10 s), the stretches (each region with ``warmup`` s of history
+    before it, overlapping ones merged) and their block data."""
     span_s = (max(sine.stop, max((s.stop for s in steps), default=0)) - sine.start) * rec.period
     rate = min(1.0 / rec.period, max(fit_rate, 20000.0 / max(span_s, 1e-9)))
     q = max(1, int(round(1.0 / (rate * rec.period))))
@@ -121,62 +212,77 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
     for s in long_steps:
         regions.append((s.info['step_index'] + skip, s.stop, 'step'))
     regions.sort()
-    w = int(warmup / rec.period)
+    stretches = _stretches(regions, int(warmup / rec.period))
+    blocks = [b for st in stretches
+              if (b := _blocks(st, rec.signals['voltage'], rec.signals['deflection'], q,
+                               Tf)) is not None]
+    return _Plan(q, Tf, long_steps, hold_max, n_creep, skip, stretches, blocks)
+
+
+def _stretches(regions: list[tuple[int, int, str]], warmup_samples: int) -> list[_Stretch]:
+    """The simulated stretches: each region from ``warmup_samples`` before it; a region
+    whose stretch starts inside the previous one extends it."""
     stretches: list[_Stretch] = []
     for a, b, name in regions:
-        start = max(0, a - w)
+        start = max(0, a - warmup_samples)
         if stretches and start <= stretches[-1].stop:
             stretches[-1].stop = max(stretches[-1].stop, b)
             stretches[-1].regions.append((a, b, name))
         else:
             stretches.append(_Stretch(start, b, [(a, b, name)]))
-    # block-averaged data per stretch: voltage of block j, deflection over block j-1
-    data = []
-    for st in stretches:
-        m = (st.stop - st.start) // q
-        if m < 10:
-            continue
-        v = _block_mean(u_all, st.start, q, m)
-        v = np.where(np.isfinite(v), v, 0.0)
-        yb = _block_mean(y_all, st.start, q, m)
-        ymeas = np.full(m, np.nan)
-        ymeas[1:] = yb[:-1]
-        mask = np.zeros(m, dtype=bool)
-        names = np.full(m, '', dtype=object)
-        for a, b, name in st.regions:
-            j0 = int(math.ceil((a - st.start) / q)) + 1
-            j1 = (b - st.start) // q
-            mask[j0:j1] = True
-            names[j0:j1] = name
-        # leave out the blocks right after a voltage jump (D(s) transient)
-        jumps = np.flatnonzero(np.abs(np.diff(v)) > 0.05 * (np.ptp(v) or 1.0)) + 1
-        for jj in jumps:
-            mask[jj:jj + int(math.ceil(0.02 / Tf)) + 1] = False
-        mask &= np.isfinite(ymeas)
-        data.append((v, ymeas, mask, names))
-    if not data or sum(int(d[2].sum()) for d in data) < 20:
-        return SimulatorFit({}, {}, {}, 0, False, 'segments too short for the simulator fit')
+    return stretches
 
-    amp = max(float(sine.info.get('amplitude_v') or 0.0),
-              0.5 * float(np.nanmax(u_all[sine.start:sine.stop])
-                          - np.nanmin(u_all[sine.start:sine.stop])), 1e-6)
-    us, ys = u_all[sine.start:sine.stop], y_all[sine.start:sine.stop]
+
+def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, q: int,
+            Tf: float) -> _Blocks | None:
+    """The block-averaged data of a stretch (None below 10 blocks); the blocks of its
+    regions count, except the 20 ms after each voltage jump (D(s) transient)."""
+    m = (st.stop - st.start) // q
+    if m < 10:
+        return None
+    v = _block_mean(u_all, st.start, q, m)
+    v = np.where(np.isfinite(v), v, 0.0)
+    yb = _block_mean(y_all, st.start, q, m)
+    ymeas = np.full(m, np.nan)
+    ymeas[1:] = yb[:-1]
+    mask = np.zeros(m, dtype=bool)
+    names = np.full(m, '', dtype=object)
+    for a, b, name in st.regions:
+        j0 = int(math.ceil((a - st.start) / q)) + 1
+        j1 = (b - st.start) // q
+        mask[j0:j1] = True
+        names[j0:j1] = name
+    jumps = np.flatnonzero(np.abs(np.diff(v)) > 0.05 * (np.ptp(v) or 1.0)) + 1
+    for jj in jumps:
+        mask[jj:jj + int(math.ceil(0.02 / Tf)) + 1] = False
+    mask &= np.isfinite(ymeas)
+    return _Blocks(v, ymeas, mask, names)
+
+
+def _sine_slope(us: np.ndarray, ys: np.ndarray) -> float:
+    """m/V, the straight-line gain of the sine loop (0 with too few finite samples)."""
     fin = np.isfinite(us) & np.isfinite(ys)
-    slope = float(np.polyfit(us[fin], ys[fin], 1)[0]) if np.count_nonzero(fin) > 2 else 0.0
-    if not slope > 0:
-        return SimulatorFit({}, {}, {}, 0, False, 'the sine loop has a negative or zero gain: '
-                            'the simulator needs dp > 0 (re-import with the deflection sign '
-                            'flipped)')
+    return float(np.polyfit(us[fin], ys[fin], 1)[0]) if np.count_nonzero(fin) > 2 else 0.0
+
+
+def _start_values(rec: UniformRecording, sine: Segment, plan: _Plan, slope: float,
+                  alpha_o: float | None, alpha_e: float | None) -> _Start:
+    """Start values and bounds: dp and alpha from the quadrilateral slopes (else the
+    sine's gain), the creep gains and time constants from the drift during the longest
+    hold, the delay's bound from the sine's period (and a second start at the linear
+    lag, see :func:`_solve`)."""
+    y_all = rec.signals['deflection']
+    n_creep, hold_max, Tf = plan.n_creep, plan.hold_max, plan.Tf
     ao = alpha_o if alpha_o and alpha_o > 0 else slope
     ae = alpha_e if alpha_e and alpha_e > 0 else 0.1 * ao
     dp0 = ao * CALIBRATED_DP / PAPER_ALPHA_O
     alpha0 = float(np.clip(DEFAULT_ALPHA * (ae / ao) / (PAPER_ALPHA_E / PAPER_ALPHA_O),
                            0.01, 2.0))
     betaA0 = 1.0
-    # creep start values from the drift during the longest hold
     k0, tau0 = [], []
     if n_creep:
-        s = long_steps[0]
+        s = plan.long_steps[0]
+        skip = plan.skip
         i_s = s.info['step_index']
         jump = float(s.info['jump_v']) or 1.0
         early = float(np.nanmean(y_all[i_s + skip:i_s + 2 * skip]))
@@ -184,10 +290,10 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
         ktot = max(abs((late - early) / jump), 1e-3 * dp0)
         k0 = [ktot / n_creep] * n_creep
         tau0 = [hold_max / 8] if n_creep == 1 else [hold_max / 10, hold_max / 1.5]
-
     period_sine = float(sine.info.get('period_samples') or (sine.stop - sine.start)) * rec.period
     max_delay = min(0.5, 0.2 * period_sine)
-    d_lin = _linear_lag(us, ys, rec.period, max_delay)
+    d_lin = _linear_lag(rec.signals['voltage'][sine.start:sine.stop],
+                        y_all[sine.start:sine.stop], rec.period, max_delay)
     names = ['log_dp', 'alpha', 'log_betaA', 'gamma_ratio', 'delay_s'] + \
         [f'log_k{i}' for i in range(n_creep)] + [f'log_tau{i}' for i in range(n_creep)]
     x0 = [math.log(dp0), alpha0, math.log(betaA0), 0.5, 0.0] + \
@@ -197,13 +303,19 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
     hi = [math.log(dp0 * 5), 5.0, math.log(50.0), 0.999, max_delay] + \
         [math.log(10 * dp0)] * n_creep + [math.log(max(20 * hold_max, 10 * Tf))] * n_creep
     x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
-    NC = 5      # index of the first creep parameter
+    return _Start(names, x0, lo, hi, max_delay, d_lin)
 
+
+def _fixed_params(base: Mapping[str, Any], u_all: np.ndarray,
+                  Tf: float) -> tuple[dict[str, Any], dict[str, float]]:
+    """The plant parameters the fit does not move: ``base`` without the fitted blocks,
+    the amplifier widened to the recorded voltages (``limits``, also returned: the
+    simulator's amplifier always clips), no object, no sensor noise, the fit grid's
+    rate and a quasi-static D(s)."""
     fixed = dict(base)
     for key in list(fixed):
         if key.startswith(('hysteresis.', 'creep.')) or key in ('dynamics.dp',):
             fixed.pop(key)
-    # the simulator's amplifier always clips: widen it to the recorded voltages
     u_lo, u_hi = float(np.nanmin(u_all)), float(np.nanmax(u_all))
     limits = {}
     vmin = float(base.get('amplifier.voltage_min', -100.0))
@@ -218,11 +330,29 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
                   'force_sensor.noise_std': 0.0, 'force_sensor.resolution': 0.0,
                   # quasi-static D(s): critically damped, 1/20 of a fit period
                   'dynamics.a': (Tf / 20) ** 2, 'dynamics.b': 2 * Tf / 20})
-    scale = float(np.nanstd(ys)) or 1.0
+    return fixed, limits
 
-    def to_params(x):
-        p = dict(fixed)
-        beta = math.exp(x[2]) / amp
+
+@dataclass
+class _SimulatorModel:
+    """The plant on the fit grid as a function of the fitted vector ``x``.
+
+    ``amp`` (V) scales beta (``x[2]`` is log(beta A)); ``scale`` (m) normalizes the
+    residuals; each stretch has its own free sensor offset (its residual's mean).
+    """
+
+    fixed: dict[str, Any]
+    amp: float
+    n_creep: int
+    Tf: float
+    blocks: list[_Blocks]
+    scale: float
+
+    def to_params(self, x) -> dict[str, Any]:
+        """The flat plant parameters of ``x``."""
+        n_creep = self.n_creep
+        p = dict(self.fixed)
+        beta = math.exp(x[2]) / self.amp
         p.update({'dynamics.dp': math.exp(x[0]), 'hysteresis.enabled': True,
                   'hysteresis.alpha': float(x[1]), 'hysteresis.beta': beta,
                   'hysteresis.gamma': float(x[3]) * beta})
@@ -234,11 +364,13 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
             p['creep.enabled'] = False
         return p
 
-    def simulate(x):
-        p = to_params(x)
-        shift = float(x[4]) / Tf
+    def simulate(self, x) -> list[np.ndarray]:
+        """The simulated deflection (m) of every stretch, its voltage delayed by ``x[4]``."""
+        p = self.to_params(x)
+        shift = float(x[4]) / self.Tf
         outs = []
-        for v, ymeas, mask, _ in data:
+        for block in self.blocks:
+            v = block.voltage
             plant = CantileverPlant(p)
             if shift > 1e-6:
                 j = np.arange(v.size, dtype=float)
@@ -246,27 +378,37 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
             outs.append(plant.simulate(v).deflection_true)
         return outs
 
-    def resid(x):
+    def residuals(self, x) -> np.ndarray:
+        """The counted blocks' residuals, each stretch's mean removed, over ``scale``."""
         parts = []
-        for (v, ymeas, mask, _), ysim in zip(data, simulate(x)):
-            r = (ysim - ymeas)[mask]
-            parts.append((r - r.mean()) / scale)
+        for block, ysim in zip(self.blocks, self.simulate(x)):
+            r = (ysim - block.measured)[block.mask]
+            parts.append((r - r.mean()) / self.scale)
         return np.concatenate(parts)
 
-    starts = [x0]
-    if d_lin > 2 * Tf:
-        x1 = x0.copy()
-        x1[4] = min(d_lin, max_delay * 0.99)
+
+def _solve(model: _SimulatorModel, start: _Start, max_nfev: int):
+    """Least squares from the start values and, when the linear lag is more than two
+    grid periods, from a second start at that delay; the lower cost wins."""
+    starts = [start.x0]
+    if start.d_lin > 2 * model.Tf:
+        x1 = start.x0.copy()
+        x1[4] = min(start.d_lin, start.max_delay * 0.99)
         starts.append(x1)
     sol = None
-    for start in starts:
-        cand = least_squares(resid, start, bounds=(lo, hi), x_scale='jac', max_nfev=max_nfev,
-                             xtol=1e-10, ftol=1e-10)
+    for x_start in starts:
+        cand = least_squares(model.residuals, x_start, bounds=(start.lo, start.hi),
+                             x_scale='jac', max_nfev=max_nfev, xtol=1e-10, ftol=1e-10)
         if sol is None or cand.cost < sol.cost:
             sol = cand
-    x = sol.x
+    return sol
+
+
+def _uncertainty(sol, scale: float):
+    """(residual variance m², lag-1 correlation, 1-sigma of each fitted value,
+    correlation matrix) from the Jacobian, inflated for correlated residuals."""
     r = sol.fun * scale
-    dof = max(1, r.size - len(x))
+    dof = max(1, r.size - len(sol.x))
     s2 = float(r @ r) / dof
     inflation, r1 = correlation_inflation(r)
     J = sol.jac * scale
@@ -274,17 +416,27 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     with np.errstate(invalid='ignore', divide='ignore'):
         corr = cov / np.outer(sd, sd)
-    # figures per region kind
+    return s2, r1, sd, corr
+
+
+def _fit_percent(model: _SimulatorModel, x) -> dict[str, float]:
+    """% NRMSE fit per region kind (sine, step), each stretch with its best offset."""
     fits: dict[str, list] = {}
-    for (v, ymeas, mask, rnames), ysim in zip(data, simulate(x)):
+    for block, ysim in zip(model.blocks, model.simulate(x)):
+        ymeas, mask = block.measured, block.mask
         off = float(np.mean((ymeas - ysim)[mask]))
         for kind in ('sine', 'step'):
-            sel = mask & (rnames == kind)
+            sel = mask & (block.names == kind)
             if np.count_nonzero(sel) > 2:
                 fits.setdefault(kind, []).append((ymeas[sel], ysim[sel] + off))
-    fit_percent = {k: nrmse_fit(np.concatenate([a for a, _ in v]),
-                                np.concatenate([b for _, b in v])) for k, v in fits.items()}
-    params = to_params(x)
+    return {k: nrmse_fit(np.concatenate([a for a, _ in v]),
+                         np.concatenate([b for _, b in v])) for k, v in fits.items()}
+
+
+def _estimates(params: dict[str, Any], x, sd: np.ndarray,
+               n_creep: int) -> tuple[dict[str, Any], dict[str, Estimate], str]:
+    """The fitted plant parameters, their estimates (1 sigma through the log scales),
+    and why creep is off ('' when fitted)."""
     out_params = {k: params[k] for k in ('dynamics.dp', 'hysteresis.enabled',
                                          'hysteresis.alpha', 'hysteresis.beta',
                                          'hysteresis.gamma', 'creep.enabled')}
@@ -309,12 +461,17 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
             est[f'creep.time_constants[{i}]'] = Estimate(
                 f'creep.time_constants[{i}]', tau, tau * sd[NC + n_creep + i], 's',
                 'simulator fit')
-        creep_reason = ''
-    else:
-        creep_reason = ('no step held >= 1 s: creep not identifiable; creep.enabled false, '
-                        'its effect on the loop folded into the Bouc-Wen parameters')
-        est['creep'] = Estimate.null('creep', creep_reason)
-    out_params.update(limits)
+        return out_params, est, ''
+    creep_reason = ('no step held >= 1 s: creep not identifiable; creep.enabled false, '
+                    'its effect on the loop folded into the Bouc-Wen parameters')
+    est['creep'] = Estimate.null('creep', creep_reason)
+    return out_params, est, creep_reason
+
+
+def _delay(out_params: dict[str, Any], est: dict[str, Estimate], x, sd: np.ndarray,
+           base: Mapping[str, Any]) -> None:
+    """The input delay's estimate into ``est``; into ``out_params`` enabled only when it
+    is at least half a plant sample."""
     delay = float(x[4])
     est['delay.time'] = Estimate('delay.time', delay, float(sd[4]), 's',
                                  'simulator fit (input delay)')
@@ -324,15 +481,3 @@ def fit_simulator(rec: UniformRecording, sine: Segment | None, steps: list[Segme
         out_params['delay.time'] = delay
     else:
         out_params['delay.enabled'] = False
-    sine_fit = fit_percent.get('sine', float('nan'))
-    ok = bool(np.isfinite(sine_fit) and sine_fit >= 80.0)
-    reason = creep_reason
-    if not ok:
-        reason = (f'poor simulator fit on the sine ({sine_fit:.1f} % NRMSE): best-fit '
-                  f'parameters given, the model may lack a block. ' + reason).strip()
-    details = {'fit_rate_hz': 1.0 / Tf, 'nfev': int(sol.nfev), 'cost': float(sol.cost),
-               'residual_rms_m': math.sqrt(s2), 'residual_lag1_corr': r1,
-               'parameters': names, 'correlation': np.nan_to_num(corr).round(3).tolist(),
-               'stretches_s': [[st.start * rec.period, st.stop * rec.period]
-                               for st in stretches]}
-    return SimulatorFit(out_params, est, fit_percent, n_creep, ok, reason, details)

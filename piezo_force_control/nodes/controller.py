@@ -315,7 +315,7 @@ class ControllerNode(Node):
         if 'reference_file' in node_changes:
             loop.reference_table = table
         if 'start_subscribers' in node_changes:
-            loop.start_subscribers = int(node_changes['start_subscribers'])
+            loop.gate.subscribers = int(node_changes['start_subscribers'])
         if 'enabled' in node_changes:
             enabled = bool(node_changes['enabled'])
             loop.post(lambda: loop.set_enabled(enabled))
@@ -427,8 +427,8 @@ class ControllerNode(Node):
             'sensor_status': loop.sensor_state, 'sensor_reason': loop.sensor_reason,
             'samples': loop.samples, 'voltages_published': loop.answers,
             'answered_on_clock': loop.clock_answers, 'not_answered_twice': loop.unanswered,
-            'clock_subscribed': loop.clock_sub is not None,
-            'clock_subscriptions': loop.clock_subscriptions,
+            'clock_subscribed': loop.clock_watch.sub is not None,
+            'clock_subscriptions': loop.clock_watch.subscriptions,
             'invalid_samples': loop.nan_samples, 'sensor_timeouts': loop.sensor_timeouts,
             'sensor_resumes': loop.resumes,
             'voltage_V': ctrl.voltage, 'unsaturated_voltage_V': ctrl.unsaturated_voltage,
@@ -447,7 +447,7 @@ class ControllerNode(Node):
             'controller_dt_s': dt, 'sample_period_s': period,
             'sensor_timeout_s': loop.sensor_timeout_ns * 1e-9,
             'ticks': loop.ticks, 'voltage_publishers_other': others,
-            'grasp_phase': loop.grasp_phase or 'off',
+            'grasp_phase': loop.grasp.phase or 'off',
             'grasp_reason': self.sequencer.reason if self.sequencer is not None else '',
             'step_us_mean': (timing['step_ns_sum'] - step0) / steps / 1e3 if steps else 0.0,
             'step_us_max': timing['step_us_max'],

@@ -37,31 +37,28 @@ import math
 import threading
 import time
 from collections import deque
-from typing import Callable
+from dataclasses import dataclass
+from typing import Any, Callable
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
 
-from ._wire import DATA_QOS, CdrTemplate, clock_from_cdr, float64_from_cdr, force_from_cdr
+from ._wire import (DATA_QOS, PHASE_QOS, CdrTemplate, clock_from_cdr, float64_from_cdr,
+                    force_from_cdr)
 from ._running import make_executor
 
-__all__ = ['ControlLoop', 'DATA_QOS', 'VOLTAGE_QOS', 'PHASE_QOS', 'SENSOR_STATES']
+__all__ = ['ControlLoop', 'VOLTAGE_QOS', 'SENSOR_STATES']
 #: the outputs (cantilever/voltage, the grasp references): a deep writer history, so that
 #: a recorder or monitor lagging by up to 10000 samples (1 s at 10 kHz; lags of 0.3 s
 #: lost samples with 1000 on this loaded machine, measured) loses nothing; KEEP_LAST, so
 #: a slow reader never blocks the loop
 VOLTAGE_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
-#: ``grasp/phase`` (std_msgs/String): reliable, transient local (a late subscriber gets
-#: the current phase), as bringup/composed.py's PhaseWatcher listens
-PHASE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                       history=HistoryPolicy.KEEP_LAST,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 REFERENCE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST)
 #: sensor states: no sample yet, valid, non-finite (last voltage held), timed out (safe)
@@ -85,6 +82,59 @@ def _set_data(msg, value) -> None:
     msg.data = value
 
 
+
+
+@dataclass(slots=True)
+class _StartGate:
+    """Lockstep start: ``cantilever/voltage`` is advertised once the force publisher is
+    matched and ``force_subscribers`` force subscribers are in the graph (for
+    :data:`START_GRACE`); the first answer waits for ``subscribers`` matched readers of
+    each output (``matched``: how many it had)."""
+
+    subscribers: int
+    force_subscribers: int
+    ready_since: float | None = None     #: monotonic s since the force side is ready
+    timer: Any = None                    #: the 5 ms check, until cantilever/voltage is up
+    matched: int = -1
+
+
+@dataclass(slots=True)
+class _ClockWatch:
+    """Lockstep: ``/clock`` is subscribed only while the force samples stop."""
+
+    sub: Any = None
+    subscriptions: int = 0               #: times /clock was subscribed (silent sensor)
+    answer_sample: int = 0               #: samples when a tick was last answered on /clock
+    seen_samples: int = -1               #: samples at the previous check
+    needed_from: int = 0                 #: samples when /clock was last needed
+    timer: Any = None
+
+
+@dataclass(slots=True)
+class _GraspOutputs:
+    """The grasp sequence and what it publishes: the references of each sample, the
+    phase on changes."""
+
+    sequencer: Any
+    phase: str = ''                      #: the phase last published
+    force_reference: float = 0.0         #: N, the last sample's
+    finger_reference: float = 0.0        #: m, the last sample's
+    reference_pub: Any = None
+    finger_pub: Any = None
+    phase_pub: Any = None
+
+
+@dataclass(slots=True)
+class _Timing:
+    """Inside the force callback: the controller step, the whole callback, the publish
+    call (ns sums and maxima, see :meth:`ControlLoop.timing`)."""
+
+    timed_steps: int = 0
+    step_ns_sum: int = 0
+    step_ns_max: int = 0
+    callback_ns_sum: int = 0
+    callback_ns_max: int = 0
+    publish_ns_sum: int = 0
 
 
 class ControlLoop(Node):
@@ -127,6 +177,8 @@ class ControlLoop(Node):
         super().__init__(name, namespace=namespace, context=context,
                          use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
+        if sequencer is not None and mode != 'lockstep':
+            raise ValueError('the grasp sequence runs in lockstep only')
         self.ctrl = controller
         self.mode = mode
         self.topics = dict(topics)
@@ -135,12 +187,32 @@ class ControlLoop(Node):
         self.reference = float(reference)        # N, latest set-point (param or topic)
         self.reference_table: tuple[list[float], list[float]] | None = None
         self.enabled = bool(enabled)
-        self.start_subscribers = int(start_subscribers)
-        self.start_force_subscribers = int(start_force_subscribers)
-        self.sequencer = sequencer
         self._commands: deque = deque()
+        self._init_counters()
+        self._init_sample_state(controller)
+        self.gate = _StartGate(int(start_subscribers), int(start_force_subscribers))
+        self.clock_watch = _ClockWatch()
+        self.grasp = _GraspOutputs(sequencer)
+        self.figures = _Timing()
+        self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
+        self.voltage_pub = None
+        self.voltage_sub = None
+        self.reference_sub = None
+        on_force = self._make_reference_io()
+        self.force_sub = self.create_subscription(WrenchStamped, self.topics['force'],
+                                                  on_force, DATA_QOS, raw=True)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = None
+        self._make_timers()
+        if not self.enabled:
+            self._on_disable()
+        self._executor = None
+        self._thread: threading.Thread | None = None
+        self._stop = Future()
 
-        # --- counters (read by the diagnostics thread) ----------------------------
+    # --- construction steps -------------------------------------------------------
+    def _init_counters(self) -> None:
+        """The counters the node's diagnostics read (flat: most are the hot path's)."""
         self.samples = 0                 # force messages received
         self.answers = 0                 # voltages published
         self.clock_answers = 0           # of which answered on /clock (silent sensor)
@@ -153,24 +225,18 @@ class ControlLoop(Node):
         self.references_received = 0
         self.references_rejected = 0     # non-finite, or ignored (reference_file)
         self.ticks = 0                   # wall mode timer calls
-        self.step_ns_sum = 0             # ForceController.step inside the callback
-        self.step_ns_max = 0
-        self.callback_ns_sum = 0         # whole callback: parse, step, publish
-        self.callback_ns_max = 0
-        self.publish_ns_sum = 0          # lockstep: the publish call alone
-        self.timed_steps = 0
         self.last_swap_sample = -1       # index of the sample at which the last swap ran
         self.last_swap_stamp_ns = -1
         self.sample_period_ns = 0        # between the last two force stamps
+        self.disabled_since_ns = 0
+        self.observed_voltage: float | None = None   # other publisher's, while disabled
+        self.started_wall_ns = time.monotonic_ns()
+
+    def _init_sample_state(self, controller) -> None:
+        """The sensor supervision and the times of the last samples and answers."""
         self.sensor_state = 'waiting'
         self.sensor_reason = 'no force sample yet'
         self._timeout_non_finite: bool | None = None
-        self.disabled_since_ns = 0
-        self.observed_voltage: float | None = None   # other publisher's, while disabled
-        self.matched_at_start = -1
-        self.started_wall_ns = time.monotonic_ns()
-
-        # --- state ---------------------------------------------------------------
         self.last_stamp_ns: int | None = None        # last force sample (any value)
         self.last_valid_ns: int | None = None        # last finite force sample
         self.clock_ns: int | None = None
@@ -180,60 +246,38 @@ class ControlLoop(Node):
         self.valid_rx_ns: int | None = None          # wall mode: last finite arrival
         self.first_rx_ns: int | None = None          # wall mode: t = 0 of reference_file
         self._swaps_seen = controller.swaps
-        self._start_checked = False
+        self._start_checked = False                  # the first answer's start wait done
 
-        self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
-        self.voltage_pub = None
-        self.voltage_sub = None
-        self.reference_pub = self.finger_pub = self.phase_pub = None
-        self.reference_sub = None
-        self.grasp_phase = ''
-        self.grasp_force_reference = 0.0
-        self.grasp_finger_reference = 0.0
-        if sequencer is not None:
-            if mode != 'lockstep':
-                raise ValueError('the grasp sequence runs in lockstep only')
-            on_force = self._on_force_grasp
-            self.reference_pub = self.create_publisher(Float64, self.topics['reference'],
-                                                       VOLTAGE_QOS)
-            self.finger_pub = self.create_publisher(Float64, self.topics['finger_reference'],
-                                                    VOLTAGE_QOS)
-            self.phase_pub = self.create_publisher(String, self.topics['phase'], PHASE_QOS)
-            self.grasp_finger_reference = sequencer.finger_reference
-        else:
-            on_force = (self._on_force_lockstep if mode == 'lockstep'
-                        else self._on_force_wall)
-            self.reference_sub = self.create_subscription(
-                Float64, self.topics['reference'], self._on_reference, REFERENCE_QOS,
-                raw=True)
-        self.force_sub = self.create_subscription(WrenchStamped, self.topics['force'],
-                                                  on_force, DATA_QOS, raw=True)
-        self.clock_sub = None
-        self.clock_subscriptions = 0     # times /clock was subscribed (silent sensor)
-        self._clock_answer_sample = 0
-        self._timer = None
-        self._start_timer = None
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._steady = steady
-        if mode == 'lockstep':
-            # advertise cantilever/voltage only once the force publisher is matched, so
-            # a lockstep plant cannot start before this node hears its first sample
-            self._ready_since: float | None = None
-            self._start_timer = self.create_timer(0.005, self._check_force_matched,
-                                                  clock=steady)
-            # /clock only while the force samples stop (see _watch_clock)
-            self._watch_samples = -1
-            self._watch_from = 0         # samples when /clock was last needed
-            self._watch_timer = self.create_timer(CLOCK_WATCH_PERIOD, self._watch_clock,
-                                                  clock=steady)
+    def _make_reference_io(self):
+        """With the grasp sequence, its publishers (force and finger references, phase);
+        else the ``force/reference`` subscription. Returns the force callback."""
+        grasp = self.grasp
+        if grasp.sequencer is not None:
+            grasp.reference_pub = self.create_publisher(Float64, self.topics['reference'],
+                                                        VOLTAGE_QOS)
+            grasp.finger_pub = self.create_publisher(
+                Float64, self.topics['finger_reference'], VOLTAGE_QOS)
+            grasp.phase_pub = self.create_publisher(String, self.topics['phase'], PHASE_QOS)
+            grasp.finger_reference = grasp.sequencer.finger_reference
+            return self._on_force_grasp
+        self.reference_sub = self.create_subscription(
+            Float64, self.topics['reference'], self._on_reference, REFERENCE_QOS, raw=True)
+        return self._on_force_lockstep if self.mode == 'lockstep' else self._on_force_wall
+
+    def _make_timers(self) -> None:
+        """Lockstep: the start check (cantilever/voltage is advertised only once the force
+        publisher is matched, so a lockstep plant cannot start before this node hears its
+        first sample) and the /clock watch (see :meth:`_watch_clock`); wall: the
+        voltage publisher and the controller's timer."""
+        steady = self._steady
+        if self.mode == 'lockstep':
+            self.gate.timer = self.create_timer(0.005, self._check_force_matched,
+                                                clock=steady)
+            self.clock_watch.timer = self.create_timer(CLOCK_WATCH_PERIOD, self._watch_clock,
+                                                       clock=steady)
         else:
             self._create_voltage_pub()
             self._timer = self.create_timer(self.ctrl.dt, self._on_tick, clock=steady)
-        if not self.enabled:
-            self._on_disable()
-        self._executor = None
-        self._thread: threading.Thread | None = None
-        self._stop = Future()
 
     # --- thread ---------------------------------------------------------------------
     def start(self) -> None:
@@ -292,32 +336,34 @@ class ControlLoop(Node):
                                                      VOLTAGE_QOS)
 
     def _check_force_matched(self) -> None:
+        gate = self.gate
         ready = (self.force_sub.get_publisher_count() >= 1 and
-                 self.count_subscribers(self.topics['force']) >= self.start_force_subscribers)
+                 self.count_subscribers(self.topics['force']) >= gate.force_subscribers)
         if not ready:
-            self._ready_since = None
+            gate.ready_since = None
             return
         now = time.monotonic()
-        if self._ready_since is None:
-            self._ready_since = now
-        if now - self._ready_since >= START_GRACE:
+        if gate.ready_since is None:
+            gate.ready_since = now
+        if now - gate.ready_since >= START_GRACE:
             self._create_voltage_pub()
-            self._start_timer.cancel()
-            self.destroy_timer(self._start_timer)
-            self._start_timer = None
+            gate.timer.cancel()
+            self.destroy_timer(gate.timer)
+            gate.timer = None
 
     def _wait_for_subscribers(self) -> None:
         """Lockstep, before the first answer: ``start_subscribers`` matched (bounded)."""
         self._start_checked = True
         self._create_voltage_pub()
-        outputs = [pub for pub in (self.voltage_pub, self.reference_pub, self.finger_pub)
+        grasp = self.grasp
+        outputs = [pub for pub in (self.voltage_pub, grasp.reference_pub, grasp.finger_pub)
                    if pub is not None]
         deadline = time.monotonic() + START_WAIT
-        while any(pub.get_subscription_count() < self.start_subscribers for pub in outputs) \
+        while any(pub.get_subscription_count() < self.gate.subscribers for pub in outputs) \
                 and time.monotonic() < deadline:
             time.sleep(0.002)
-        self.matched_at_start = min(pub.get_subscription_count() for pub in outputs)
-        if self.phase_pub is not None and not self.grasp_phase:
+        self.gate.matched = min(pub.get_subscription_count() for pub in outputs)
+        if grasp.phase_pub is not None and not grasp.phase:
             # the first phase once the others listen (transient local keeps it for late
             # transient-local subscribers; a volatile recorder needs it after matching)
             self._publish_phase()
@@ -406,11 +452,10 @@ class ControlLoop(Node):
             self._publish(voltage)
             self.answered_ns = stamp
             t1 = time.perf_counter_ns()
-            self.publish_ns_sum += t1 - p0
+            self._account(step_ns, t1 - t0, t1 - p0)
         else:
             self.unanswered += 1                     # already answered on /clock
-            t1 = time.perf_counter_ns()
-        self._account(step_ns, t1 - t0)
+            self._account(step_ns, time.perf_counter_ns() - t0, 0)
 
     def _on_force_lockstep(self, data: bytes) -> None:
         t0 = time.perf_counter_ns()
@@ -449,8 +494,9 @@ class ControlLoop(Node):
         if k is None:
             return
         ctrl = self.ctrl
+        grasp = self.grasp
         s0 = time.perf_counter_ns()
-        cmd = self.sequencer.step(fx)
+        cmd = grasp.sequencer.step(fx)
         r, p = cmd.force_reference, cmd.finger_reference
         if fx - fx == 0.0:
             self.last_valid_ns = stamp
@@ -467,31 +513,35 @@ class ControlLoop(Node):
                     self._set_sensor('invalid', 'non-finite force sample: last voltage held')
                 v = ctrl.hold() if cmd.hold else ctrl.step(fx, r)
         s1 = time.perf_counter_ns()
-        self.grasp_force_reference, self.grasp_finger_reference = r, p
+        grasp.force_reference, grasp.finger_reference = r, p
         self._after_step(k, stamp)
         self._answer(stamp, v, (r, p), t0, s1 - s0)
-        if self.sequencer.phase != self.grasp_phase:
+        if grasp.sequencer.phase != grasp.phase:
             self._publish_phase()              # after this sample's answer went out
 
     def _publish_references(self, force_reference: float, finger_reference: float) -> None:
-        self.reference_pub.publish(self._pack(force_reference))
-        self.finger_pub.publish(self._pack(finger_reference))
+        grasp = self.grasp
+        grasp.reference_pub.publish(self._pack(force_reference))
+        grasp.finger_pub.publish(self._pack(finger_reference))
 
     def _publish_phase(self) -> None:
-        seq = self.sequencer
-        self.grasp_phase = seq.phase
+        grasp = self.grasp
+        seq = grasp.sequencer
+        grasp.phase = seq.phase
         text = f'{seq.phase}: {seq.reason}' if seq.reason else seq.phase
-        self.phase_pub.publish(String(data=text))
+        grasp.phase_pub.publish(String(data=text))
         self.notify()
 
-    def _account(self, step_ns: int, callback_ns: int) -> None:
-        self.timed_steps += 1
-        self.step_ns_sum += step_ns
-        self.callback_ns_sum += callback_ns
-        if step_ns > self.step_ns_max:
-            self.step_ns_max = step_ns
-        if callback_ns > self.callback_ns_max:
-            self.callback_ns_max = callback_ns
+    def _account(self, step_ns: int, callback_ns: int, publish_ns: int) -> None:
+        figures = self.figures
+        figures.timed_steps += 1
+        figures.step_ns_sum += step_ns
+        figures.callback_ns_sum += callback_ns
+        figures.publish_ns_sum += publish_ns
+        if step_ns > figures.step_ns_max:
+            figures.step_ns_max = step_ns
+        if callback_ns > figures.callback_ns_max:
+            figures.callback_ns_max = callback_ns
 
     def _on_clock(self, data: bytes) -> None:
         t = clock_from_cdr(data)
@@ -508,12 +558,13 @@ class ControlLoop(Node):
         v = self.ctrl.hold()
         if not self._start_checked:
             self._wait_for_subscribers()
-        if self.sequencer is not None:           # one of each output per tick
-            self._publish_references(self.grasp_force_reference, self.grasp_finger_reference)
+        grasp = self.grasp
+        if grasp.sequencer is not None:          # one of each output per tick
+            self._publish_references(grasp.force_reference, grasp.finger_reference)
         self._publish(v)
         self.answered_ns = t
         self.clock_answers += 1
-        self._clock_answer_sample = self.samples
+        self.clock_watch.answer_sample = self.samples
 
     def _watch_clock(self) -> None:
         """Lockstep: subscribe /clock when no force sample came for a whole check period
@@ -522,19 +573,20 @@ class ControlLoop(Node):
         (a late subscriber); the plant steps it after its own lockstep_timeout, and the
         next ticks are seen."""
         samples = self.samples
-        if self.clock_sub is None:
-            if samples == self._watch_samples:
-                self.clock_sub = self.create_subscription(
+        watch = self.clock_watch
+        if watch.sub is None:
+            if samples == watch.seen_samples:
+                watch.sub = self.create_subscription(
                     ClockMsg, self.topics['clock'], self._on_clock, DATA_QOS, raw=True)
-                self.clock_subscriptions += 1
+                watch.subscriptions += 1
         elif self.sensor_state == 'ok' and \
-                samples - max(self._clock_answer_sample, self._watch_from) >= \
+                samples - max(watch.answer_sample, watch.needed_from) >= \
                 CLOCK_UNWATCH_SAMPLES:
-            self.destroy_subscription(self.clock_sub)
-            self.clock_sub = None
-        if self.clock_sub is not None and samples == self._watch_samples:
-            self._watch_from = samples
-        self._watch_samples = samples
+            self.destroy_subscription(watch.sub)
+            watch.sub = None
+        if watch.sub is not None and samples == watch.seen_samples:
+            watch.needed_from = samples
+        watch.seen_samples = samples
 
     def _track_sensor(self, stamp: int, fx: float) -> None:
         """Disabled: keep the sensor status current, drive nothing."""
@@ -592,7 +644,7 @@ class ControlLoop(Node):
         s1 = time.perf_counter_ns()
         self._after_step(self.ticks - 1, now)
         self._publish(v)
-        self._account(s1 - s0, time.perf_counter_ns() - t0)
+        self._account(s1 - s0, time.perf_counter_ns() - t0, 0)
 
     def set_period(self, dt: float) -> None:
         """Wall mode: a new timer period (s), in the loop thread (use :meth:`post`)."""
@@ -648,11 +700,10 @@ class ControlLoop(Node):
     def timing(self) -> dict:
         """Cumulative step / callback time (ns) and counts, and the largest ones since
         the last call (then reset: a max may be lost to a race, never invented)."""
-        out = {'timed_steps': self.timed_steps, 'step_ns_sum': self.step_ns_sum,
-               'callback_ns_sum': self.callback_ns_sum,
-               'publish_ns_sum': self.publish_ns_sum,
-               'step_us_max': self.step_ns_max / 1e3,
-               'callback_us_max': self.callback_ns_max / 1e3}
-        self.step_ns_max = 0
-        self.callback_ns_max = 0
+        f = self.figures
+        out = {'timed_steps': f.timed_steps, 'step_ns_sum': f.step_ns_sum,
+               'callback_ns_sum': f.callback_ns_sum, 'publish_ns_sum': f.publish_ns_sum,
+               'step_us_max': f.step_ns_max / 1e3, 'callback_us_max': f.callback_ns_max / 1e3}
+        f.step_ns_max = 0
+        f.callback_ns_max = 0
         return out

@@ -429,8 +429,8 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
             error = (f'lockstep exchange broken: {broken} (see the logs in '
                      f'{run.log_dir})')
         elif unheard:
-            error = (f'no final /diagnostics from {", ".join(unheard)}: the lockstep '
-                     f'exchange is unchecked (see the logs in {run.log_dir})')
+            error = (f'no final {contract.DIAGNOSTICS.name} from {", ".join(unheard)}: '
+                     f'the lockstep exchange is unchecked (see the logs in {run.log_dir})')
     left = [p.pid for p in launcher.processes if pid_alive(p.pid)]
     if left and not error:
         error = f'processes left behind: {left}'

@@ -221,7 +221,8 @@ class GripperSetup:
             over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
                     'start_force_subscribers': 2 + rec}
         elif node == 'recorder':
-            over = {'output': os.path.abspath(self.bag), 'topics': [t.name for t in contract.RECORDED_TOPICS],
+            over = {'output': os.path.abspath(self.bag),
+                    'topics': [t.name for t in contract.RECORDED_TOPICS],
                     'use_sim_time': True}
         over.update(self.overrides.get(node, {}) if node != 'recorder' else
                     self.overrides.get('recorder', {}))
@@ -266,8 +267,8 @@ class GripperSetup:
         return want
 
     def start_kwargs(self, node: str) -> dict[str, Any]:
-        """The keywords of :meth:`Launcher.start <piezo_force_control.bringup.launch.Launcher.start>`
-        for ``node``: namespace, merged params file, ``-p`` overrides, remaps."""
+        """The keywords of :meth:`~piezo_force_control.bringup.launch.Launcher.start` for
+        ``node``: namespace, merged params file, ``-p`` overrides, remaps."""
         return {'namespace': self.ns or None, 'params_file': self._params_file(node),
                 'parameters': self.node_overrides(node), 'remappings': self.remappings()}
 

@@ -3,7 +3,7 @@
 Starts the same nodes as ``piezo-force bringup`` (cantilever, finger, controller, and the
 recorder when ``bag`` is given) with the same merged params files, ``-p`` values,
 namespace and ``/clock`` remap: both take them from
-:class:`piezo_force_control.bringup.graph.GripperSetup`, so the two cannot drift apart
+:class:`piezo_force_control.bringup.setup.GripperSetup`, so the two cannot drift apart
 (test/test_launch_file.py checks it). Arguments::
 
     namespace:=/gripper1   every node and relative topic in that namespace ('' none)
@@ -36,7 +36,7 @@ ARGUMENTS = {
 
 def gripper_setup(values):
     """The :class:`GripperSetup` for the launch arguments ``values`` (strings)."""
-    from piezo_force_control.bringup.graph import GripperSetup
+    from piezo_force_control.bringup.setup import GripperSetup
     duration = float(values['duration'])
     return GripperSetup.default(
         object_preset=values['object'] or None,

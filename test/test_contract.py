@@ -22,9 +22,6 @@ PACKAGE = 'piezo_force_control'
 ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), PACKAGE)
 NAMESPACE = '/gripper1'
 
-#: switched by the loader/long-function work (to be removed at the merge)
-NOT_YET_ON_THE_CONTRACT = frozenset({
-    'bringup/graph.py', 'nodes/controller_loop.py'})
 
 
 def _topic_literals(path: str):
@@ -48,7 +45,7 @@ def test_topic_names_are_spelled_only_in_the_contract():
                 continue
             path = os.path.join(folder, name)
             rel = os.path.relpath(path, ROOT).replace(os.sep, '/')
-            if rel == 'contract.py' or rel in NOT_YET_ON_THE_CONTRACT:
+            if rel == 'contract.py':
                 continue
             found += [f'{PACKAGE}/{rel}:{line}: {value!r}'
                       for line, value in sorted(_topic_literals(path))]

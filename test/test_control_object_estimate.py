@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from piezo_force_control.bringup.graph import GripperSetup, run_in_process
+from piezo_force_control.bringup.setup import GripperSetup, run_in_process
 from piezo_force_control.control.object_estimate import (estimate_object, feasible_force,
                                                          required_voltage)
 from piezo_force_control.errors import InputError

@@ -14,7 +14,7 @@ import types
 
 import pytest
 
-from piezo_force_control.bringup.graph import GripperSetup
+from piezo_force_control.bringup.setup import GripperSetup
 from piezo_force_control.bringup.launch import ros_arguments
 from piezo_force_control.params import load_params_sections
 

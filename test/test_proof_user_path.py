@@ -1,0 +1,61 @@
+"""The user's path on the independent reference device: calibration bag -> identify ->
+diagnose on a different recording (proof/user_path.py).
+
+The default run takes one seeded case end to end and asserts what holds today (both
+commands run on the device's bags, a verdict is written, the augmented model never fits
+the held-out part worse); proof/BASELINE.md records what the suite shows. The whole suite
+is slow."""
+import json
+
+import pytest
+
+from proof import user_path as up
+from proof.recordings import calibration_program, record, write_bag
+from proof.reference_device import ReferenceDevice, draw_device
+
+
+def test_bags_are_read_with_the_contract_topics(tmp_path):
+    """A bag written by the proof (rosbags) holds the contract's topics and types."""
+    from rosbags.rosbag2 import Reader
+
+    dev = ReferenceDevice(draw_device(0, hysteresis=None, creep=None, oversample=2))
+    sig = record(dev, calibration_program(sine=False, hold=0.2))
+    for base in ('sim', 'wall'):
+        path = write_bag(tmp_path / base, sig, force=True, tip_load=True, time_base=base)
+        with Reader(path) as r:
+            topics = {c.topic: c.msgtype for c in r.connections}
+            assert topics['/cantilever/voltage'] == 'std_msgs/msg/Float64'
+            assert topics['/cantilever/force'] == 'geometry_msgs/msg/WrenchStamped'
+            assert '/cantilever/tip_load' in topics and '/clock' in topics
+            n = sum(1 for c in r.connections if c.topic == '/cantilever/deflection'
+                    for _ in [0])
+            assert n == 1
+            counts = {c.topic: c.msgcount for c in r.connections}
+            assert counts['/cantilever/deflection'] == sig['t'].size
+
+
+def test_one_clean_case_end_to_end(tmp_path):
+    case = up.Case('none_multisine_topic_s0', 0, 'none', 'topic', 'multisine',
+                   test_duration=2.0)
+    out = up.run_case(case, tmp_path, {})
+    assert out.error is None, out.error
+    assert out.identify_ok and out.diagnose_ok
+    j = json.loads((tmp_path / case.name / 'diagnose.json').read_text())
+    assert 'verdict' in j and 'findings' in j
+    # identify on the device: the paper's parameters within a few % of the drawn ones
+    truth, found = out.truth, out.identified['summary']
+    for name in ('alpha_o', 'a'):
+        assert found[name] == pytest.approx(truth[name], rel=0.03), name
+    # the augmented model is never worse on the held-out part
+    for sig, before in out.fit_before.items():
+        assert out.fit_after[sig] >= before - 1e-6
+
+
+@pytest.mark.slow
+def test_whole_suite(tmp_path):
+    """The whole independent suite; asserts only that every case ran (the rates are the
+    baseline in proof/BASELINE.md, the goal in issue 13)."""
+    result = up.run_suite(up.full_cases(0), tmp_path)
+    cases = result['cases']
+    assert len(cases) == len(up.full_cases(0))
+    assert all(c['identify_ok'] for c in cases)

@@ -400,6 +400,9 @@ def run_suite(cases: list[Case], out: Path) -> dict:
              f'test {case.test} ({case.time_base})')
         o = run_case(case, work, cache)
         outcomes.append(o)
+        # partial results after every case: a long run that is stopped still reports
+        (out / 'results.partial.json').write_text(
+            json.dumps([asdict(x) for x in outcomes], indent=1, default=str))
         _log(f'    -> first {o.first or "none"} (named {o.named}), '
              f'fit {_fit_str(o.fit_before)} -> {_fit_str(o.fit_after)}, '
              f'{o.seconds.get("total", 0):.0f} s' + (f', ERROR {o.error}' if o.error else ''))

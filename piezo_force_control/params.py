@@ -16,10 +16,11 @@ from typing import Any, Callable, Iterable, Mapping
 import yaml
 
 from .errors import InputError
+from .files import atomic_output
 
 __all__ = ['ParamSpec', 'flatten', 'load_params_file', 'load_params_sections',
            'resolve_params', 'dump_params_file', 'positive', 'non_negative', 'finite',
-           'one_of', 'probability']
+           'one_of', 'probability', 'seed_range', 'SEED_MAX']
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
@@ -56,10 +57,15 @@ def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """
     path = os.fspath(path)
     try:
-        with open(path, encoding='utf-8') as stream:
+        with open(path, encoding='utf-8-sig') as stream:      # -sig: a BOM is dropped
             document = yaml.safe_load(stream)
+    except IsADirectoryError:
+        raise InputError(f'{path}: is a directory, expected a params file') from None
     except OSError as exc:
         raise InputError(f'{path}: cannot read params file: {exc.strerror}') from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f'{path}: not UTF-8 text (byte {exc.start}); expected a YAML '
+                         f'params file') from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' (line {mark.line + 1})' if mark is not None else ''
@@ -105,11 +111,9 @@ def dump_params_file(path: str | os.PathLike, sections: Mapping[str, Mapping[str
     text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
     if header:
         text = ''.join(f'# {line}\n' for line in header.splitlines()) + text
-    path = os.fspath(path)
-    tmp = f'{path}.tmp{os.getpid()}'
-    with open(tmp, 'w', encoding='utf-8') as stream:
-        stream.write(text)
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        with open(tmp, 'w', encoding='utf-8') as stream:
+            stream.write(text)
 
 
 # --- declared parameters -------------------------------------------------------------
@@ -231,6 +235,17 @@ def probability(value: Any) -> str | None:
     if not _all_finite(value):
         return 'must be finite'
     return None if 0.0 <= value <= 1.0 else 'must be within [0, 1]'
+
+
+#: the largest noise seed: the nodes take a seed as a ROS 2 integer parameter (int64), and
+#: the command line and the params files take the same ones
+SEED_MAX = 2**63 - 1
+
+
+def seed_range(value: Any) -> str | None:
+    """A noise seed: an integer within 0..SEED_MAX (numpy's SeedSequence refuses < 0)."""
+    ok = isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= SEED_MAX
+    return None if ok else f'must be an integer within 0..{SEED_MAX}'
 
 
 def one_of(*choices: str) -> Check:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from ..errors import InputError
+from ..files import atomic_output
 
 METADATA_VERSION = 9
 _PLAIN = re.compile(r'^[A-Za-z_/][A-Za-z0-9_/.\-]*$')
@@ -135,11 +136,9 @@ def metadata_text(info: dict) -> str:
 
 def write_metadata(bag_dir: str | os.PathLike, info: dict) -> None:
     """Write ``<bag_dir>/metadata.yaml`` atomically (temp file + rename)."""
-    path = os.path.join(os.fspath(bag_dir), 'metadata.yaml')
-    tmp = f'{path}.tmp{os.getpid()}'
-    with open(tmp, 'w', encoding='utf-8') as stream:
-        stream.write(metadata_text(info))
-    os.replace(tmp, path)
+    with atomic_output(os.path.join(os.fspath(bag_dir), 'metadata.yaml')) as tmp:
+        with open(tmp, 'w', encoding='utf-8') as stream:
+            stream.write(metadata_text(info))
 
 
 def load_metadata(bag_dir: str | os.PathLike) -> dict:
@@ -152,10 +151,12 @@ def load_metadata(bag_dir: str | os.PathLike) -> dict:
     """
     path = os.path.join(os.fspath(bag_dir), 'metadata.yaml')
     try:
-        with open(path, encoding='utf-8') as stream:
+        with open(path, encoding='utf-8-sig') as stream:      # -sig: a BOM is dropped
             doc = yaml.safe_load(stream)
     except OSError as exc:
         raise InputError(f'{path}: cannot read ({exc.strerror})') from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f'{path}: not UTF-8 text (byte {exc.start})') from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, 'problem_mark', None), 'line', None)
         where = f' (line {line + 1})' if line is not None else ''

@@ -3,15 +3,19 @@
 Each subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
 ``run(args) -> int``. Any :class:`~piezo_force_control.errors.InputError` becomes a
 one-line ``piezo-force NAME: error: ...`` on stderr and exit code 2; argparse's own usage
-errors exit 2 as well.
+errors exit 2 as well. Ctrl-C exits 130 and SIGTERM 143, both after the cleanup of every
+output being written (:func:`~piezo_force_control.files.atomic_output`: no partial file).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from ..errors import InputError, SynthesisError
+from ..files import Terminated, terminate_as_interrupt
 
 #: subcommand name -> module in this package (``import`` is a keyword, hence the alias).
 SUBCOMMANDS = {
@@ -46,13 +50,21 @@ def main(args=None) -> int:
     """Entry point of ``piezo-force``; returns the exit code."""
     parser = build_parser()
     ns = parser.parse_args(args)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = terminate_as_interrupt() if in_main else None
     try:
         code = ns._run(ns)
     except (InputError, SynthesisError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f'piezo-force {ns._name}: error: {message}', file=sys.stderr)
         return 2
+    except Terminated:
+        print(f'piezo-force {ns._name}: terminated', file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f'piezo-force {ns._name}: interrupted', file=sys.stderr)
         return 130
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
     return int(code or 0)

@@ -15,7 +15,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'run the benchmarks (bench/bench_*.py) and write their figures as JSON'
 
@@ -51,6 +51,7 @@ def _machine() -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs({}, {'--out': args.out, '--json': args.json})
     names = available()
     if not names:
         raise InputError(f'{_bench_dir()}: no bench/ folder (benchmarks run from a source '

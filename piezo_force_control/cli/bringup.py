@@ -16,7 +16,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'start the gripper graph (cantilever, finger, controller, recorder), run, stop'
 
@@ -67,10 +67,14 @@ def run(args: argparse.Namespace) -> int:
         domain = int(env)
     if not 0 <= domain <= 232:
         raise InputError(f'--domain-id: must be within 0..232, got {domain}')
+    inputs = {}
     for node in ('cantilever', 'finger', 'controller'):
         for path in getattr(args, f'{node}_params'):
             if not os.path.isfile(path):
                 raise InputError(f'--{node}-params: {path}: params file not found')
+            inputs[f'--{node}-params {path}'] = path
+    check_outputs(inputs, {'--bag': bag, '--json': args.json, '--log-dir': args.log_dir},
+                  directories=('--bag', '--log-dir'))
     setup = GripperSetup.default(
         object_preset=args.object, gap=args.gap, grasp=args.duration is None,
         extra_files={n: getattr(args, f'{n}_params') for n in

@@ -26,7 +26,7 @@ from ..physics import PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_SP
 from ..report import plots
 from ..ident import experiments
 from ..sim.recording import write_simulation_bag
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = "run the simulated gripper through the paper's experiments (bags, PNG plots, table)"
 MARKER = '.piezo-force-demo'
@@ -259,6 +259,8 @@ def print_table(rows) -> None:
 
 def run(args: argparse.Namespace) -> int:
     model = args.model or default_model()
+    check_outputs({'--model': model}, {'--out': args.out, '--json': args.json},
+                  directories=('--out',))
     params = load_params_file(model, 'cantilever')
     from ..physics import CantileverPlant
     CantileverPlant(params, where=model)           # validate before writing anything

@@ -13,7 +13,7 @@ import sys
 from .. import contract
 from ..errors import InputError
 from ..params import load_params_file
-from ..files import write_json
+from ..files import check_outputs, write_json
 from ._common import Progress
 
 HELP = ('locate where a recording and the model differ, name the missing physics, fit it '
@@ -64,6 +64,9 @@ def run(args: argparse.Namespace) -> int:
     from ..diagnose import MIN_GAIN, VOCABULARY, diagnose, load_recording
     from ..diagnose.report import augmented_params_file, write_report
 
+    check_outputs({'BAG': args.bag, '--model': args.model},
+                  {'--out': args.out, '--json': args.json, '--report': args.report},
+                  directories=('--report',))
     model = load_params_file(args.model, 'cantilever')
     candidates = None
     if args.effects:

@@ -21,7 +21,7 @@ from ..ident.identify import PARAMETERS, identify_recording
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..ident.segments import parse_window
 from ..params import dump_params_file
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'identify alpha_o, alpha_e, sp, a, b (and the simulator blocks) from a bag'
 
@@ -87,9 +87,7 @@ def _header(result, bag: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    for path in (args.out, args.json):
-        if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
-            raise InputError(f'{path}: the directory does not exist')
+    check_outputs({'BAG': args.bag}, {'--out': args.out, '--json': args.json})
     if args.weight_force is not None and not args.weight_force > 0:
         raise InputError(f'--weight-force: must be > 0 N, got {args.weight_force}')
     if not args.max_relative_uncertainty > 0:

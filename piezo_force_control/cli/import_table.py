@@ -17,7 +17,7 @@ from ..bag import BagWriter
 from ..errors import InputError
 from ..ident.bag_input import DEFAULT_TOPICS
 from ..ident.table import UNITS, read_npy_signal, read_table, unit_factor
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'turn a DAQ table (CSV, whitespace columns, .npy) into a bag with the contract topics'
 
@@ -113,6 +113,8 @@ def _signals_from_npy(args) -> tuple[dict[str, np.ndarray], list[str]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs({'TABLE': args.table, '--deflection-npy': args.deflection_npy},
+                  {'--out': args.out, '--json': args.json}, directories=('--out',))
     if os.path.exists(args.out):
         raise InputError(f'{args.out}: already exists (choose another --out or remove it)')
     if args.rate is not None and not (np.isfinite(args.rate) and args.rate > 0):

@@ -5,7 +5,7 @@ import argparse
 import dataclasses
 
 from ..bag.repair import repair_bag
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = ('repair a truncated/damaged bag (keeps every intact chunk, rebuilds indexes and '
         'metadata.yaml)')
@@ -18,6 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs({'BAG': args.bag}, {'--json': args.json})
     report = repair_bag(args.bag, dry_run=args.dry_run)
     print(('would repair: ' if args.dry_run and report.repaired else '') + str(report))
     if args.json:

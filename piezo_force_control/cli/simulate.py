@@ -7,11 +7,11 @@ import sys
 
 from .. import contract
 from ..errors import InputError
-from ..params import load_params_file
+from ..params import load_params_file, seed_range
 from ..physics import CantileverPlant
 from ..sim.recording import write_simulation_bag
 from ..sim.signals import read_signal_csv
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = ('simulate the cantilever into a bag: open loop for a voltage CSV (t,voltage in s,V), '
         'or closed loop for a force reference CSV (t,force in s,N) with a controller')
@@ -52,9 +52,9 @@ def check_output_free(path: str) -> None:
 def load_controller(path: str, sample_period: float):
     """The controller node's design from its params file, at the plant's rate (lockstep:
     one voltage per force sample)."""
-    from ..control import design_controller
+    from ..control.designer import design_within_time_limit
     params = load_params_file(path, 'controller')
-    design = design_controller(params, where=path, allow_unknown=True, emit_warnings=False)
+    design = design_within_time_limit(params, where=path, allow_unknown=True)
     rate = design.loop_rate
     if abs(rate * sample_period - 1.0) > 1e-9:
         raise InputError(f'{path}: loop_rate: {rate:g} Hz differs from the plant\'s '
@@ -63,6 +63,11 @@ def load_controller(path: str, sample_period: float):
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs({'--model': args.model, '--voltage': args.voltage,
+                   '--reference': args.reference, '--controller': args.controller},
+                  {'--out': args.out, '--json': args.json}, directories=('--out',))
+    if args.seed is not None and seed_range(args.seed):
+        raise InputError(f'--seed: {seed_range(args.seed)}, got {args.seed}')
     plant = load_plant(args.model, args.object, args.seed)
     if args.reference and not args.controller:
         raise InputError('--reference: needs --controller CONTROLLER.yaml')

@@ -12,14 +12,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import warnings
 
 import numpy as np
 import yaml
 
 from ..errors import InputError
 from ..params import load_params_file
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'design the H-infinity force controller from a params file and print its figures'
 
@@ -109,23 +108,22 @@ def _ms(x: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..control.design import design_controller
-    from ..control.discretize import LoopRateWarning
+    from ..control.designer import design_within_time_limit
     from ..control.paper import PAPER_GAMMA, PAPER_ORDER_FULL, PAPER_ORDER_REDUCED, \
         paper_controller
     from ..control.robustness import robustness_sweep
 
+    check_outputs({'--params': args.params}, {'--json': args.json})
     where = args.params or 'defaults'
     given = load_params_file(args.params, args.node) if args.params else {}
     given.update(_overrides(args.set))
     if args.design:
         given['design'] = args.design
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter('always', LoopRateWarning)
-        design = design_controller(given, where=where)
-    for item in caught:
-        if issubclass(item.category, LoopRateWarning):
-            print(f'warning: {item.message}', file=sys.stderr)
+    # the whole design in a worker process, killed at synthesis.time_limit: a design
+    # stuck in SLICOT (e.g. a discretization at loop_rate=10) is refused, not waited for
+    design, loop_rate_warnings = design_within_time_limit(given, where=where, full=True)
+    for message in loop_rate_warnings:
+        print(f'warning: {message}', file=sys.stderr)
 
     summary = design.summary()
     out = print

@@ -24,7 +24,7 @@ from typing import Any, Mapping
 import control as ct
 import numpy as np
 
-from ..errors import SynthesisError
+from ..errors import InputError, SynthesisError
 from .discretize import check_continuous_loop, discretize_design
 from .generalized_plant import generalized_plant
 from .nominal import nominal_from_params, resonance_frequency
@@ -188,6 +188,10 @@ def design_controller(params: Mapping[str, Any], where: str = '',
     G = nominal_from_params(p)
     weights = Weights.from_params(p, where)
     P = generalized_plant(G, weights)
+    if kind == 'hinf' and p['reduction.order'] > P.nstates:
+        raise InputError(f'{where + ": " if where else ""}reduction.order: must be <= '
+                         f'{P.nstates} (the full order of the H-infinity controller), got '
+                         f'{p["reduction.order"]}')
     timings: dict[str, float] = {}
     notes: list[str] = []
     synthesis = None

@@ -30,13 +30,16 @@ from ..errors import InputError, SynthesisError, one_line
 from .worker_process import (WorkerDied, WorkerProcess, WorkerTimeout, die_with_parent,
                              quiet_interrupts, read_frame, write_frame)
 
-__all__ = ['DesignResult', 'DesignWorker', 'design_in_process']
+__all__ = ['DesignResult', 'DesignWorker', 'design_in_process', 'design_within_time_limit']
 
 _MODULE = 'piezo_force_control.control.designer'
 #: niceness of the worker (and of its synthesis worker): below the loop's priority
 DESIGN_NICE = 10
 #: s the worker gets beyond ``synthesis.time_limit`` (its start-up, reduction, checks)
 DESIGN_MARGIN = 30.0
+#: s a fresh worker may take to start (imports of scipy, python-control, slycot), not
+#: counted in a design's time limit
+STARTUP_LIMIT = 120.0
 
 
 @dataclass
@@ -86,13 +89,50 @@ class DesignResult:
         return ForceController(self.A, self.B, self.C, self.D, self.dt, **options)
 
 
-def design_in_process(params: Mapping[str, Any], where: str = '') -> DesignResult:
+def _rebuild_state_space(A, B, C, D, dt, inputs, outputs, states, name):
+    import control as ct
+    return ct.ss(A, B, C, D, dt, inputs=inputs, outputs=outputs, states=states, name=name)
+
+
+def _reduce_state_space(system):
+    """python-control's StateSpace keeps a local lambda (not picklable): send it as its
+    matrices, dt and labels, so that a whole ``ControllerDesign`` crosses the pipe."""
+    return _rebuild_state_space, (system.A, system.B, system.C, system.D, system.dt,
+                                  system.input_labels, system.output_labels,
+                                  system.state_labels, system.name)
+
+
+def _register_state_space_pickling() -> None:
+    import copyreg
+
+    import control as ct
+    copyreg.pickle(ct.StateSpace, _reduce_state_space)
+
+
+def design_in_process(params: Mapping[str, Any], where: str = '',
+                      allow_unknown: bool = False) -> DesignResult:
     """:func:`design_controller` here, as a :class:`DesignResult` (InputError /
     SynthesisError as it raises them)."""
     from . import design_controller
     start = time.perf_counter()
-    design = design_controller(params, where, allow_unknown=False, emit_warnings=False)
+    design = design_controller(params, where, allow_unknown=allow_unknown,
+                               emit_warnings=False)
     return DesignResult.from_design(design, time.perf_counter() - start)
+
+
+def _full_design(params: Mapping[str, Any], where: str, allow_unknown: bool):
+    """The whole :class:`ControllerDesign` (for ``synthesize``'s report) and the
+    :class:`LoopRateWarning` messages it emitted."""
+    import warnings
+
+    from . import design_controller
+    from .discretize import LoopRateWarning
+    _register_state_space_pickling()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always', LoopRateWarning)
+        design = design_controller(params, where, allow_unknown=allow_unknown)
+    return design, [str(w.message) for w in caught
+                    if issubclass(w.category, LoopRateWarning)]
 
 
 # --- the worker process -------------------------------------------------------------
@@ -115,9 +155,12 @@ def _serve() -> int:
         request = read_frame(stdin)
         if request is None:
             return 0
-        params, where = request
+        params, where, full, allow_unknown = request
         try:
-            reply = ('ok', design_in_process(params, where))
+            if full:
+                reply = ('ok', _full_design(params, where, allow_unknown))
+            else:
+                reply = ('ok', design_in_process(params, where, allow_unknown))
         except InputError as exc:
             reply = ('input', one_line(exc))
         except SynthesisError as exc:
@@ -146,9 +189,12 @@ class DesignWorker:
         return self.worker.pid if self.worker is not None else None
 
     def design(self, params: Mapping[str, Any], where: str = '',
-               timeout: float | None = None) -> DesignResult:
-        """Design in the worker. ``timeout`` (s) defaults to the params'
-        ``synthesis.time_limit`` + :data:`DESIGN_MARGIN`.
+               timeout: float | None = None, full: bool = False,
+               allow_unknown: bool = False):
+        """Design in the worker. ``timeout`` (s, from the request; a fresh worker's
+        start-up is not counted) defaults to the params' ``synthesis.time_limit`` +
+        :data:`DESIGN_MARGIN`. ``full``: return the whole ``ControllerDesign`` and the
+        loop-rate warnings instead of a :class:`DesignResult`.
 
         Raises
         ------
@@ -168,10 +214,10 @@ class DesignWorker:
                 self.worker = WorkerProcess(_MODULE)
                 self.restarts += 1
             worker = self.worker
-            deadline = time.monotonic() + timeout
             try:
-                worker.wait_ready(deadline)
-                worker.send((dict(params), where))
+                worker.wait_ready(time.monotonic() + STARTUP_LIMIT)
+                deadline = time.monotonic() + timeout
+                worker.send((dict(params), where, bool(full), bool(allow_unknown)))
                 status, payload = worker.read(deadline)
             except WorkerTimeout:
                 self._kill()
@@ -199,6 +245,34 @@ class DesignWorker:
             worker, self.worker = self.worker, None
             if worker is not None:
                 worker.close()
+
+
+def design_within_time_limit(params: Mapping[str, Any], where: str = '',
+                             full: bool = False, allow_unknown: bool = False):
+    """One design from user input (the command line) in a fresh worker, the whole of it
+    (synthesis, reduction, discretization, checks) within ``synthesis.time_limit``.
+
+    The parameters are checked here first (fast, one-line InputError); a design that
+    overruns is killed with its worker and refused with a SynthesisError naming the limit.
+    """
+    from .parameters import resolve_controller_params
+    resolved = resolve_controller_params(params, where, allow_unknown)
+    limit = resolved['synthesis.time_limit']
+    if full:
+        _register_state_space_pickling()
+    worker = DesignWorker()
+    try:
+        return worker.design(params, where, timeout=limit, full=full,
+                             allow_unknown=allow_unknown)
+    except SynthesisError as exc:
+        if 'no design within' in str(exc):
+            prefix = f'{where}: ' if where else ''
+            raise SynthesisError(f'{prefix}no design within synthesis.time_limit '
+                                 f'({limit:g} s): the design was stopped (loop_rate '
+                                 f'{resolved["loop_rate"]:g} Hz)') from None
+        raise
+    finally:
+        worker.close()
 
 
 if __name__ == '__main__':

@@ -16,6 +16,15 @@ __all__ = ['controller_parameter_specs', 'resolve_controller_params', 'DESIGN_KI
 #: controllers the runtime can run: the H-infinity design, the paper's K (Eq. 24), a PI.
 DESIGN_KINDS = ('hinf', 'paper', 'pi')
 
+#: lowest loop rate, as a fraction of the plant resonance (model.a): below it the
+#: pole-zero matching maps the controller's poles onto z = 0 and SLICOT's td04ad in the
+#: discretization does not return (loop_rate 20 Hz, a 732 Hz resonance: measured; 25 Hz
+#: still returned "unstable" in 0.3 s)
+MIN_LOOP_RATE_PER_RESONANCE = 0.1
+#: highest loop rate, Hz: the sampled-loop checks simulate 0.2 s, 2e5 steps at 1 MHz (2.4 s
+#: here; 1e7 Hz took 16 s, 1e12 Hz fails in the linear algebra)
+MAX_LOOP_RATE = 1e6
+
 
 def _int_at_least(low: int):
     def check(value: Any) -> str | None:
@@ -145,6 +154,14 @@ def resolve_controller_params(given: Mapping[str, Any], where: str = '',
         fail('max_force', f'must be > reference_min ({params["reference_min"]:g})')
     if not params['voltage_min'] <= params['safe_voltage'] <= params['voltage_max']:
         fail('safe_voltage', 'must lie within [voltage_min, voltage_max]')
+    from .nominal import resonance_frequency
+    lowest = MIN_LOOP_RATE_PER_RESONANCE * resonance_frequency(params['model.a'])
+    if params['loop_rate'] < lowest:
+        fail('loop_rate', f'must be >= {lowest:.0f} Hz ({MIN_LOOP_RATE_PER_RESONANCE:g} x '
+                          f'the plant resonance of model.a: below it the design cannot be '
+                          f'discretized)')
+    if params['loop_rate'] > MAX_LOOP_RATE:
+        fail('loop_rate', f'must be <= {MAX_LOOP_RATE:g} Hz (the sampled-loop checks)')
     for weight in ('w1_inv', 'w1w2_inv'):
         zero, pole = f'weights.{weight}.zero_time', f'weights.{weight}.pole_time'
         if (params[zero] > 0) != (params[pole] > 0):

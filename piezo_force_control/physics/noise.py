@@ -15,7 +15,7 @@ class NoiseStream:
     CHUNK = 4096
 
     def __init__(self, seed: int, stream: int):
-        sequence = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(stream)])
+        sequence = np.random.SeedSequence([int(seed), int(stream)])    # any size >= 0
         self._rng = np.random.Generator(np.random.PCG64(sequence))
         self._buffer = np.empty(0)
         self._pos = 0

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import InputError
-from ..params import ParamSpec, load_params_file, non_negative, positive
+from ..params import ParamSpec, load_params_file, non_negative, positive, seed_range
 from . import kernel as K
 from .amplifier import VoltageAmplifier
 from .block import PhysicsBlock
@@ -43,7 +43,7 @@ GENERAL_SPECS = (
     ParamSpec('sample_rate', 10000.0, 'Hz', 'plant and sensor sample rate (ZOH voltage)',
               (positive,)),
     ParamSpec('seed', 0, '', 'seed of the sensor noise (same seed, same samples)',
-              (non_negative,)),
+              (seed_range,)),
 )
 
 #: parameters of the cantilever node itself, allowed in the same params-file section
@@ -342,6 +342,8 @@ class CantileverPlant:
     # --- state ------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> PlantSample:
         """Back to rest at t = 0 (object touching when gap = 0); returns the first sample."""
+        if seed is not None and seed_range(seed):
+            raise InputError(f'seed: {seed_range(seed)}, got {seed!r}')
         self.seed = int(self.config.general['seed'] if seed is None else seed)
         self._noise_f = NoiseStream(self.seed, 0)
         self._noise_d = NoiseStream(self.seed, 1)

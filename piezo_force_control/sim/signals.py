@@ -10,6 +10,10 @@ import numpy as np
 
 from ..errors import InputError
 
+#: most samples a resampled signal may have: 2e7 (2000 s at 10 kHz) is 160 MB per float64
+#: array, and a simulation holds about ten such arrays
+MAX_SAMPLES = 20_000_000
+
 
 @dataclass
 class Signal:
@@ -18,13 +22,27 @@ class Signal:
     t: np.ndarray
     values: np.ndarray
     name: str = ''
+    source: str = ''         # the file it came from, for error messages
 
     def zoh(self, sample_period: float, t_end: float | None = None) -> tuple[np.ndarray,
                                                                                np.ndarray]:
         """Samples every ``sample_period`` (s) from the first time to ``t_end`` (default:
-        the last time), each holding the latest value at or before it."""
+        the last time), each holding the latest value at or before it.
+
+        Raises
+        ------
+        InputError
+            More than :data:`MAX_SAMPLES` samples would be needed (the span and rate are
+            named with the count).
+        """
         t0 = float(self.t[0])
         t_end = float(self.t[-1]) if t_end is None else float(t_end)
+        count = (t_end - t0) / sample_period + 1
+        if not count <= MAX_SAMPLES:
+            where = self.source or self.name or 'signal'
+            raise InputError(f'{where}: {t_end - t0:g} s at {1.0 / sample_period:g} Hz needs '
+                             f'{count:.3g} samples, more than the {MAX_SAMPLES:g} allowed '
+                             f'(shorten the signal or lower sample_rate)')
         n = int(math.floor((t_end - t0) / sample_period + 1e-9)) + 1
         grid = t0 + sample_period * np.arange(n)
         idx = np.searchsorted(self.t, grid + 1e-12 * sample_period, side='right') - 1
@@ -33,7 +51,7 @@ class Signal:
 
 def _bad_row(path: str, columns: tuple[str, ...], indices: list[int]) -> InputError:
     """Locate the first bad value with the csv module, for a one-line error."""
-    with open(path, newline='', encoding='utf-8') as stream:
+    with open(path, newline='', encoding='utf-8-sig') as stream:
         reader = csv.reader(stream)
         next(reader, None)
         for line_no, row in enumerate(reader, start=2):
@@ -65,8 +83,10 @@ def read_signal_csv(path: str | os.PathLike, value_column: str,
     """
     path = os.fspath(path)
     try:
-        with open(path, newline='', encoding='utf-8') as stream:
+        with open(path, newline='', encoding='utf-8-sig') as stream:    # a BOM dropped
             header = next(csv.reader(stream), None)
+    except IsADirectoryError:
+        raise InputError(f'{path}: is a directory, expected a CSV file') from None
     except OSError as exc:
         raise InputError(f'{path}: cannot read: {exc.strerror}') from None
     except UnicodeDecodeError:
@@ -96,5 +116,5 @@ def read_signal_csv(path: str | os.PathLike, value_column: str,
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
         raise InputError(f'{path}: line {k + 2}: {time_column}: time must increase '
-                         f'({t[k]!r} after {t[k - 1]!r})')
-    return Signal(t=t, values=values, name=value_column)
+                         f'({t[k]:g} after {t[k - 1]:g})')
+    return Signal(t=t, values=values, name=value_column, source=path)

@@ -11,6 +11,7 @@ stops the others; the error is one line, the exit code 1, the bag finalized.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -52,8 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..bringup.graph import GripperSetup, run_graph
-    if args.duration is not None and not args.duration > 0:
-        raise InputError(f'--duration: must be > 0, got {args.duration!r}')
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f'--duration: must be > 0 s, got {args.duration:g}')
+    if args.gap is not None and not (math.isfinite(args.gap) and args.gap >= 0):
+        raise InputError(f'--gap: must be >= 0 m, got {args.gap:g}')
     bag = None
     if not args.no_record:
         bag = args.bag or time.strftime('bringup_%Y_%m_%d-%H_%M_%S')

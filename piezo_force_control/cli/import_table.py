@@ -158,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
-        raise InputError(f'{args.table}: row {k + 1}: time must increase ({t[k]!r} after '
-                         f'{t[k - 1]!r})')
+        raise InputError(f'{args.table}: row {k + 1}: time must increase ({t[k]:g} after '
+                         f'{t[k - 1]:g})')
     if t[0] < 0:
         notes.append(f'time starts at {t[0]} s: shifted to 0')
         t = t - t[0]

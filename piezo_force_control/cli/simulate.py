@@ -20,8 +20,8 @@ HELP = ('simulate the cantilever into a bag: open loop for a voltage CSV (t,volt
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--model', required=True, metavar='MODEL.yaml',
                         help='simulator params file (its "cantilever" section)')
-    parser.add_argument('--object', metavar='NAME',
-                        help='micro-object preset: none, flexible, rigid, custom')
+    parser.add_argument('--object', choices=('none', 'flexible', 'rigid', 'custom'),
+                        help='micro-object preset (default: the params file\'s)')
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--voltage', metavar='CSV',
                         help='open loop: voltage signal, columns t,voltage (s, V); held '

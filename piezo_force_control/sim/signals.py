@@ -40,9 +40,10 @@ class Signal:
         count = (t_end - t0) / sample_period + 1
         if not count <= MAX_SAMPLES:
             where = self.source or self.name or 'signal'
-            raise InputError(f'{where}: {t_end - t0:g} s at {1.0 / sample_period:g} Hz needs '
-                             f'{count:.3g} samples, more than the {MAX_SAMPLES:g} allowed '
-                             f'(shorten the signal or lower sample_rate)')
+            raise InputError(f'{where}: {t_end - t0:g} s at sample_rate '
+                             f'{1.0 / sample_period:g} Hz needs {count:.3g} samples, more '
+                             f'than the {MAX_SAMPLES:g} allowed (shorten the signal or lower '
+                             f'sample_rate)')
         n = int(math.floor((t_end - t0) / sample_period + 1e-9)) + 1
         grid = t0 + sample_period * np.arange(n)
         idx = np.searchsorted(self.t, grid + 1e-12 * sample_period, side='right') - 1

@@ -156,7 +156,7 @@ def check_outputs(inputs: Mapping[str, str | os.PathLike | None],
                      or (os.path.isdir(in_real) and _inside(real, in_real))
                      or _inside(in_real, real) and (kind == 'dir' or os.path.isdir(real)))
             if clash:
-                raise InputError(f'{flag}: {path}: would overwrite the input {in_flag} '
+                raise InputError(f'{flag}: {path}: must not overwrite the input {in_flag} '
                                  f'{in_path} (choose another output)')
         if real in seen:
             raise InputError(f'{flag}: {path}: the same path as {seen[real]}')

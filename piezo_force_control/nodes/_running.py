@@ -4,7 +4,9 @@
 - :func:`run_node` / :func:`run_nodes`: EventsExecutor (SingleThreadedExecutor if
   unavailable); SIGINT/SIGTERM end it cleanly with exit code 0; a node may end itself with
   :func:`request_shutdown`; a node started by the launcher stops when the launcher is gone
-  (:data:`~piezo_force_control.contract.PARENT_PID_ENV`).
+  (:data:`~piezo_force_control.contract.PARENT_PID_ENV`), and then removes the Fast DDS
+  shared-memory files the dead launcher can no longer remove (its own participant's, which
+  the nodes map as readers, and the domain's port files), once nobody alive maps them.
 - :func:`diagnostics_array`, :func:`publish_final_diagnostics`: the nodes' status.
 - :func:`close_executor`: detach, shut down, destroy, in the order that cannot hang.
 - :func:`wait_for_matched`, :func:`spin_until`, :func:`spin_rounds`: bounded waits, for
@@ -31,6 +33,7 @@ from rclpy.task import Future
 
 from ..contract import EXECUTOR_ENV, PARENT_PID_ENV
 from ..errors import InputError, one_line
+from ..fastdds import clean_shm, domain_shm_ports, shm_files_of
 
 __all__ = ['EXECUTOR_ENV', 'make_executor', 'run_node', 'run_nodes',
            'request_shutdown', 'diagnostics_array', 'publish_final_diagnostics',
@@ -132,6 +135,7 @@ class _Stopper:
         self._previous = {}
         self._parent_pid = parent_pid
         self._closed = False
+        self.parent_gone = False
         self.current = Future()
         self.round = 5.0                # s, longest spin before the loop looks again
 
@@ -161,6 +165,7 @@ class _Stopper:
                     if signum in (signal.SIGINT, signal.SIGTERM):
                         self.request(0, f'received {signal.Signals(signum).name}')
             elif self._parent_pid is not None and os.getppid() != self._parent_pid:
+                self.parent_gone = True
                 self.request(0, f'launcher (pid {self._parent_pid}) is gone')
 
     def spin(self, context) -> None:
@@ -285,12 +290,41 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | No
                     node.destroy_node()
                 except Exception:  # noqa: BLE001
                     pass
+        orphan_files = set()
+        if stopper is not None and stopper.parent_gone:
+            orphan_files = shm_files_of(os.getpid())     # the launcher's, among ours
         if stopper is not None:
             stopper.uninstall()
         rclpy.try_shutdown()
+        if orphan_files:
+            _sweep_after_launcher(orphan_files)
         if crash:   # last, so that it ends the node's stderr log
             print(crash, file=sys.stderr, end='', flush=True)
     return code
+
+
+#: s a node orphaned by its launcher waits for its peers to unmap the files it sweeps
+SWEEP_S = 3.0
+
+
+def _sweep_after_launcher(names: set[str]) -> None:
+    """After our own shutdown: remove the shm files of ``names`` and the domain's port
+    files that no live process locks or maps (a SIGKILLed launcher left them; the last
+    node to exit finds them unmapped)."""
+    domain = os.environ.get('ROS_DOMAIN_ID', '0') or '0'
+    domain_id = int(domain) if domain.isdigit() else None
+    ports = {f'fastrtps_port{p}' for p in domain_shm_ports(domain_id)} if domain_id is not None \
+        else set()
+    deadline = time.monotonic() + SWEEP_S      # the other nodes unmap as they exit
+    while True:
+        try:
+            clean_shm(domain_id, names, min_age=0.0)
+            left = (ports | names) & set(os.listdir('/dev/shm'))
+        except Exception:  # noqa: BLE001 - best effort, the node is exiting
+            return
+        if not left or time.monotonic() >= deadline:
+            return
+        time.sleep(0.1)
 
 
 def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,

@@ -1,0 +1,126 @@
+"""Faults of the process tree: the terminal's Ctrl-C on a node, a SIGKILLed launcher."""
+from __future__ import annotations
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _children(pid: int) -> list[int]:
+    """Every descendant of ``pid`` (from /proc/*/stat)."""
+    parents = {}
+    for name in os.listdir('/proc'):
+        if name.isdigit():
+            try:
+                with open(f'/proc/{name}/stat', encoding='ascii', errors='replace') as stat:
+                    parents[int(name)] = int(stat.read().rsplit(')', 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        kids = [p for p, pp in parents.items() if pp == parent]
+        out += kids
+        todo += kids
+    return out
+
+
+def _read_until(stream, text: str, timeout: float) -> str:
+    seen, deadline = '', time.monotonic() + timeout
+    while text not in seen and time.monotonic() < deadline:
+        ready, _, _ = select.select([stream], [], [], 0.5)
+        if ready:
+            chunk = os.read(stream.fileno(), 65536).decode(errors='replace')
+            if not chunk:
+                break
+            seen += chunk
+    return seen
+
+
+@pytest.mark.ros
+def test_ctrl_c_on_the_controller_is_quiet_in_every_process(ros_env, tmp_path):
+    """The controller as ``ros2 run`` starts it, its design worker and synthesis worker
+    alive; SIGINT to the whole process group (the terminal's Ctrl-C): exit 0, and no
+    KeyboardInterrupt traceback from any of the processes."""
+    from piezo_force_control.bringup.launch import find_executable
+    exe = find_executable('controller')
+    proc = subprocess.Popen([exe, '--ros-args', '--params-file',
+                             os.path.join(ROOT, 'config', 'controller.yaml')],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and len(_children(proc.pid)) < 2:
+            time.sleep(0.2)          # the designer and its synthesis worker
+        assert len(_children(proc.pid)) >= 2, _children(proc.pid)
+        time.sleep(2.0)              # workers past their imports
+        workers = _children(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    text = out.decode(errors='replace')
+    assert proc.returncode == 0, text[-2000:]
+    assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text[-3000:]
+    deadline = time.monotonic() + 10
+    while any(os.path.exists(f'/proc/{p}') for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in workers if os.path.exists(f'/proc/{p}')]
+
+
+@pytest.mark.ros
+@pytest.mark.xfail(reason='open (issue 11 item 5): the launcher\'s own segment is swept by its '
+                          'orphaned nodes, but port files of the domain are still left',
+                   strict=False)
+def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
+    """kill -9 of ``piezo-force bringup`` while its graph runs: its nodes notice, stop and
+    leave no shared-memory file of the domain (bounded wait)."""
+    from piezo_force_control.bringup.launch import DomainLease, child_environment
+    from piezo_force_control.fastdds import domain_shm_ports, shm_files_of
+    with DomainLease() as lease:
+        env = child_environment(domain_id=lease.id, log_dir=tmp_path / 'ros_log')
+        proc = subprocess.Popen([sys.executable, '-m', 'piezo_force_control.cli', 'bringup',
+                                 '--duration', '60', '--no-record', '--domain-id',
+                                 str(lease.id), '--log-dir', str(tmp_path / 'logs')],
+                                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                start_new_session=True, cwd=str(tmp_path))
+        try:
+            seen = _read_until(proc.stderr, 'all connections matched', 120)
+            assert 'all connections matched' in seen, seen
+            nodes = _children(proc.pid)
+            files = set().union(*(shm_files_of(p) for p in nodes))
+            assert files, 'the nodes map no Fast DDS shm file?'
+            proc.kill()
+            proc.wait(10)
+            deadline = time.monotonic() + 30
+            while [p for p in nodes if os.path.exists(f'/proc/{p}')] \
+                    and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert not [p for p in nodes if os.path.exists(f'/proc/{p}')]
+            ports = {f'fastrtps_port{p}' for p in domain_shm_ports(lease.id)}
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                present = set(os.listdir('/dev/shm'))
+                left = sorted(n for n in present
+                              if n in files or n.split('_el')[0].split('_sl')[0] in files
+                              or n.split('_el')[0].split('_sl')[0] in ports
+                              or n.removeprefix('sem.').removesuffix('_mutex') in ports)
+                if not left:
+                    break
+                time.sleep(0.2)
+            assert not left, left
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+            for pid in _children(proc.pid):
+                os.kill(pid, signal.SIGKILL)

@@ -11,12 +11,13 @@ stops the others; the error is one line, the exit code 1, the bag finalized.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
 
 from ..errors import InputError
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'start the gripper graph (cantilever, finger, controller, recorder), run, stop'
 
@@ -54,8 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..bringup.graph import run_graph
     from ..bringup.setup import GripperSetup
-    if args.duration is not None and not args.duration > 0:
-        raise InputError(f'--duration: must be > 0, got {args.duration!r}')
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f'--duration: must be > 0 s, got {args.duration:g}')
+    if args.gap is not None and not (math.isfinite(args.gap) and args.gap >= 0):
+        raise InputError(f'--gap: must be >= 0 m, got {args.gap:g}')
     bag = None
     if not args.no_record:
         bag = args.bag or time.strftime('bringup_%Y_%m_%d-%H_%M_%S')
@@ -69,10 +72,14 @@ def run(args: argparse.Namespace) -> int:
         domain = int(env)
     if not 0 <= domain <= 232:
         raise InputError(f'--domain-id: must be within 0..232, got {domain}')
+    inputs = {}
     for node in ('cantilever', 'finger', 'controller'):
         for path in getattr(args, f'{node}_params'):
             if not os.path.isfile(path):
                 raise InputError(f'--{node}-params: {path}: params file not found')
+            inputs[f'--{node}-params {path}'] = path
+    check_outputs(inputs, {'--bag': bag, '--json': args.json, '--log-dir': args.log_dir},
+                  directories=('--bag', '--log-dir'))
     setup = GripperSetup.default(
         object_preset=args.object, gap=args.gap, grasp=args.duration is None,
         extra_files={n: getattr(args, f'{n}_params') for n in

@@ -17,7 +17,7 @@ from ..bag import BagWriter
 from ..errors import InputError
 from ..recording import SIGNAL_TOPICS
 from ..ident.table import UNITS, read_npy_signal, read_table, unit_factor
-from ..files import write_json
+from ..files import check_outputs, write_json
 
 HELP = 'turn a DAQ table (CSV, whitespace columns, .npy) into a bag with the contract topics'
 
@@ -113,6 +113,8 @@ def _signals_from_npy(args) -> tuple[dict[str, np.ndarray], list[str]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_outputs({'TABLE': args.table, '--deflection-npy': args.deflection_npy},
+                  {'--out': args.out, '--json': args.json}, directories=('--out',))
     if os.path.exists(args.out):
         raise InputError(f'{args.out}: already exists (choose another --out or remove it)')
     if args.rate is not None and not (np.isfinite(args.rate) and args.rate > 0):
@@ -156,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
-        raise InputError(f'{args.table}: row {k + 1}: time must increase ({t[k]!r} after '
-                         f'{t[k - 1]!r})')
+        raise InputError(f'{args.table}: row {k + 1}: time must increase ({t[k]:g} after '
+                         f'{t[k - 1]:g})')
     if t[0] < 0:
         notes.append(f'time starts at {t[0]} s: shifted to 0')
         t = t - t[0]

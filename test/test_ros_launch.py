@@ -126,7 +126,9 @@ def test_stop_escalates_to_sigterm_sigkill_and_kills_the_group(tmp_path):
     ignore_all = ('import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); '
                   'signal.signal(signal.SIGTERM, signal.SIG_IGN); '
                   'print("up", flush=True); time.sleep(120)')
-    with Launcher(log_dir=tmp_path, stop_timeout=0.5) as launch:
+    # 2 s per stage: the shell that obeys SIGINT must be scheduled within it on a loaded
+    # machine (0.5 s failed twice in a full run at load 4-7)
+    with Launcher(log_dir=tmp_path, stop_timeout=2.0) as launch:
         stubborn = launch.start_command([sys.executable, '-c', ignore_int], name='stubborn')
         deaf = launch.start_command([sys.executable, '-c', ignore_all], name='deaf')
         # a shell whose child would outlive it if only the PID were killed

@@ -38,7 +38,7 @@ def domain_shm_ports(domain_id: int) -> range:
 
 def shm_files_of(pid: int) -> set[str]:
     """Names of the Fast DDS shared-memory files (in /dev/shm) that process ``pid`` maps."""
-    names = set()
+    names: set[str] = set()
     try:
         with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as maps:
             for line in maps:
@@ -96,15 +96,7 @@ def shm_mapped() -> set[str]:
     except OSError:
         return names
     for pid in pids:
-        try:
-            with open(f'/proc/{pid}/maps', encoding='utf-8', errors='replace') as maps:
-                for line in maps:
-                    start = line.find('/dev/shm/fastrtps_')
-                    if start >= 0:
-                        path = line[start:].rstrip('\n').removesuffix(' (deleted)')
-                        names.add(os.path.basename(path))
-        except OSError:
-            continue
+        names |= shm_files_of(int(pid))
     return names
 
 

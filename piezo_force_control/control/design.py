@@ -30,7 +30,7 @@ from .generalized_plant import generalized_plant
 from .nominal import nominal_from_params, resonance_frequency
 from .parameters import resolve_controller_params
 from .reduction import reduce_controller
-from .runtime import ForceController
+from .runtime import ForceController, runtime_options
 from .synthesis import HinfResult, closed_loop_norm, hinf_synthesis
 from .weights import Weights
 
@@ -112,12 +112,7 @@ class ControllerDesign:
 
     def controller(self, **overrides: Any) -> ForceController:
         """A :class:`ForceController` running ``K_discrete`` with the params' limits."""
-        p = self.params
-        options = dict(voltage_min=p['voltage_min'], voltage_max=p['voltage_max'],
-                       reference_min=p['reference_min'], max_force=p['max_force'],
-                       antiwindup=p['antiwindup.enabled'],
-                       antiwindup_bandwidth=p['antiwindup.bandwidth'],
-                       safe_voltage=p['safe_voltage'], name=self.kind)
+        options = runtime_options(self.params, self.kind)
         options.update(overrides)
         return ForceController.from_statespace(self.K_discrete, **options)
 

@@ -78,13 +78,9 @@ class DesignResult:
         """A :class:`ForceController` running this design with the params' limits, as
         :meth:`ControllerDesign.controller` builds it; ``params`` replaces the runtime
         limits (voltage, reference, safe voltage, anti-windup) without a new design."""
-        from .runtime import ForceController
+        from .runtime import ForceController, runtime_options
         p = dict(self.params) if params is None else {**self.params, **params}
-        options = dict(voltage_min=p['voltage_min'], voltage_max=p['voltage_max'],
-                       reference_min=p['reference_min'], max_force=p['max_force'],
-                       antiwindup=p['antiwindup.enabled'],
-                       antiwindup_bandwidth=p['antiwindup.bandwidth'],
-                       safe_voltage=p['safe_voltage'], name=self.kind)
+        options = runtime_options(p, self.kind)
         options.update(overrides)
         return ForceController(self.A, self.B, self.C, self.D, self.dt, **options)
 

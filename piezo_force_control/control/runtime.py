@@ -43,7 +43,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ['ForceController', 'bumpless_state', 'antiwindup_gain']
+__all__ = ['ForceController', 'bumpless_state', 'antiwindup_gain', 'runtime_options']
 
 try:  # pragma: no cover - exercised through the backend switch
     from numba import njit
@@ -486,3 +486,14 @@ class ForceController:
         force = np.asarray(force, float)
         reference = np.broadcast_to(np.asarray(reference, float), force.shape)
         return np.array([self.step(y, r) for y, r in zip(force, reference)])
+
+
+def runtime_options(params: Mapping[str, Any], kind: str) -> dict[str, Any]:
+    """The :class:`ForceController` options of resolved controller parameters: voltage and
+    reference limits (V, N), anti-windup, safe voltage (V)."""
+    p = params
+    return dict(voltage_min=p['voltage_min'], voltage_max=p['voltage_max'],
+                reference_min=p['reference_min'], max_force=p['max_force'],
+                antiwindup=p['antiwindup.enabled'],
+                antiwindup_bandwidth=p['antiwindup.bandwidth'],
+                safe_voltage=p['safe_voltage'], name=kind)

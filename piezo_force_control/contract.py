@@ -15,9 +15,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = ['Topic', 'VOLTAGE', 'FORCE', 'DEFLECTION', 'FORCE_REFERENCE', 'FINGER_REFERENCE',
-           'FINGER_POSITION', 'TIP_LOAD', 'GRASP_PHASE', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
+           'FINGER_POSITION', 'TIP_LOAD', 'GRASP_PHASE', 'GRASP_RESULT', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
            'DATA_TOPICS', 'RECORDED_TOPICS', 'absolute', 'DATA_QOS_DEPTH', 'PHASE_QOS_DEPTH',
-           'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV']
+           'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV', 'GRASP_SERVICE',
+           'RELEASE_SERVICE', 'ENABLE_SERVICE']
 
 
 @dataclass(frozen=True)
@@ -47,19 +48,22 @@ TIP_LOAD = Topic('cantilever/tip_load', 'std_msgs/msg/Float64',
                  'a load hung at the tip (the weight test), N; simulation and identification')
 GRASP_PHASE = Topic('grasp/phase', 'std_msgs/msg/String',
                     "the grasp sequence's phase, or 'aborted: <reason>' (transient local)")
+GRASP_RESULT = Topic('grasp/result', 'std_msgs/msg/String',
+                     'each grasp\'s outcome as JSON: reached (with its step figures), released '
+                     'or aborted (with the reason) (transient local)')
 CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'sim time, when simulating')
 DIAGNOSTICS = Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
                     "every node's counters and state")
 
 #: every topic of the contract
 TOPICS = (VOLTAGE, FORCE, DEFLECTION, FORCE_REFERENCE, FINGER_REFERENCE, FINGER_POSITION,
-          TIP_LOAD, GRASP_PHASE, CLOCK, DIAGNOSTICS)
+          TIP_LOAD, GRASP_PHASE, GRASP_RESULT, CLOCK, DIAGNOSTICS)
 #: the sampled signals of a recording (what identify, import and diagnose read)
 DATA_TOPICS = (VOLTAGE, FORCE, DEFLECTION, FORCE_REFERENCE, FINGER_REFERENCE,
                FINGER_POSITION, TIP_LOAD)
 #: what bringup's recorder records (the lockstep data, the phase, the clock, diagnostics)
 RECORDED_TOPICS = (VOLTAGE, FORCE, DEFLECTION, FORCE_REFERENCE, FINGER_REFERENCE,
-                   FINGER_POSITION, GRASP_PHASE, CLOCK, DIAGNOSTICS)
+                   FINGER_POSITION, GRASP_PHASE, GRASP_RESULT, CLOCK, DIAGNOSTICS)
 
 
 def absolute(topic: Topic | str, namespace: str = '') -> str:
@@ -75,6 +79,12 @@ def absolute(topic: Topic | str, namespace: str = '') -> str:
 DATA_QOS_DEPTH = 100
 #: QoS of ``grasp/phase``: reliable, transient local, keep last this many
 PHASE_QOS_DEPTH = 10
+
+#: the controller's services (private names, std_srvs): start a commanded grasp
+#: (Trigger), release it (Trigger), hand the voltage over (SetBool)
+GRASP_SERVICE = '~/grasp'
+RELEASE_SERVICE = '~/release'
+ENABLE_SERVICE = '~/enable'
 
 #: set by the launcher for its nodes: a node stops when that process is gone, so a killed
 #: launcher leaves no orphan

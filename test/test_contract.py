@@ -175,7 +175,9 @@ def test_controller_node_is_wired_by_the_contract(ros_context):
     assert topics == {key: contract.absolute(topic, NAMESPACE) for key, topic in (
         ('force', contract.FORCE), ('reference', contract.FORCE_REFERENCE),
         ('voltage', contract.VOLTAGE), ('clock', contract.CLOCK),
-        ('finger_reference', contract.FINGER_REFERENCE), ('phase', contract.GRASP_PHASE))}
+        ('finger_reference', contract.FINGER_REFERENCE), ('phase', contract.GRASP_PHASE),
+        ('result', contract.GRASP_RESULT))}
     assert published == _expected(contract.FORCE_REFERENCE, contract.FINGER_REFERENCE,
-                                  contract.GRASP_PHASE, contract.DIAGNOSTICS)
+                                  contract.GRASP_PHASE, contract.GRASP_RESULT,
+                                  contract.DIAGNOSTICS)
     assert subscribed == _expected(contract.FORCE)

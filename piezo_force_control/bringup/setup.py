@@ -152,7 +152,13 @@ class GripperSetup:
 
     @property
     def grasp(self) -> bool:
-        return bool(self.grasp_params().get('grasp.enabled', False))
+        params = self.grasp_params()
+        return bool(params.get('grasp.enabled', False) or params.get('grasp.commanded', False))
+
+    @property
+    def commanded(self) -> bool:
+        """Grasps on request (``grasp.commanded``): the run ends when stopped, not at done."""
+        return bool(self.grasp_params().get('grasp.commanded', False))
 
     def sample_period(self) -> float:
         return 1.0 / float(self.params('cantilever').get('sample_rate', 10000.0))

@@ -38,12 +38,24 @@ Phases::
   lost for ``lost_time`` while holding: the force controller goes to its safe voltage at
   once and the finger reference jumps to ``open_position`` (the finger's notch keeps the
   jump from ringing); :attr:`GraspSequencer.reason` says why. Final, like ``done``.
+
+Commanded grasps (``grasp.commanded``, for a larger graph: the controller's ``~/grasp``
+and ``~/release`` services): the sequencer waits in ``idle`` for
+:meth:`GraspSequencer.command` ``('grasp')``, holds until ``('release')``, and a new
+``'grasp'`` from ``done`` or ``aborted`` approaches again (any number of grasps). A
+``('setpoint', N)`` while regulating or holding ramps the set-point over
+``force_ramp_time``. A command is applied between two samples (before the next
+:meth:`~GraspSequencer.step`) and logged with that sample in
+:attr:`GraspSequencer.commands`, so a run can be replayed sample for sample
+(:meth:`GraspSequencer.replay`). Each grasp's outcome (``reached`` at the end of the step
+window with its Fig. 15 figures, then ``released`` or ``aborted``) is appended to
+:attr:`GraspSequencer.results`.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -52,7 +64,7 @@ from .. import contract
 from ..errors import InputError
 from ..params import ParamSpec, finite, non_negative, positive, resolve_params
 
-__all__ = ['PHASES', 'PHASE_CODES', 'GraspCommand', 'GraspSequencer',
+__all__ = ['PHASES', 'PHASE_CODES', 'COMMANDS', 'GraspCommand', 'GraspSequencer',
            'grasp_parameter_specs', 'grasp_figures', 'multisine_magnitude', 'PREFIX']
 
 PREFIX = 'grasp.'
@@ -62,6 +74,12 @@ PHASE_CODES = {name: i for i, name in enumerate(PHASES)}
 #: phases in which the force controller regulates (else: safe voltage)
 REGULATING = frozenset({'regulate', 'hold', 'analysis', 'release', 'open'})
 FINISHED = frozenset({'done', 'aborted'})
+#: commands of a commanded grasp (:meth:`GraspSequencer.command`)
+COMMANDS = ('grasp', 'release', 'setpoint', 'max_force', 'abort')
+#: phases from which a commanded grasp may start
+STARTABLE = frozenset({'idle', 'done', 'aborted'})
+#: phases in which a commanded grasp holds the object (release and set-point changes)
+HOLDING = frozenset({'regulate', 'hold'})
 
 
 def _count(value: Any) -> str | None:
@@ -74,6 +92,11 @@ def grasp_parameter_specs() -> list[ParamSpec]:
     return [
         ParamSpec(p + 'enabled', False, '', 'run the grasp sequence (the controller node '
                   f'then publishes {contract.FINGER_REFERENCE} and {contract.FORCE_REFERENCE})'),
+        ParamSpec(p + 'commanded', False, '', 'grasps on request (the controller\'s ~/grasp '
+                  'and ~/release services): wait in idle, hold until released, any number '
+                  'of grasps; implies enabled'),
+        ParamSpec(p + 'force_ramp_time', 1e-2, 's', 'commanded: a set-point change while '
+                  'holding ramps over this long', (positive,)),
         ParamSpec(p + 'force_setpoint', 8e-3, 'N', 'force to squeeze the object with '
                   '(Fig. 15: 8 mN)', (positive,)),
         ParamSpec(p + 'max_force', 15e-3, 'N', 'a measured force above this at any moment '
@@ -178,8 +201,10 @@ class GraspSequencer:
         def n(seconds: float) -> int:
             return int(round(seconds / T))
 
+        self.commanded = bool(p['commanded'])
         self.setpoint = p['force_setpoint']
         self.max_force = p['max_force']
+        self.n_ramp = max(1, n(p['force_ramp_time']))
         self.threshold = p['contact_threshold']
         self.open_position = p['open_position']
         self.approach_step = p['approach_speed'] * T        # m per sample
@@ -220,6 +245,15 @@ class GraspSequencer:
         self.events: list[tuple[int, str]] = [(0, 'idle')]
         self.finger_reference = self.open_position
         self.force_reference = 0.0
+        #: accepted commands: (sample before whose step it was applied, name, value)
+        self.commands: list[tuple[int, str, float | None]] = []
+        #: each grasp's outcomes (dicts: reached, then released or aborted)
+        self.results: list[dict[str, Any]] = []
+        self.grasps = 1 if not self.commanded else 0    # grasps started
+        self._new_grasp()
+
+    def _new_grasp(self) -> None:
+        """The per-grasp state, at the start of each (commanded) grasp."""
         self._above = 0
         self._below = 0
         self.contact_sample: int | None = None
@@ -228,6 +262,9 @@ class GraspSequencer:
         self.peak_force = 0.0
         self._open_count = 0
         self._at_limit = 0
+        self._window: list[float] = []    # N, the force samples of the step window
+        self._ramp: tuple[float, float, int] | None = None   # (from, to, start sample)
+        self._reached: dict[str, Any] | None = None
 
     @property
     def finished(self) -> bool:
@@ -260,6 +297,97 @@ class GraspSequencer:
         self.force_reference = 0.0
         self.finger_reference = self.open_position
         self._enter('aborted')
+        self._result('aborted', reason=reason)
+
+    # --- commands (commanded grasps) -----------------------------------------------
+    def command(self, name: str, value: float | None = None) -> str:
+        """Apply ``name`` (one of :data:`COMMANDS`) before the next sample's step.
+
+        Returns '' if accepted (logged in :attr:`commands`), else the reason it is
+        refused (nothing changes). ``'grasp'``: from idle, done or aborted, approach;
+        ``'release'``: while regulating or holding; ``'setpoint'`` (N): ramped while
+        holding, else the next grasp's; ``'max_force'`` (N): the abort limit;
+        ``'abort'``: the safe state now (value unused; the reason is 'commanded').
+        """
+        refusal = self._refusal(name, value)
+        if refusal:
+            return refusal
+        k = self.k
+        if name == 'grasp':
+            self.grasps += 1
+            self._new_grasp()
+            self.reason = ''
+            self.finger_reference = self.open_position
+            self._enter('approach')
+        elif name == 'release':
+            if self._ramp is not None:        # release from where the ramp is
+                self.setpoint = self.force_reference
+                self._ramp = None
+            self._enter('release')
+        elif name == 'setpoint':
+            if self.phase in HOLDING:
+                self._ramp = (self.force_reference, float(value), k)
+            self.setpoint = float(value)
+        elif name == 'max_force':
+            self.max_force = float(value)
+        else:
+            self.abort('commanded abort')
+        self.commands.append((k, name, None if value is None else float(value)))
+        return ''
+
+    def _refusal(self, name: str, value: float | None) -> str:
+        """Why ``command(name, value)`` is refused now ('' if it is not)."""
+        phase = self.phase
+        if name not in COMMANDS:
+            return f'unknown command {name!r} (one of {", ".join(COMMANDS)})'
+        if name in ('grasp', 'release') and not self.commanded:
+            return 'grasps are scripted (grasp.commanded is false)'
+        if name == 'grasp' and phase not in STARTABLE:
+            return f'a grasp is under way (phase {phase}): release it first'
+        if name == 'release' and phase not in HOLDING:
+            return f'nothing held to release (phase {phase})'
+        if name in ('setpoint', 'max_force'):
+            if value is None or not math.isfinite(value) or value <= 0:
+                return f'{name}: must be a finite force > 0 N, got {value!r}'
+            setpoint = value if name == 'setpoint' else self.setpoint
+            limit = value if name == 'max_force' else self.max_force
+            if setpoint >= limit:
+                return (f'force_setpoint {setpoint:.6g} N must be < max_force '
+                        f'{limit:.6g} N')
+            if setpoint <= self.threshold:
+                return (f'force_setpoint {setpoint:.6g} N must be > contact_threshold '
+                        f'{self.threshold:.6g} N')
+        return ''
+
+    def replay(self, commands) -> Callable[[int], None]:
+        """An ``on_step(k)`` for :func:`~piezo_force_control.sim.gripper.run_gripper`
+        that applies ``commands`` ((sample, name, value), as :attr:`commands` logs them)
+        at their samples: the in-process twin of a commanded graph run."""
+        pending: dict[int, list] = {}
+        for k, name, value in commands:
+            pending.setdefault(int(k), []).append((name, value))
+
+        def on_step(k: int) -> None:
+            for name, value in pending.get(k, ()):
+                refusal = self.command(name, value)
+                if refusal:
+                    raise InputError(f'replay: sample {k}: {name}: {refusal}')
+        return on_step
+
+    def _result(self, outcome: str, **extra: Any) -> None:
+        """Append this grasp's ``outcome`` (reached, released, aborted) to :attr:`results`."""
+        out: dict[str, Any] = {'grasp': self.grasps, 'outcome': outcome,
+                               'sample': self.k, 't_s': self.k * self.T,
+                               'setpoint_n': self.setpoint, 'max_force_n': self.max_force,
+                               'peak_force_n': self.peak_force,
+                               'contact_sample': self.contact_sample,
+                               'step_sample': self.step_sample}
+        if self._reached is not None:
+            out.update({key: self._reached[key] for key in
+                        ('response_time_s', 'overshoot', 'static_error', 'step_peak_force_n',
+                         'step_setpoint_n')})
+        out.update(extra)
+        self.results.append(out)
 
     # --- one sample -------------------------------------------------------------------
     def step(self, force: float) -> GraspCommand:
@@ -269,6 +397,8 @@ class GraspSequencer:
         k = self.k
         if force > self.peak_force:
             self.peak_force = force
+        if self.phase == 'regulate':
+            self._window.append(force)
         if self.phase != 'aborted' and force > self.max_force:
             self.abort(f'force {force:.6g} N > max_force {self.max_force:.6g} N at '
                        f't = {k * self.T:.4f} s in phase {self.phase}')
@@ -281,7 +411,7 @@ class GraspSequencer:
     def _transitions(self, k: int, force: float) -> None:
         phase = self.phase
         age = k - self._entered
-        if phase == 'idle' and age >= self.n_start:
+        if phase == 'idle' and age >= self.n_start and not self.commanded:
             self._enter('approach')
         elif phase == 'approach':
             self._above = self._above + 1 if force > self.threshold else 0
@@ -302,12 +432,13 @@ class GraspSequencer:
             self._enter('regulate')
         elif phase == 'regulate' and age >= self.n_regulate:
             self._enter('hold')
+            self._step_result()
         elif phase in ('hold', 'analysis'):
             self._below = self._below + 1 if force < 0.5 * self.threshold else 0
             if self._below >= self.n_lost:
                 self.abort(f'contact lost at t = {k * self.T:.4f} s (force {force:.4g} N '
                            f'for {self.p["lost_time"]:g} s)')
-            elif phase == 'hold' and age >= self.n_hold:
+            elif phase == 'hold' and age >= self.n_hold and not self.commanded:
                 self._enter('analysis' if self.n_analysis else 'release')
             elif phase == 'analysis' and age >= self.n_run_in + self.n_analysis:
                 self._enter('release')
@@ -318,6 +449,19 @@ class GraspSequencer:
             self._open_count += 1
             if self._open_count > self.n_open_settle:
                 self._enter('done')       # the force controller goes to its safe voltage
+                self._result('released')
+
+    def _step_result(self) -> None:
+        """The step window is over: its Fig. 15 figures, the grasp's 'reached' result."""
+        window = np.asarray(self._window, float)
+        figures = grasp_figures(np.arange(window.size) * self.T, window, 0, window.size,
+                                self.setpoint) if window.size > 1 else {}
+        self._reached = {'response_time_s': figures.get('response_time_s', math.nan),
+                         'overshoot': figures.get('overshoot', math.nan),
+                         'static_error': figures.get('static_error', math.nan),
+                         'step_peak_force_n': figures.get('peak_force_n', math.nan),
+                         'step_setpoint_n': self.setpoint}
+        self._result('reached')
 
     def _outputs(self, k: int) -> None:
         phase = self.phase
@@ -326,7 +470,17 @@ class GraspSequencer:
             self.finger_reference = min(self.travel_limit,
                                         self.finger_reference + self.approach_step)
         elif phase in ('regulate', 'hold'):
-            self.force_reference = self.setpoint
+            ramp = self._ramp
+            if ramp is None:
+                self.force_reference = self.setpoint
+            else:                                # a commanded set-point change
+                start, target, k0 = ramp
+                frac = (k - k0 + 1) / self.n_ramp
+                if frac >= 1.0:
+                    self._ramp = None
+                    self.force_reference = target
+                else:
+                    self.force_reference = start + (target - start) * frac
         elif phase == 'analysis':             # (it ends at age n_run_in + n_analysis)
             self.force_reference = float(self._analysis_reference[age])
         elif phase == 'release':

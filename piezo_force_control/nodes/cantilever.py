@@ -46,13 +46,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
 from .. import contract
 from ..errors import InputError
 from ..physics import NODE_SPECS, CantileverPlant
+from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
 from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
@@ -114,8 +114,9 @@ class _Input:
         self.missing = 0          # steps taken without an answer (timeout)
 
 
-class CantileverNode(Node):
-    """The simulated force cantilever (see the module docstring)."""
+class CantileverNode(ManagedNode):
+    """The simulated force cantilever (see the module docstring); managed
+    (:mod:`~piezo_force_control.nodes._lifecycle`): it starts and steps only while active."""
 
     def __init__(self, **kwargs):
         super().__init__('cantilever', **kwargs)
@@ -170,6 +171,7 @@ class CantileverNode(Node):
         self._timer = None
         self._start_timer = self._steady_timer(0.005, self._try_start)
         self._diag_timer = self._steady_timer(1.0, self.publish_diagnostics)
+        self.init_lifecycle()
         self.get_logger().info(
             f'cantilever ready: {self.mode}, {self.plant.params["sample_rate"]:g} Hz, '
             f'object {self.plant.params["object.preset"]}, seed {self.plant.seed}')
@@ -216,7 +218,17 @@ class CantileverNode(Node):
                         self.deflection_pub.get_subscription_count())
         return self.voltage_sub.get_publisher_count() >= 1 and listening >= 1
 
+    def _lifecycle_activate(self) -> str:
+        """Resume a lockstep paused by a deactivation, if its inputs are all in."""
+        if self.started and not self.finished and self.mode == 'lockstep' and all(
+                item.ready for item in self._awaited_inputs):
+            self.lifecycle_active = True
+            self._step()
+        return ''
+
     def _try_start(self) -> None:
+        if not self.lifecycle_active:
+            return
         waited = time.monotonic() - self._created
         if not self._matched():
             if waited < self.params.node['start_timeout']:
@@ -305,7 +317,7 @@ class CantileverNode(Node):
                                       f'{self.tip_load!r} N')
 
     def _check_timeout(self) -> None:
-        if self.finished or not self.started:
+        if self.finished or not self.started or not self.lifecycle_active:
             return
         if time.monotonic() - self._wait_start >= self.params.node['lockstep_timeout']:
             for item in self._awaited_inputs:
@@ -333,6 +345,8 @@ class CantileverNode(Node):
         return sample
 
     def _step(self) -> None:
+        if not self.lifecycle_active:           # inactive: the lockstep pauses here
+            return
         sample = self._step_plant()
         if sample is not None:
             self._publish_sample(sample)

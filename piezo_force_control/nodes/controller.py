@@ -12,6 +12,16 @@ Topics (relative names, so a namespace or remap moves them):
 - service ``~/enable`` (std_srvs/SetBool): hand ``cantilever/voltage`` over to another
   node (False: publish nothing) and take it back (True: bumpless from the voltage the
   other node applied last). Same as setting the ``enabled`` parameter.
+- commanded grasps (``grasp.commanded``): services ``~/grasp`` and ``~/release``
+  (std_srvs/Trigger: start a grasp at ``grasp.force_setpoint``, release it; refused with
+  the reason when unsafe or out of order), the parameters ``grasp.force_setpoint``
+  (ramped while holding) and ``grasp.max_force`` (at most the controller's
+  ``max_force``); the phase on ``grasp/phase``, each outcome as JSON on ``grasp/result``
+  (both transient local) and in ``/diagnostics`` (``<name>: grasp``). Every command is
+  applied at the next sample boundary and logged with its sample
+  (:mod:`~piezo_force_control.control.grasp`).
+- managed (``managed:=true``, :mod:`~piezo_force_control.nodes._lifecycle`): inactive,
+  every sample is answered with the safe voltage and the finger open.
 
 Clock modes (``clock_mode``, fixed while running):
 
@@ -53,9 +63,8 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from .. import contract
 from ..control.parameters import controller_parameter_specs, resolve_controller_params
@@ -68,6 +77,7 @@ from ..errors import one_line
 from ._running import run_node, run_nodes
 from ..control.designer import DesignResult, DesignWorker, design_in_process
 from .controller_loop import ControlLoop
+from ._lifecycle import ManagedNode
 
 __all__ = ['ControllerNode', 'NODE_SPECS', 'RUNTIME_LIMITS', 'SCHEME_ENV', 'SCHEMES', 'main']
 
@@ -137,6 +147,8 @@ NODE_NAMES = frozenset(spec.name for spec in NODE_SPECS)
 #: controller parameters applied without a new design (the runtime's limits)
 RUNTIME_LIMITS = frozenset({'voltage_min', 'voltage_max', 'reference_min', 'max_force',
                             'safe_voltage', 'antiwindup.enabled', 'antiwindup.bandwidth'})
+#: the grasp parameters a commanded grasp takes while running
+COMMANDED_PARAMS = frozenset({GRASP_PREFIX + 'force_setpoint', GRASP_PREFIX + 'max_force'})
 #: shortest interval between two /diagnostics messages, s (changes come in bursts)
 DIAGNOSTICS_MIN_INTERVAL = 0.05
 #: s, Python's GIL switch interval in this process (default 5 ms): the longest the loop
@@ -152,7 +164,7 @@ def _load_reference_table(path: str) -> tuple[list[float], list[float]] | None:
     return [float(t) for t in signal.t], [float(v) for v in signal.values]
 
 
-class ControllerNode(Node):
+class ControllerNode(ManagedNode):
     """The force controller (see the module docstring)."""
 
     def __init__(self, **kwargs):
@@ -197,7 +209,7 @@ class ControllerNode(Node):
             ('force', contract.FORCE), ('reference', contract.FORCE_REFERENCE),
             ('voltage', contract.VOLTAGE), ('clock', contract.CLOCK),
             ('finger_reference', contract.FINGER_REFERENCE),
-            ('phase', contract.GRASP_PHASE))}
+            ('phase', contract.GRASP_PHASE), ('result', contract.GRASP_RESULT))}
         self.loop = ControlLoop(
             name=f'_{self.get_name()}_loop', namespace=self.get_namespace(),
             topics=topics, controller=self.controller, mode=self.mode,
@@ -210,8 +222,15 @@ class ControllerNode(Node):
         inner = add_param_validator(self, self.specs, self._apply_changes)
         self.remove_on_set_parameters_callback(inner)
         self.add_on_set_parameters_callback(lambda params: self._count_result(inner(params)))
-        self.enable_srv = self.create_service(SetBool, '~/enable', self._on_enable)
+        self.enable_srv = self.create_service(SetBool, contract.ENABLE_SERVICE,
+                                              self._on_enable)
+        self.grasp_srv = self.create_service(Trigger, contract.GRASP_SERVICE,
+                                             lambda req, res: self._trigger('grasp', res))
+        self.release_srv = self.create_service(Trigger, contract.RELEASE_SERVICE,
+                                               lambda req, res: self._trigger('release', res))
         self._clock_shared = self.mode == 'lockstep' and self._share_clock_subscription()
+        self.init_lifecycle()
+        self.loop.active = self.lifecycle_active
         if self.scheme != 'one-executor':        # else run_nodes spins it with this node
             self.loop.start()
         self._diag_thread = threading.Thread(target=self._diagnostics_loop,
@@ -228,7 +247,7 @@ class ControllerNode(Node):
 
     def _make_sequencer(self, grasp: dict, dt: float) -> GraspSequencer | None:
         """The grasp sequence (``grasp.enabled``), at the controller's sample period."""
-        if not grasp[GRASP_PREFIX + 'enabled']:
+        if not (grasp[GRASP_PREFIX + 'enabled'] or grasp[GRASP_PREFIX + 'commanded']):
             return None
         if self.mode != 'lockstep':
             raise InputError(f'{self.get_name()}: grasp.enabled: the grasp sequence runs in '
@@ -282,6 +301,10 @@ class ControllerNode(Node):
                         and v != self.ctrl_params[k]}
         if not node_changes and not ctrl_changes and not grasp_changes:
             return
+        commanded = self.sequencer is not None and self.sequencer.commanded
+        if commanded and grasp_changes and set(grasp_changes) <= COMMANDED_PARAMS:
+            self._command_grasp_params(grasp_changes, where)
+            grasp_changes = {}
         if grasp_changes:
             name = sorted(grasp_changes)[0]
             raise InputError(f'{where}: {name}: the grasp sequence is fixed while the node '
@@ -324,6 +347,57 @@ class ControllerNode(Node):
         self._diag_event.set()
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{k}={v!r}' for k, v in {**node_changes, **ctrl_changes}.items()))
+
+    def _command_grasp_params(self, changes: dict, where: str) -> None:
+        """``grasp.force_setpoint`` / ``grasp.max_force`` of a commanded grasp: checked
+        (max_force at most the controller's), applied at the next sample (the set-point
+        ramped while holding), or InputError with the sequencer's reason."""
+        limit = changes.get(GRASP_PREFIX + 'max_force')
+        if limit is not None and limit > self.ctrl_params['max_force']:
+            raise InputError(f'{where}: {GRASP_PREFIX}max_force: must be <= the '
+                             f'controller\'s max_force {self.ctrl_params["max_force"]:.6g} N, '
+                             f'got {limit!r}')
+        order = [(GRASP_PREFIX + 'force_setpoint', 'setpoint'),
+                 (GRASP_PREFIX + 'max_force', 'max_force')]
+        if limit is not None and limit > self.sequencer.max_force:
+            order.reverse()                 # a higher limit first, then the set-point
+        for param, command in order:
+            if param in changes:
+                ok, message = self.loop.submit(command, float(changes[param]),
+                                               need_active=False)
+                if not ok:
+                    raise InputError(f'{where}: {param}: {message}')
+                self.grasp_params[param] = changes[param]
+                self.get_logger().info(f'{param}: {message}')
+
+    def _trigger(self, command: str, response):
+        """``~/grasp``, ``~/release``: the command at the next sample, or the reason not."""
+        ok, message = self.loop.submit(command)
+        response.success = bool(ok)
+        response.message = message
+        (self.get_logger().info if ok else self.get_logger().warning)(
+            f'{command}: {message}' if ok else f'{command} refused: {message}')
+        return response
+
+    # --- lifecycle --------------------------------------------------------------------
+    def _lifecycle_configure(self) -> str:
+        """The design was made (and checked) at start; a cleanup reset the grasp."""
+        return ''
+
+    def _lifecycle_activate(self) -> str:
+        self.loop.active = True
+        self._diag_event.set()
+        return ''
+
+    def _lifecycle_deactivate(self) -> str:
+        self.loop.deactivate('controller deactivated')
+        self._diag_event.set()
+        return ''
+
+    def _lifecycle_cleanup(self) -> str:
+        if self.sequencer is not None:
+            self.loop.post(self.sequencer.reset)
+        return ''
 
     def _count_result(self, result: SetParametersResult) -> SetParametersResult:
         """Every refusal (a bad value included) counts and shows on /diagnostics."""
@@ -506,6 +580,27 @@ class ControllerNode(Node):
             return DiagnosticStatus.WARN, message + '; ' + d.warnings[0], values
         return DiagnosticStatus.OK, message, values
 
+    def grasp_status(self) -> tuple[int, str, dict[str, Any]]:
+        """(level, message, values) of the grasp sequence: phase, the last outcome."""
+        import json
+        seq = self.sequencer
+        results = list(seq.results)
+        last = results[-1] if results else None
+        values = {'phase': seq.phase, 'reason': seq.reason, 'commanded': seq.commanded,
+                  'active': self.loop.active, 'grasps': seq.grasps,
+                  'results': len(results), 'setpoint_N': seq.setpoint,
+                  'max_force_N': seq.max_force,
+                  'last_result': json.dumps(last, default=str) if last else ''}
+        message = f'phase {seq.phase}' + (f' ({seq.reason})' if seq.reason else '')
+        if last is not None:
+            message += f'; grasp {last["grasp"]}: {last["outcome"]}'
+        if not self.loop.active:
+            return DiagnosticStatus.WARN, 'inactive: safe voltage, finger open; ' + message, \
+                values
+        if seq.phase == 'aborted':
+            return DiagnosticStatus.WARN, message, values
+        return DiagnosticStatus.OK, message, values
+
     def publish_diagnostics(self) -> None:
         self._sync_clock()
         array = DiagnosticArray()
@@ -515,8 +610,10 @@ class ControllerNode(Node):
                                                                         1_000_000_000)
         else:
             array.header.stamp = self.get_clock().now().to_msg()
-        for suffix, (level, message, values) in (('force loop', self.loop_status()),
-                                                 ('design', self.design_status())):
+        parts = [('force loop', self.loop_status()), ('design', self.design_status())]
+        if self.sequencer is not None:
+            parts.append(('grasp', self.grasp_status()))
+        for suffix, (level, message, values) in parts:
             status = DiagnosticStatus()
             status.level = level
             status.name = f'{self.get_name()}: {suffix}'

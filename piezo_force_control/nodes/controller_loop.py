@@ -33,6 +33,7 @@ plant's own lockstep timeout.
 from __future__ import annotations
 
 import bisect
+import json
 import math
 import threading
 import time
@@ -82,6 +83,11 @@ def _set_data(msg, value) -> None:
     msg.data = value
 
 
+def _json_value(value):
+    """numpy scalars in a result as plain numbers."""
+    return value.item() if hasattr(value, 'item') else str(value)
+
+
 
 
 @dataclass(slots=True)
@@ -122,6 +128,9 @@ class _GraspOutputs:
     reference_pub: Any = None
     finger_pub: Any = None
     phase_pub: Any = None
+    result_pub: Any = None
+    results: int = 0                     #: results published
+    commands: int = 0                    #: commands already in a published result
 
 
 @dataclass(slots=True)
@@ -187,6 +196,9 @@ class ControlLoop(Node):
         self.reference = float(reference)        # N, latest set-point (param or topic)
         self.reference_table: tuple[list[float], list[float]] | None = None
         self.enabled = bool(enabled)
+        #: lifecycle: False (inactive) answers every sample with the safe voltage, the
+        #: finger open, the grasp sequence not stepped and its commands refused
+        self.active = True
         self._commands: deque = deque()
         self._init_counters()
         self._init_sample_state(controller)
@@ -258,6 +270,7 @@ class ControlLoop(Node):
             grasp.finger_pub = self.create_publisher(
                 Float64, self.topics['finger_reference'], VOLTAGE_QOS)
             grasp.phase_pub = self.create_publisher(String, self.topics['phase'], PHASE_QOS)
+            grasp.result_pub = self.create_publisher(String, self.topics['result'], PHASE_QOS)
             grasp.finger_reference = grasp.sequencer.finger_reference
             return self._on_force_grasp
         self.reference_sub = self.create_subscription(
@@ -464,6 +477,10 @@ class ControlLoop(Node):
         if k is None:
             return
         ctrl = self.ctrl
+        if not self.active:                                  # lifecycle: inactive
+            self._after_step(k, stamp)
+            self._answer(stamp, ctrl.hold(), None, t0, 0)
+            return
         if fx - fx == 0.0:                                   # finite
             self.last_valid_ns = stamp
             if self.sensor_state != 'ok':
@@ -496,13 +513,16 @@ class ControlLoop(Node):
         ctrl = self.ctrl
         grasp = self.grasp
         s0 = time.perf_counter_ns()
-        cmd = grasp.sequencer.step(fx)
-        r, p = cmd.force_reference, cmd.finger_reference
+        if not self.active:           # lifecycle: inactive: safe voltage, finger open
+            r, p, hold = 0.0, grasp.sequencer.open_position, True
+        else:
+            cmd = grasp.sequencer.step(fx)
+            r, p, hold = cmd.force_reference, cmd.finger_reference, cmd.hold
         if fx - fx == 0.0:
             self.last_valid_ns = stamp
             if self.sensor_state != 'ok':
                 self._set_sensor('ok', '')
-            v = ctrl.hold() if cmd.hold else ctrl.step(fx, r)
+            v = ctrl.hold() if hold else ctrl.step(fx, r)
         else:
             self.nan_samples += 1
             if stamp - self.last_valid_ns >= self.sensor_timeout_ns:
@@ -511,13 +531,16 @@ class ControlLoop(Node):
             else:
                 if self.sensor_state in ('ok', 'waiting'):
                     self._set_sensor('invalid', 'non-finite force sample: last voltage held')
-                v = ctrl.hold() if cmd.hold else ctrl.step(fx, r)
+                v = ctrl.hold() if hold else ctrl.step(fx, r)
         s1 = time.perf_counter_ns()
         grasp.force_reference, grasp.finger_reference = r, p
         self._after_step(k, stamp)
         self._answer(stamp, v, (r, p), t0, s1 - s0)
-        if grasp.sequencer.phase != grasp.phase:
+        seq = grasp.sequencer
+        if seq.phase != grasp.phase:
             self._publish_phase()              # after this sample's answer went out
+        if len(seq.results) != grasp.results:
+            self._publish_results()
 
     def _publish_references(self, force_reference: float, finger_reference: float) -> None:
         grasp = self.grasp
@@ -531,6 +554,76 @@ class ControlLoop(Node):
         text = f'{seq.phase}: {seq.reason}' if seq.reason else seq.phase
         grasp.phase_pub.publish(String(data=text))
         self.notify()
+
+    def _publish_results(self) -> None:
+        """The sequencer's new results on ``grasp/result`` (JSON), each with the commands
+        applied since the previous one ([sample, name, value]: a replay script)."""
+        grasp = self.grasp
+        seq = grasp.sequencer
+        for result in seq.results[grasp.results:]:
+            out = dict(result)
+            out['commands'] = [list(c) for c in seq.commands[grasp.commands:]]
+            grasp.commands = len(seq.commands)
+            grasp.result_pub.publish(String(data=json.dumps(out, default=_json_value)))
+        grasp.results = len(seq.results)
+        self.notify()
+
+    # --- grasp commands (from the controller's services and parameters) -------------
+    def submit(self, name: str, value: float | None = None, *, timeout: float = 2.0,
+               need_active: bool = True) -> tuple[bool, str]:
+        """Apply a grasp command at the next sample boundary (in the loop thread, before
+        that sample's step): (accepted, message). Waits (bounded) for that sample; the
+        command is dropped if none comes in ``timeout`` s. Thread: any but the loop's
+        (in the one-executor scheme, where the loop has no thread, it applies at once:
+        between two callbacks is a sample boundary too)."""
+        seq = self.grasp.sequencer
+        if seq is None:
+            return False, 'no grasp sequence (grasp.enabled and grasp.commanded are false)'
+        if need_active and not self.active:
+            return False, 'the controller is inactive: activate it first'
+        if not self.running:
+            return self._apply(name, value, need_active)
+        done = threading.Event()
+        lock = threading.Lock()
+        box: dict[str, Any] = {}
+
+        def run() -> None:
+            with lock:
+                if 'cancelled' not in box:
+                    box['reply'] = self._apply(name, value, need_active)
+            done.set()
+        self.post(run)
+        if not done.wait(timeout):
+            with lock:
+                if 'reply' not in box:
+                    box['cancelled'] = True
+                    return False, (f'not applied: no force sample within {timeout:g} s '
+                                   '(is the cantilever running?)')
+        return box['reply']
+
+    def _apply(self, name: str, value: float | None, need_active: bool) -> tuple[bool, str]:
+        seq = self.grasp.sequencer
+        if need_active and not self.active:
+            return False, 'the controller is inactive: activate it first'
+        k = seq.k
+        refusal = seq.command(name, value)
+        if refusal:
+            return False, refusal
+        self.notify()
+        what = {'grasp': f'grasp {seq.grasps} started (set-point {seq.setpoint:.6g} N, '
+                         f'max_force {seq.max_force:.6g} N)',
+                'release': f'grasp {seq.grasps} released',
+                'setpoint': f'set-point {seq.setpoint:.6g} N',
+                'max_force': f'max_force {seq.max_force:.6g} N',
+                'abort': 'aborted'}[name]
+        return True, f'{what} at sample {k}'
+
+    def deactivate(self, reason: str) -> None:
+        """Lifecycle: inactive now; a grasp under way aborts at the next sample."""
+        self.active = False
+        seq = self.grasp.sequencer
+        if seq is not None:
+            self.post(lambda: seq.phase in ('idle', 'done', 'aborted') or seq.abort(reason))
 
     def _account(self, step_ns: int, callback_ns: int, publish_ns: int) -> None:
         figures = self.figures
@@ -630,7 +723,9 @@ class ControlLoop(Node):
         ctrl = self.ctrl
         valid = self.valid_rx_ns if self.valid_rx_ns is not None else self.first_rx_ns
         s0 = time.perf_counter_ns()
-        if now - valid >= self.sensor_timeout_ns:
+        if not self.active:                              # lifecycle: inactive
+            v = ctrl.hold()
+        elif now - valid >= self.sensor_timeout_ns:
             self._enter_timeout(now - self.latest_rx_ns < self.sensor_timeout_ns)
             v = ctrl.hold()
         else:

@@ -44,12 +44,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rclpy.node import Node
 from std_msgs.msg import Float64
 
 from .. import contract
 from ..errors import InputError
 from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
+from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
 from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr, force_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
@@ -90,8 +90,9 @@ class _Stream:
         self.queue.append(value)        # a NaN force/deflection: Finger.step handles it
 
 
-class FingerNode(Node):
-    """The position-controlled finger (see the module docstring)."""
+class FingerNode(ManagedNode):
+    """The position-controlled finger (see the module docstring); managed
+    (:mod:`~piezo_force_control.nodes._lifecycle`): it steps and answers only while active."""
 
     def __init__(self, **kwargs):
         super().__init__('finger', **kwargs)
@@ -150,6 +151,7 @@ class FingerNode(Node):
                                             self._on_wall_tick, clock=self._steady)
         self._diag_timer = self.create_timer(1.0, self.publish_diagnostics,
                                              clock=self._steady)
+        self.init_lifecycle()
         loop = self.finger.loop
         self.get_logger().info(
             f'finger ready: {self.mode}, {1 / self.finger.sample_period:g} Hz, position '
@@ -264,8 +266,17 @@ class FingerNode(Node):
         self.position_pub.publish(self._pack(value))
         self.published += 1
 
+    def _lifecycle_activate(self) -> str:
+        """Catch up with what was queued while inactive."""
+        if self.mode == 'lockstep':
+            self.lifecycle_active = True
+            self._advance()
+        return ''
+
     def _advance(self) -> None:
         """Answer and step as far as the queued inputs allow (see the module docstring)."""
+        if not self.lifecycle_active:           # inactive: queue, answer nothing
+            return
         force = self.streams['force']
         awaited = self._awaited_refs
         while not self.finished:
@@ -313,7 +324,8 @@ class FingerNode(Node):
 
     def _check_timeout(self) -> None:
         """A reference that did not come in time: step with the last one (counted)."""
-        if self.finished or self._wait_since is None or not self._answered:
+        if self.finished or self._wait_since is None or not self._answered or \
+                not self.lifecycle_active:
             return
         if time.monotonic() - self._wait_since < self.params.node['lockstep_timeout']:
             return

@@ -80,10 +80,10 @@ from ._params import add_param_validator, declare_params
 from ..errors import one_line
 from ._running import request_shutdown, run_node
 
-#: The contract's recorded topics but ``grasp/phase`` (which only bringup's grasp runs
-#: add): the lockstep data (relative names), ``/clock`` and ``/diagnostics``.
+#: The contract's recorded topics but ``grasp/phase`` and ``grasp/result`` (which only
+#: bringup's grasp runs add): the lockstep data (relative names), ``/clock`` and ``/diagnostics``.
 DEFAULT_TOPICS = [topic.name for topic in contract.RECORDED_TOPICS
-                  if topic != contract.GRASP_PHASE]
+                  if topic not in (contract.GRASP_PHASE, contract.GRASP_RESULT)]
 
 
 def _at_least_one(value) -> str | None:

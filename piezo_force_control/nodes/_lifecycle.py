@@ -1,0 +1,109 @@
+"""Managed (lifecycle) nodes: the cantilever, the finger and the controller as ROS 2
+lifecycle nodes on request (``managed:=true``), unmanaged and active from the start
+otherwise (as before: no lifecycle services, nothing to drive).
+
+A node's entities (publishers, subscriptions, the plant or the design) are made when
+the process starts, so a bad params file still ends it at once (exit 2, one line); what
+the lifecycle governs is whether the node *acts*:
+
+``unconfigured`` → configure → ``inactive`` → activate → ``active``
+    ``active``: the cantilever steps its plant, the finger steps and answers, the
+    controller regulates and accepts grasp commands.
+``active`` → deactivate → ``inactive``
+    the cantilever and the finger stop stepping (the lockstep pauses where it is); the
+    controller aborts a grasp under way and answers every sample with its safe voltage
+    and the finger open, so the force cannot rise while it is inactive.
+``inactive`` → cleanup → ``unconfigured``; any primary state → shutdown → ``finalized``
+    (the process ends, cleanly).
+
+Transitions are the standard ``lifecycle_msgs`` services (``~/change_state``,
+``~/get_state``, ...) and ``~/transition_event``; an invalid one (activate before
+configure) is refused by the state machine.
+"""
+from __future__ import annotations
+
+from lifecycle_msgs.msg import State
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
+from rclpy.node import Node
+
+from ._running import request_shutdown
+
+__all__ = ['ManagedNode', 'MANAGED_PARAM']
+
+#: the parameter that makes a node managed (read once, at start)
+MANAGED_PARAM = 'managed'
+
+
+class ManagedNode(LifecycleNodeMixin, Node):
+    """A package node that can be a lifecycle node (see the module docstring).
+
+    The node class calls :meth:`init_lifecycle` once its entities exist and reads
+    :attr:`lifecycle_active` where it would act; it may define the hooks
+    ``_lifecycle_configure``, ``_lifecycle_activate``, ``_lifecycle_deactivate`` and
+    ``_lifecycle_cleanup`` (each returns '' or why the transition fails).
+    """
+
+    lifecycle_active = True      #: the node acts (unmanaged: always)
+    managed = False
+
+    def __init__(self, node_name: str, **kwargs):
+        Node.__init__(self, node_name, **kwargs)   # the mixin's part: init_lifecycle
+
+    def init_lifecycle(self) -> bool:
+        """Read ``managed``; managed: the lifecycle interface, inactive until activated.
+        Unmanaged: configured and active at once, no lifecycle interface. Returns
+        ``managed``."""
+        self.managed = bool(self.declare_parameter(
+            MANAGED_PARAM, False, ParameterDescriptor(
+                description='lifecycle node: act only once configured and activated',
+                read_only=True)).value)
+        self.lifecycle_active = not self.managed
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=self.managed)
+        # the package's nodes have a no-argument on_shutdown() (run_nodes' final hook)
+        self._callbacks[State.TRANSITION_STATE_SHUTTINGDOWN] = self._on_lifecycle_shutdown
+        if not self.managed:
+            self.trigger_configure()
+            self.trigger_activate()
+        return self.managed
+
+    def _hook(self, name: str) -> TransitionCallbackReturn:
+        hook = getattr(self, name, None)
+        reason = hook() if callable(hook) else ''
+        if reason:
+            self.get_logger().error(f'{name[len("_lifecycle_"):]} failed: {reason}')
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        return self._hook('_lifecycle_configure')
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        result = self._hook('_lifecycle_activate')
+        if result == TransitionCallbackReturn.SUCCESS:
+            self.lifecycle_active = True
+            if self.managed:
+                self.get_logger().info('active')
+        return result
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self.lifecycle_active = False
+        self._hook('_lifecycle_deactivate')
+        self.get_logger().info('inactive')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        return self._hook('_lifecycle_cleanup')
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        self.lifecycle_active = False
+        self._hook('_lifecycle_deactivate')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _on_lifecycle_shutdown(self, state) -> TransitionCallbackReturn:
+        """``shutdown``: stop acting, then end the process cleanly (exit code 0)."""
+        if self.lifecycle_active:
+            self.lifecycle_active = False
+            self._hook('_lifecycle_deactivate')
+        request_shutdown(self, 0, 'lifecycle shutdown')
+        return TransitionCallbackReturn.SUCCESS

@@ -30,6 +30,7 @@ setup(
             'identifier = piezo_force_control.nodes.identifier:main',
             'recorder = piezo_force_control.nodes.recorder:main',
             'echo = piezo_force_control.nodes.echo:main',
+            'orchestrator = piezo_force_control.nodes.orchestrator:main',
             'piezo-force = piezo_force_control.cli:main',
         ],
     },

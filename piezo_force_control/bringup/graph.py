@@ -155,7 +155,10 @@ class _GraphRun:
 
     @property
     def main(self):
-        """The process whose end is the run's end: the composed one or the cantilever."""
+        """The process whose end is the run's end: the orchestrator if started, else the
+        composed one or the cantilever."""
+        if 'orchestrator' in self.processes:
+            return self.processes['orchestrator']
         return self.processes['composed' if self.composed else 'cantilever']
 
 
@@ -164,7 +167,8 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
               progress: Callable[[str], None] | None = None,
               fault: Callable[[Launcher, dict], None] | None = None,
               on_stop: Callable[[Launcher, dict], None] | None = None,
-              env: Mapping[str, str] | None = None) -> GraphResult:
+              env: Mapping[str, str] | None = None,
+              orchestrator: Mapping[str, Any] | None = None) -> GraphResult:
     """Run the gripper graph once (see the module docstring); never leaves a process.
 
     Parameters
@@ -183,6 +187,10 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     on_stop : callable, optional
         ``on_stop(launcher, processes)`` called when the run ends, before any node is
         stopped (benchmarks read their counters).
+    orchestrator : mapping, optional
+        Start the example orchestrator (:mod:`~piezo_force_control.nodes.orchestrator`)
+        with these parameters once the graph runs; the run ends when it exits. Needs
+        ``grasp.commanded``.
 
     Returns
     -------
@@ -197,6 +205,11 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
         run.probe = GraphProbe(run.domain_id, setup.ns)
         (_start_composed if composed else _start_nodes)(run, say)
         _wait_for_connections(run, say)
+        if orchestrator is not None:
+            say('starting orchestrator')
+            run.processes['orchestrator'] = run.launcher.start(
+                'orchestrator', env=run.child_env, namespace=setup.ns or None,
+                parameters=dict(orchestrator), remappings=setup.remappings())
         if fault is not None:
             fault(run.launcher, run.processes)
         _watch(run, say)
@@ -334,8 +347,8 @@ def _watch(run: _GraphRun, say: Callable[[str], None]) -> None:
         if code is not None:
             launcher.wait_for_exit(main, 0)
             break
-        if probe.phase.finished:
-            break
+        if probe.phase.finished and not run.setup.commanded:
+            break                       # (commanded: the next grasp may come)
         if time.monotonic() > deadline:
             raise GraphError(f'run not finished after {run.timeout:.0f} s wall time')
     run.t_end = time.monotonic()

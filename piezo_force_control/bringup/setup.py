@@ -31,6 +31,8 @@ __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
            'LOCKSTEP_TIMEOUT']
 
 #: the nodes of one gripper, in the order their processes are listed
+#: s of sim time of a commanded run without a duration: until it is stopped
+COMMANDED_DURATION = 3600.0
 NODE_ORDER = ('recorder', 'controller', 'finger', 'cantilever')
 #: s (wall), lockstep_timeout of cantilever and finger in the graph: longer than a node
 #: takes to stop (the controller first, see graph._stop_in_order), so that stopping is
@@ -167,6 +169,8 @@ class GripperSetup:
         """s of sim time the cantilever runs (``duration`` or the grasp bound)."""
         if self.duration is not None:
             return float(self.duration)
+        if self.commanded:
+            return COMMANDED_DURATION
         if not self.grasp:
             raise InputError('no duration and no grasp sequence: give a duration')
         from ..control.grasp import GraspSequencer

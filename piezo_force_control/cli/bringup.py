@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                  f'(after the package\'s; repeatable)')
     parser.add_argument('--log-dir', default=None, metavar='DIR',
                         help='node logs (default: a temporary folder, printed)')
+    parser.add_argument('--orchestrator', action='store_true',
+                        help='commanded grasps (grasp.commanded) driven by the example '
+                             'pick-and-place orchestrator node; the run ends with it')
     parser.add_argument('--json', metavar='FILE', help='write the run\'s figures here')
 
 
@@ -77,13 +80,15 @@ def run(args: argparse.Namespace) -> int:
         object_preset=args.object, gap=args.gap, grasp=args.duration is None,
         extra_files={n: getattr(args, f'{n}_params') for n in
                      ('cantilever', 'finger', 'controller')},
-        namespace=args.namespace, bag=bag, duration=args.duration)
+        namespace=args.namespace, bag=bag, duration=args.duration,
+        overrides={'controller': {'grasp.commanded': True}} if args.orchestrator else None)
 
     def say(message: str) -> None:
         print(f'[bringup] {message}', file=sys.stderr, flush=True)
 
     result = run_graph(setup, composed=args.composed, domain_id=domain,
-                       log_dir=args.log_dir, progress=say)
+                       log_dir=args.log_dir, progress=say,
+                       orchestrator={} if args.orchestrator else None)
     summary = result.as_dict()
     if args.json:
         write_json(args.json, summary)
@@ -91,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'piezo-force bringup: error: {result.error}', file=sys.stderr, flush=True)
         say(f'logs in {result.log_dir}' + (f'; bag {bag} finalized' if bag else ''))
         return 1
-    if setup.grasp and result.phase != 'done':
+    if setup.grasp and result.phase != 'done' and not (
+            args.orchestrator and result.returncodes.get('orchestrator') == 0):
         print(f'piezo-force bringup: error: grasp {result.phase or "did not finish"}'
               + (f': {result.reason}' if result.reason else ''), file=sys.stderr, flush=True)
         return 1

@@ -375,8 +375,10 @@ class ControllerNode(ManagedNode):
         ok, message = self.loop.submit(command)
         response.success = bool(ok)
         response.message = message
-        (self.get_logger().info if ok else self.get_logger().warning)(
-            f'{command}: {message}' if ok else f'{command} refused: {message}')
+        if ok:
+            self.get_logger().info(f'{command}: {message}')
+        else:
+            self.get_logger().warning(f'{command} refused: {message}')
         return response
 
     # --- lifecycle --------------------------------------------------------------------

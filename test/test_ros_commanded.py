@@ -5,7 +5,6 @@ import json
 import os
 import signal
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -72,7 +71,7 @@ class _Client:
 def test_three_commanded_grasps_on_one_graph(ros_env, ros_node, tmp_path):
     from piezo_force_control.bag import read_bag
     from piezo_force_control.bringup.graph import run_graph
-    from piezo_force_control.bringup.setup import GripperSetup, run_in_process
+    from piezo_force_control.bringup.setup import GripperSetup
     setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
                                  overrides={'controller': COMMANDED},
                                  bag=str(tmp_path / 'bag'))
@@ -144,3 +143,55 @@ def test_three_commanded_grasps_on_one_graph(ros_env, ros_node, tmp_path):
         k = r['step_sample']
         window = force[k + 400:k + 500]          # the end of the step window
         assert abs(np.mean(window) / force_n - 1) <= 1e-3
+
+
+@pytest.mark.parametrize('module, cls', [('cantilever', 'CantileverNode'),
+                                         ('finger', 'FingerNode'),
+                                         ('controller', 'ControllerNode')])
+def test_managed_node_lifecycle(ros_env, module, cls):
+    """unconfigured -> (activate refused) -> configure -> activate -> deactivate ->
+    cleanup -> shutdown; the node acts only while active (the controller: the loop's
+    safe-voltage answer while inactive, grasps refused)."""
+    import importlib
+
+    import rclpy
+    from lifecycle_msgs.msg import State
+    from rclpy.lifecycle import TransitionCallbackReturn
+    from rclpy.parameter import Parameter
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    over = [Parameter('managed', value=True)]
+    if module == 'controller':
+        over += [Parameter('grasp.enabled', value=True),
+                 Parameter('grasp.commanded', value=True)]
+    node = getattr(importlib.import_module(f'piezo_force_control.nodes.{module}'), cls)(
+        context=context, parameter_overrides=over)
+    try:
+        def state():
+            return node._state_machine.current_state[1]
+        assert state() == 'unconfigured' and not node.lifecycle_active
+        with pytest.raises(Exception):           # activate before configure: refused
+            node.trigger_activate()
+        assert state() == 'unconfigured' and not node.lifecycle_active
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert state() == 'inactive' and not node.lifecycle_active
+        if module == 'controller':
+            assert not node.loop.active
+            ok, why = node.loop.submit('grasp')
+            assert not ok and 'inactive' in why
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert state() == 'active' and node.lifecycle_active
+        if module == 'controller':
+            assert node.loop.active
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert state() == 'inactive' and not node.lifecycle_active
+        if module == 'controller':
+            assert not node.loop.active
+            assert node.controller.hold() == node.controller.safe_voltage
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+        assert state() == 'unconfigured'
+        assert node.trigger_shutdown() == TransitionCallbackReturn.SUCCESS
+        assert node._state_machine.current_state[0] == State.PRIMARY_STATE_FINALIZED
+    finally:
+        node.destroy_node()
+        context.try_shutdown()

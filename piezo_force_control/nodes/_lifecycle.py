@@ -49,15 +49,16 @@ class ManagedNode(LifecycleNodeMixin, Node):
 
     def __init__(self, node_name: str, **kwargs):
         Node.__init__(self, node_name, **kwargs)   # the mixin's part: init_lifecycle
+        # declared first: the node's own parameter check then knows it
+        self.managed = bool(self.declare_parameter(
+            MANAGED_PARAM, False, ParameterDescriptor(
+                description='lifecycle node: act only once configured and activated',
+                read_only=True)).value)
 
     def init_lifecycle(self) -> bool:
         """Read ``managed``; managed: the lifecycle interface, inactive until activated.
         Unmanaged: configured and active at once, no lifecycle interface. Returns
         ``managed``."""
-        self.managed = bool(self.declare_parameter(
-            MANAGED_PARAM, False, ParameterDescriptor(
-                description='lifecycle node: act only once configured and activated',
-                read_only=True)).value)
         self.lifecycle_active = not self.managed
         LifecycleNodeMixin.__init__(self, enable_communication_interface=self.managed)
         # the package's nodes have a no-argument on_shutdown() (run_nodes' final hook)
@@ -105,5 +106,11 @@ class ManagedNode(LifecycleNodeMixin, Node):
         if self.lifecycle_active:
             self.lifecycle_active = False
             self._hook('_lifecycle_deactivate')
-        request_shutdown(self, 0, 'lifecycle shutdown')
+        # after the transition (its event is published first): the next spin ends the node
+        timer = []
+
+        def end() -> None:
+            timer[0].cancel()
+            request_shutdown(self, 0, 'lifecycle shutdown')
+        timer.append(self.create_timer(0.01, end))
         return TransitionCallbackReturn.SUCCESS

@@ -31,6 +31,8 @@ __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
            'LOCKSTEP_TIMEOUT']
 
 #: the nodes of one gripper, in the order their processes are listed
+#: s of sim time of a commanded run without a duration: until it is stopped
+COMMANDED_DURATION = 3600.0
 NODE_ORDER = ('recorder', 'controller', 'finger', 'cantilever')
 #: s (wall), lockstep_timeout of cantilever and finger in the graph: longer than a node
 #: takes to stop (the controller first, see graph._stop_in_order), so that stopping is
@@ -152,7 +154,13 @@ class GripperSetup:
 
     @property
     def grasp(self) -> bool:
-        return bool(self.grasp_params().get('grasp.enabled', False))
+        params = self.grasp_params()
+        return bool(params.get('grasp.enabled', False) or params.get('grasp.commanded', False))
+
+    @property
+    def commanded(self) -> bool:
+        """Grasps on request (``grasp.commanded``): the run ends when stopped, not at done."""
+        return bool(self.grasp_params().get('grasp.commanded', False))
 
     def sample_period(self) -> float:
         return 1.0 / float(self.params('cantilever').get('sample_rate', 10000.0))
@@ -161,6 +169,8 @@ class GripperSetup:
         """s of sim time the cantilever runs (``duration`` or the grasp bound)."""
         if self.duration is not None:
             return float(self.duration)
+        if self.commanded:
+            return COMMANDED_DURATION
         if not self.grasp:
             raise InputError('no duration and no grasp sequence: give a duration')
         from ..control.grasp import GraspSequencer

@@ -319,7 +319,7 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
                 steps: int, sequencer: GraspSequencer | None = None,
                 force_reference=None, finger_reference=None,
                 on_step: Callable[[int], None] | None = None,
-                stop_when_finished: bool = False) -> GripperResult:
+                stop_when_finished: bool = False, matcher=None) -> GripperResult:
     """Run the gripper for ``steps`` samples from the current states.
 
     Parameters
@@ -337,6 +337,10 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
         finger has no force set-point (as the ``finger`` node without ``force/reference``).
     stop_when_finished : bool
         End at the sample after the sequencer reached done/aborted.
+    matcher : ObjectMatcher, optional
+        Matches the force controller to the object at the squeeze
+        (:mod:`piezo_force_control.control.object_matching`; with ``sequencer``): fed the
+        measured force and compression (finger position + deflection) of every sample.
     """
     n = int(steps)
     if cantilever.sample_period != finger.sample_period:
@@ -367,6 +371,9 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
         dc = run.deflection(k)
         if seq_step is not None:
             cmd = seq_step(F)
+            if matcher is not None:
+                # (a lowered set-point applies from the next sample)
+                matcher.observe(sequencer, F, finger.measured_position + dc, controller)
             r, p = cmd.force_reference, cmd.finger_reference
             v = ctrl_hold() if cmd.hold else ctrl_step(F, r)
             ph[k] = cmd.phase
@@ -386,6 +393,9 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     summary = sequencer.summary() if sequencer is not None else {}
     if sequencer is not None:
         summary['setpoint_n'] = sequencer.setpoint
+    if matcher is not None:
+        summary['object_match'] = (matcher.decision.as_dict() if matcher.decision
+                                   else None)
     return GripperResult(sim=sim, voltage_command=u[:done], force_reference=r_out[:done],
                          finger_reference=p_out[:done], finger_position=q_out[:done],
                          finger_measured=qm_out[:done], finger_voltage=uf_out[:done],

@@ -1,0 +1,76 @@
+"""The force controller matched to the object at the squeeze, on the in-process gripper
+(issue 14): soft to stiff objects squeezed within the specs where the fixed design is 2-4x
+slower, robust over alpha_o +- alpha_e, and an infeasible set-point lowered to the largest
+safe force with the voltage it would have needed. (Not yet on the graph: the controller
+node does not run the matcher; see README.)"""
+import pytest
+
+from piezo_force_control.bringup.setup import GripperSetup
+from piezo_force_control.control.grasp import GraspSequencer
+from piezo_force_control.control.object_matching import ObjectMatchedBank, ObjectMatcher
+from piezo_force_control.params import load_params_file
+from piezo_force_control.physics import CantileverPlant, OBJECT_PRESETS
+from piezo_force_control.sim.gripper import Finger, run_gripper
+
+ALPHA_E = 64 / 502
+
+
+@pytest.fixture(scope='module')
+def bank():
+    return ObjectMatchedBank(load_params_file('config/controller.yaml', 'controller'))
+
+
+def grasp(bank, ke, ce, me, matched=True, alpha=1.0, setpoint=8e-3):
+    setup = GripperSetup.default(object_preset='custom', overrides={
+        'cantilever': {'object.stiffness': ke, 'object.damping': ce, 'object.mass': me},
+        'controller': {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
+                       'grasp.hold_time': 0.02}})
+    params = setup.cantilever_plant_params()
+    params['dynamics.dp'] *= alpha                     # the piezo gain off by alpha
+    plant = CantileverPlant(params)
+    sequencer = GraspSequencer(setup.grasp_params(), plant.sample_period)
+    matcher = ObjectMatcher(bank) if matched else None
+    result = run_gripper(plant, Finger(setup.finger_params()), bank.fixed.controller(),
+                         int(round(setup.sim_duration() / plant.sample_period)),
+                         sequencer=sequencer, matcher=matcher)
+    assert result.sequencer['phase'] == 'done', result.sequencer.get('reason')
+    return result.figures(), result.sequencer.get('object_match')
+
+
+@pytest.mark.parametrize('name, ke, ce, me', [
+    ('soft', *OBJECT_PRESETS['soft']), ('1000 N/m', 1000.0, 0.1, 1e-8),
+    ('flexible', *OBJECT_PRESETS['flexible'])])
+def test_matched_squeeze_meets_the_specs_where_the_fixed_one_is_slow(bank, name, ke, ce, me):
+    fixed, _ = grasp(bank, ke, ce, me, matched=False)
+    matched, decision = grasp(bank, ke, ce, me)
+    assert decision['feasible'] and decision['design_stiffness'] is not None
+    # the estimate (first quarter of the squeeze) within the designs' +-30 % and a grid step
+    assert 0.7 * ke < decision['estimate']['stiffness'] < 2.0 * ke
+    assert matched['response_time_s'] <= 0.010
+    assert matched['overshoot'] <= 0.005 and matched['static_error'] <= 0.001
+    assert matched['response_time_s'] < fixed['response_time_s']
+    if name == 'soft':
+        assert fixed['response_time_s'] > 0.015 > 2.5 * matched['response_time_s']
+
+
+@pytest.mark.parametrize('alpha', [1 - ALPHA_E, 1 + ALPHA_E])
+@pytest.mark.parametrize('preset', ['soft', 'flexible'])
+def test_matched_squeeze_is_robust_to_the_piezo_gain(bank, preset, alpha):
+    figures, decision = grasp(bank, *OBJECT_PRESETS[preset], alpha=alpha)
+    assert figures['response_time_s'] <= 0.010
+    assert figures['overshoot'] <= 0.005 and figures['static_error'] <= 0.001
+
+
+def test_stiff_objects_keep_the_fixed_design(bank):
+    _, decision = grasp(bank, 2.0e4, 0.5, 1e-7)
+    assert decision['design_stiffness'] is None        # se < 2.5 % of sp: Eq. 17 holds
+
+
+def test_infeasible_setpoint_is_lowered_with_the_voltage_it_needs(bank):
+    figures, decision = grasp(bank, 100.0, 0.03, 1e-9)
+    assert not decision['feasible']
+    assert decision['required_voltage_v'] > 150       # ~200 V at alpha_o - alpha_e
+    assert 'needs' in decision['reason'] and ' V ' in decision['reason']
+    assert 2e-3 < decision['setpoint_n'] < 8e-3
+    assert figures['peak_force_n'] < 1.1 * decision['setpoint_n']   # no silent saturation
+    assert figures['static_error'] <= 0.001                        # at the lowered set-point

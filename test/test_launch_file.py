@@ -80,21 +80,45 @@ def _as_ros_args(node) -> list[str]:
                          parameters=values, remappings=dict(node.kwargs['remappings']) or None)
 
 
+class _Started(Exception):
+    """Raised by the stand-in run_graph: carries the setup bringup would run."""
+
+
+def _bringup_setup(monkeypatch, argv: list[str]) -> GripperSetup:
+    """The :class:`GripperSetup` ``piezo-force bringup ARGV`` builds (its own parser and
+    run(), stopped where it would start the graph)."""
+    from piezo_force_control import cli
+    from piezo_force_control.bringup import graph
+
+    def started(setup, **kwargs):
+        raise _Started(setup)
+    monkeypatch.setattr(graph, 'run_graph', started)
+    args = cli.build_parser().parse_args(['bringup', *argv])
+    with pytest.raises(_Started) as caught:
+        args._run(args)
+    return caught.value.args[0]
+
+
 @pytest.mark.parametrize('arguments, bringup', [
-    ({}, dict(bag=None)),
+    ({}, ['--no-record']),
     ({'namespace': '/gripper1', 'object': 'rigid', 'bag': 'BAG'},
-     dict(object_preset='rigid', namespace='/gripper1', bag='BAG')),
+     ['--object', 'rigid', '--namespace', '/gripper1', '--bag', 'BAG']),
     ({'grasp': 'false', 'duration': '0.2', 'object': 'flexible'},
-     dict(object_preset='flexible', grasp=False, duration=0.2, bag=None)),
+     ['--object', 'flexible', '--duration', '0.2', '--no-record']),
+    ({'orchestrator': 'true'}, ['--orchestrator', '--no-record']),
+    ({'managed': 'true'}, ['--managed', '--no-record']),
+    ({'orchestrator': 'true', 'managed': 'true', 'namespace': '/gripper1', 'bag': 'BAG'},
+     ['--orchestrator', '--managed', '--namespace', '/gripper1', '--bag', 'BAG']),
 ])
-def test_launch_file_starts_what_bringup_starts(launch_module, tmp_path, arguments, bringup):
+def test_launch_file_starts_what_bringup_starts(launch_module, tmp_path, monkeypatch,
+                                                arguments, bringup):
     if arguments.get('bag'):
         arguments = {**arguments, 'bag': str(tmp_path / 'bag')}
-        bringup = {**bringup, 'bag': str(tmp_path / 'bag')}
+        bringup = [str(tmp_path / 'bag') if a == 'BAG' else a for a in bringup]
     nodes = _run(launch_module, tmp_path, **arguments)
-    setup = GripperSetup.default(**bringup)             # as cli/bringup.py builds it
+    setup = _bringup_setup(monkeypatch, bringup)
     setup.write_params_files(str(tmp_path / 'bringup_params'))
-    assert [n.kwargs['executable'] for n in nodes] == setup.nodes()
+    assert [n.kwargs['executable'] for n in nodes] == setup.launched_nodes()
     assert all(n.kwargs['package'] == 'piezo_force_control' for n in nodes)
     for node in nodes:
         name = node.kwargs['executable']
@@ -106,12 +130,27 @@ def test_launch_file_starts_what_bringup_starts(launch_module, tmp_path, argumen
         assert strip == [a for a in theirs if not a.endswith(f'{name}.yaml')]
         ours_file = [a for a in ours if a.endswith(f'{name}.yaml')]
         theirs_file = [a for a in theirs if a.endswith(f'{name}.yaml')]
-        assert len(ours_file) == len(theirs_file) == (0 if name == 'recorder' else 1)
+        assert len(ours_file) == len(theirs_file) == (
+            0 if name in ('recorder', 'orchestrator') else 1)
         if ours_file:
             assert load_params_sections(ours_file[0]) == load_params_sections(theirs_file[0])
     if arguments.get('namespace'):
         assert all(n.kwargs['remappings'] == [('/clock', '/gripper1/clock')] for n in nodes)
-    assert ('recorder' in [n.kwargs['executable'] for n in nodes]) == bool(arguments.get('bag'))
+    names = [n.kwargs['executable'] for n in nodes]
+    assert ('recorder' in names) == bool(arguments.get('bag'))
+    assert ('orchestrator' in names) == (arguments.get('orchestrator') == 'true')
+    managed = arguments.get('managed') == 'true'
+    for node in nodes:
+        name = node.kwargs['executable']
+        values = {k: v for p in node.kwargs['parameters'] if isinstance(p, dict)
+                  for k, v in p.items()}
+        if name in ('cantilever', 'finger', 'controller'):
+            assert values.get('managed', False) == managed
+        if name == 'controller':
+            assert values.get('grasp.commanded', False) == ('orchestrator' in names)
+        if name == 'orchestrator':     # it configures and activates the managed nodes
+            assert values.get('managed_nodes', []) == (
+                ['controller', 'finger', 'cantilever'] if managed else [])
 
 
 def test_launch_file_is_installed_by_colcon():

@@ -6,7 +6,8 @@ mode (every node of the gripper in one process, one EventsExecutor).
   (bounded waits), follows the grasp sequence's ``grasp/phase`` (std_msgs/String: the
   phase, ``aborted: <reason>``) and keeps each node's latest ``/diagnostics`` status
   (:class:`DiagnosticsWatcher`; the last one is the node's final status, published and
-  acknowledged at its shutdown).
+  acknowledged at its shutdown); configures and activates managed nodes
+  (:meth:`GraphProbe.change_state`, lifecycle_msgs ChangeState).
 - :func:`main` (``python -m piezo_force_control.bringup.composed SPEC.json``): the same
   node classes as the separate executables (cantilever, finger, controller, recorder),
   each with its own ROS arguments (params files, ``-p``, namespace, remaps), spun by
@@ -131,6 +132,7 @@ class GraphProbe:
         self.executor.add_node(self.node)
         self.phase = PhaseWatcher(self.node, self.topic(contract.GRASP_PHASE.name))
         self.diagnostics = DiagnosticsWatcher(self.node)
+        self._lifecycle_clients: dict[str, object] = {}
 
     def topic(self, name: str) -> str:
         return name if name.startswith('/') else f'{self.namespace}/{name}'
@@ -152,6 +154,43 @@ class GraphProbe:
             if time.monotonic() >= deadline or (alive is not None and not alive()):
                 return False, seen
             self.spin(0.05)
+
+    def change_state(self, node: str, transition: str,
+                     timeout: float = 10.0) -> tuple[bool, str]:
+        """Ask the lifecycle node ``node`` (name relative to the namespace) for
+        ``transition`` (``configure``, ``activate``, ``deactivate``, ``cleanup``,
+        ``shutdown``) through its ``change_state`` service, waiting at most ``timeout`` s
+        for the service and as long for the answer. Returns (success, why not)."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        ids = {'configure': Transition.TRANSITION_CONFIGURE,
+               'activate': Transition.TRANSITION_ACTIVATE,
+               'deactivate': Transition.TRANSITION_DEACTIVATE,
+               'cleanup': Transition.TRANSITION_CLEANUP,
+               'shutdown': Transition.TRANSITION_UNCONFIGURED_SHUTDOWN}
+        name = self.topic(f'{node}/change_state')
+        client = self._lifecycle_clients.get(name)
+        if client is None:
+            client = self._lifecycle_clients[name] = self.node.create_client(ChangeState,
+                                                                             name)
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() >= deadline:
+                return False, f'{name}: service not available within {timeout:g} s'
+            self.spin(0.05)
+        request = ChangeState.Request()
+        request.transition.id = ids[transition]
+        if transition == 'shutdown':          # the id depends on the state: by label
+            request.transition.label = 'shutdown'
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        while not future.done():
+            if time.monotonic() >= deadline:
+                return False, f'{name}: no answer within {timeout:g} s'
+            self.spin(0.02)
+        if future.result().success:
+            return True, ''
+        return False, f'{name}: {transition} refused (the node logs why)'
 
     def spin(self, seconds: float) -> None:
         self.executor.spin_once(timeout_sec=seconds)

@@ -23,7 +23,9 @@ process) in one ``ROS_DOMAIN_ID``, with logs in a folder, in these steps:
    has no such wait of its own). :func:`_start_composed` instead starts the one
    process;
 3. :func:`_wait_for_connections`: every connection (publisher and subscriber counts per
-   topic);
+   topic); then the orchestrator if the setup has one (it configures and activates
+   managed nodes itself), else, managed nodes, :func:`_activate_managed` (the probe
+   configures and activates them through their ``change_state`` services);
 4. :func:`_watch`: the run, until the grasp sequence (``grasp/phase``) or the
    cantilever's ``duration`` ends it;
 5. :func:`_stop_in_order`: the controller first (the lockstep stalls, no step without a
@@ -54,7 +56,7 @@ from typing import Any, Callable, Mapping
 from .. import contract
 from ..errors import InputError
 from .launch import DomainLease, LaunchError, Launcher, pid_alive
-from .setup import GripperSetup
+from .setup import MANAGED_ORDER, GripperSetup
 
 __all__ = ['GraphError', 'GraphResult', 'run_graph', 'lockstep_counters',
            'LOCKSTEP_COUNTERS', 'BROKEN_LOCKSTEP']
@@ -167,8 +169,7 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
               progress: Callable[[str], None] | None = None,
               fault: Callable[[Launcher, dict], None] | None = None,
               on_stop: Callable[[Launcher, dict], None] | None = None,
-              env: Mapping[str, str] | None = None,
-              orchestrator: Mapping[str, Any] | None = None) -> GraphResult:
+              env: Mapping[str, str] | None = None) -> GraphResult:
     """Run the gripper graph once (see the module docstring); never leaves a process.
 
     Parameters
@@ -187,11 +188,9 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     on_stop : callable, optional
         ``on_stop(launcher, processes)`` called when the run ends, before any node is
         stopped (benchmarks read their counters).
-    orchestrator : mapping, optional
-        Start the example orchestrator (:mod:`~piezo_force_control.nodes.orchestrator`)
-        with these parameters once the graph runs; the run ends when it exits. Needs
-        ``grasp.commanded``.
 
+    The example orchestrator (:mod:`~piezo_force_control.nodes.orchestrator`,
+    ``setup.orchestrator``) is started once the graph runs; the run ends when it exits.
     Returns
     -------
     GraphResult
@@ -205,11 +204,14 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
         run.probe = GraphProbe(run.domain_id, setup.ns)
         (_start_composed if composed else _start_nodes)(run, say)
         _wait_for_connections(run, say)
-        if orchestrator is not None:
-            say('starting orchestrator')
+        if setup.orchestrator is not None:
+            say('starting orchestrator' + (' (it configures and activates '
+                                           f'{", ".join(MANAGED_ORDER)})'
+                                           if setup.managed else ''))
             run.processes['orchestrator'] = run.launcher.start(
-                'orchestrator', env=run.child_env, namespace=setup.ns or None,
-                parameters=dict(orchestrator), remappings=setup.remappings())
+                'orchestrator', env=run.child_env, **setup.start_kwargs('orchestrator'))
+        elif setup.managed:
+            _activate_managed(run, say)
         if fault is not None:
             fault(run.launcher, run.processes)
         _watch(run, say)
@@ -274,8 +276,10 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
     composed_env = dict(run.child_env)
     # the controller's fast path on the process's one executor: no thread hand-over
     # per sample (measured 7.5k vs 5.9k steps/s); a re-design then pauses the whole
-    # lockstep graph for its 0.3-1 s (sim time does not move)
-    if SCHEME_ENV not in os.environ:
+    # lockstep graph for its 0.3-1 s (sim time does not move). Not with commanded
+    # grasps: a command waits for the next sample boundary in the loop's own thread,
+    # the same code path as in separate processes
+    if SCHEME_ENV not in os.environ and not setup.commanded:
         composed_env[SCHEME_ENV] = 'one-executor'
     run.processes['composed'] = run.launcher.start_command(
         [sys.executable, '-m', 'piezo_force_control.bringup.composed', spec_path],
@@ -325,6 +329,18 @@ def _wait_for_connections(run: _GraphRun, say: Callable[[str], None]) -> None:
     run.t_run = time.monotonic()
     say(f'all connections matched after {run.t_run - run.t_first:.1f} s; running '
         f'{run.duration:.3f} s of sim time')
+
+
+def _activate_managed(run: _GraphRun, say: Callable[[str], None]) -> None:
+    """Step 3, managed nodes without an orchestrator: configure and activate each of
+    :data:`MANAGED_ORDER` through its ``change_state`` service (the cantilever last: its
+    lockstep starts with the others acting); a refusal is a :class:`GraphError`."""
+    for node in MANAGED_ORDER:
+        for transition in ('configure', 'activate'):
+            ok, why = run.probe.change_state(node, transition)
+            if not ok:
+                raise GraphError(f'{node}: {transition} refused: {why}')
+    say(f'configured and activated {", ".join(MANAGED_ORDER)}')
 
 
 def _watch(run: _GraphRun, say: Callable[[str], None]) -> None:

@@ -28,12 +28,15 @@ from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
 from ..sim.gripper import FINGER_NODE_SPECS, contact_from_cantilever
 
 __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
-           'LOCKSTEP_TIMEOUT']
+           'LOCKSTEP_TIMEOUT', 'MANAGED_ORDER']
 
 #: the nodes of one gripper, in the order their processes are listed
 #: s of sim time of a commanded run without a duration: until it is stopped
 COMMANDED_DURATION = 3600.0
 NODE_ORDER = ('recorder', 'controller', 'finger', 'cantilever')
+#: the lifecycle nodes of a managed gripper, in the order they are configured and
+#: activated: the cantilever last, so its first step finds the others acting
+MANAGED_ORDER = ('controller', 'finger', 'cantilever')
 #: s (wall), lockstep_timeout of cantilever and finger in the graph: longer than a node
 #: takes to stop (the controller first, see graph._stop_in_order), so that stopping is
 #: never mistaken for a missing answer; a crashed node is seen by the bringup long before
@@ -89,6 +92,12 @@ class GripperSetup:
     duration : float or None
         s of sim time; None: the grasp script's upper bound (it ends earlier when the
         sequence finishes).
+    orchestrator : dict or None
+        The example orchestrator's parameters (it is started once the graph runs, and
+        the run ends with it); None: no orchestrator.
+    managed : bool
+        Cantilever, finger and controller are lifecycle nodes (``managed:=true``),
+        started unconfigured and configured and activated in :data:`MANAGED_ORDER`.
     """
 
     files: dict[str, list[str]]
@@ -96,6 +105,8 @@ class GripperSetup:
     namespace: str = ''
     bag: str | None = None
     duration: float | None = None
+    orchestrator: dict[str, Any] | None = None
+    managed: bool = False
     #: ``{node: merged params file}`` once :meth:`write_params_files` wrote them
     merged_files: dict[str, str] = field(default_factory=dict, repr=False)
 
@@ -104,9 +115,14 @@ class GripperSetup:
                 grasp: bool = True, extra_files: Mapping[str, Sequence[str]] | None = None,
                 overrides: Mapping[str, Mapping[str, Any]] | None = None,
                 namespace: str = '', bag: str | None = None,
-                duration: float | None = None) -> 'GripperSetup':
+                duration: float | None = None,
+                orchestrator: Mapping[str, Any] | None = None,
+                managed: bool = False) -> 'GripperSetup':
         """The package's params files (+ ``gripper.yaml`` with ``grasp``), then
-        ``extra_files`` and ``overrides``; ``object_preset``/``gap`` set the object."""
+        ``extra_files`` and ``overrides``; ``object_preset``/``gap`` set the object.
+        ``orchestrator`` (its parameters) makes the grasps commanded
+        (``grasp.commanded``); ``managed`` makes the gripper's nodes lifecycle nodes,
+        which the orchestrator, if any, configures and activates."""
         files = {'cantilever': [config_path('cantilever.yaml')],
                  'finger': [config_path('finger.yaml')],
                  'controller': [config_path('controller.yaml')]}
@@ -122,8 +138,13 @@ class GripperSetup:
             over.setdefault('cantilever', {})['object.preset'] = object_preset
         if gap is not None:
             over.setdefault('cantilever', {})['object.gap'] = float(gap)
+        script = None
+        if orchestrator is not None:
+            over.setdefault('controller', {})['grasp.commanded'] = True
+            script = ({'managed_nodes': list(MANAGED_ORDER)} if managed else {})
+            script.update(orchestrator)
         setup = cls(files=files, overrides=over, namespace=namespace, bag=bag,
-                    duration=duration)
+                    duration=duration, orchestrator=script, managed=bool(managed))
         setup.validate()
         return setup
 
@@ -230,6 +251,10 @@ class GripperSetup:
         elif node == 'controller':
             over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
                     'start_force_subscribers': 2 + rec}
+        elif node == 'orchestrator':
+            over = dict(self.orchestrator or {})
+        if self.managed and node in MANAGED_ORDER:
+            over['managed'] = True          # a node's own, not the in-process gripper's
         elif node == 'recorder':
             over = {'output': os.path.abspath(self.bag),
                     'topics': [t.name for t in contract.RECORDED_TOPICS],
@@ -284,6 +309,10 @@ class GripperSetup:
 
     def nodes(self) -> list[str]:
         return [n for n in NODE_ORDER if n != 'recorder' or self.bag is not None]
+
+    def launched_nodes(self) -> list[str]:
+        """Every node the graph starts: :meth:`nodes`, then the orchestrator if any."""
+        return self.nodes() + (['orchestrator'] if self.orchestrator is not None else [])
 
 
 def run_in_process(setup: GripperSetup, controller=None, steps: int | None = None,

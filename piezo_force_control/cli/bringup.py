@@ -2,7 +2,8 @@
 
 Starts cantilever, finger, controller and recorder as separate processes (``--composed``:
 the same node classes in one process) with their params files, in a ROS domain and an
-optional namespace, waits until every connection is matched, runs the grasp sequence of
+optional namespace (``--managed``: as lifecycle nodes, configured and activated once
+connected), waits until every connection is matched, runs the grasp sequence of
 ``config/gripper.yaml`` (or ``--duration`` seconds of sim time with the controller's
 constant set-point) in lockstep sim time, and stops every process it started (SIGINT,
 then the PIDs; no shared-memory file left behind). A node that fails during the run
@@ -52,6 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--orchestrator', action='store_true',
                         help='commanded grasps (grasp.commanded) driven by the example '
                              'pick-and-place orchestrator node; the run ends with it')
+    parser.add_argument('--managed', action='store_true',
+                        help='cantilever, finger and controller as lifecycle nodes, '
+                             'started unconfigured, then configured and activated through '
+                             'lifecycle_msgs services (by the orchestrator with '
+                             '--orchestrator, else by bringup)')
     parser.add_argument('--json', metavar='FILE', help='write the run\'s figures here')
 
 
@@ -88,14 +94,13 @@ def run(args: argparse.Namespace) -> int:
         extra_files={n: getattr(args, f'{n}_params') for n in
                      ('cantilever', 'finger', 'controller')},
         namespace=args.namespace, bag=bag, duration=args.duration,
-        overrides={'controller': {'grasp.commanded': True}} if args.orchestrator else None)
+        orchestrator={} if args.orchestrator else None, managed=args.managed)
 
     def say(message: str) -> None:
         print(f'[bringup] {message}', file=sys.stderr, flush=True)
 
     result = run_graph(setup, composed=args.composed, domain_id=domain,
-                       log_dir=args.log_dir, progress=say,
-                       orchestrator={} if args.orchestrator else None)
+                       log_dir=args.log_dir, progress=say)
     summary = result.as_dict()
     if args.json:
         write_json(args.json, summary)

@@ -17,12 +17,14 @@ the lifecycle governs is whether the node *acts*:
     (the process ends, cleanly).
 
 Transitions are the standard ``lifecycle_msgs`` services (``~/change_state``,
-``~/get_state``, ...) and ``~/transition_event``; an invalid one (activate before
-configure) is refused by the state machine.
+``~/get_state``, ...) and ``~/transition_event``. An invalid one (activate before
+configure) is refused: ``success`` false, the reason (the state, the transitions it
+allows) logged as a warning and kept in :attr:`ManagedNode.last_refusal`; the node keeps
+running (rclpy's own service would raise out of the executor and end the process).
 """
 from __future__ import annotations
 
-from lifecycle_msgs.msg import State
+from lifecycle_msgs.msg import State, Transition
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
 from rclpy.node import Node
@@ -33,6 +35,14 @@ __all__ = ['ManagedNode', 'MANAGED_PARAM']
 
 #: the parameter that makes a node managed (read once, at start)
 MANAGED_PARAM = 'managed'
+#: lifecycle_msgs Transition ids by their label, for the refusal messages
+_TRANSITION_LABELS = {Transition.TRANSITION_CONFIGURE: 'configure',
+                      Transition.TRANSITION_CLEANUP: 'cleanup',
+                      Transition.TRANSITION_ACTIVATE: 'activate',
+                      Transition.TRANSITION_DEACTIVATE: 'deactivate',
+                      Transition.TRANSITION_UNCONFIGURED_SHUTDOWN: 'shutdown',
+                      Transition.TRANSITION_INACTIVE_SHUTDOWN: 'shutdown',
+                      Transition.TRANSITION_ACTIVE_SHUTDOWN: 'shutdown'}
 
 
 class ManagedNode(LifecycleNodeMixin, Node):
@@ -46,6 +56,8 @@ class ManagedNode(LifecycleNodeMixin, Node):
 
     lifecycle_active = True      #: the node acts (unmanaged: always)
     managed = False
+    #: why the last ``change_state`` request was refused ('' none)
+    last_refusal = ''
 
     def __init__(self, node_name: str, **kwargs):
         Node.__init__(self, node_name, **kwargs)   # the mixin's part: init_lifecycle
@@ -63,10 +75,36 @@ class ManagedNode(LifecycleNodeMixin, Node):
         LifecycleNodeMixin.__init__(self, enable_communication_interface=self.managed)
         # the package's nodes have a no-argument on_shutdown() (run_nodes' final hook)
         self._callbacks[State.TRANSITION_STATE_SHUTTINGDOWN] = self._on_lifecycle_shutdown
-        if not self.managed:
+        if self.managed:
+            service = self._service_change_state
+            service.callback = self._checked_change_state(service.callback)
+        else:
             self.trigger_configure()
             self.trigger_activate()
         return self.managed
+
+    def transition_refusal(self, transition_id: int, label: str = '') -> str:
+        """Why the transition ``transition_id`` (or ``label``) is not possible from the
+        current state, '' if it is."""
+        allowed = {tid: tlabel for tid, tlabel, *_ in self._state_machine.available_transitions}
+        if (label in allowed.values()) if label else (transition_id in allowed):
+            return ''
+        state = self._state_machine.current_state[1]
+        asked = label or _TRANSITION_LABELS.get(transition_id, f'transition {transition_id}')
+        return (f'{asked} refused in state {state!r}: allowed '
+                f'{", ".join(sorted(set(allowed.values()))) or "none"}')
+
+    def _checked_change_state(self, change_state):
+        """``~/change_state`` that refuses an invalid transition with the reason."""
+        def checked(request, response):
+            why = self.transition_refusal(request.transition.id, request.transition.label)
+            if why:
+                self.last_refusal = why
+                self.get_logger().warning(f'change_state: {why}')
+                response.success = False
+                return response
+            return change_state(request, response)
+        return checked
 
     def _hook(self, name: str) -> TransitionCallbackReturn:
         hook = getattr(self, name, None)

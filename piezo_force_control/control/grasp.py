@@ -390,6 +390,12 @@ class GraspSequencer:
         self.results.append(out)
 
     # --- one sample -------------------------------------------------------------------
+    def skip(self) -> None:
+        """A sample the script does not step (the controller node inactive: safe voltage,
+        finger open): counted only, so that :attr:`k` stays the plant's sample index in
+        the results and the command log."""
+        self.k += 1
+
     def step(self, force: float) -> GraspCommand:
         """The command for the sample period that starts with the force sample ``force``
         (N, measured): first the transitions this sample causes, then the outputs of the

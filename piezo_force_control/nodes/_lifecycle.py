@@ -12,7 +12,8 @@ the lifecycle governs is whether the node *acts*:
 ``active`` → deactivate → ``inactive``
     the cantilever and the finger stop stepping (the lockstep pauses where it is); the
     controller aborts a grasp under way and answers every sample with its safe voltage
-    and the finger open, so the force cannot rise while it is inactive.
+    and the finger held where it is, so the force cannot rise while it is inactive
+    (opening the finger at the safe voltage makes the tips bounce on the object).
 ``inactive`` → cleanup → ``unconfigured``; any primary state → shutdown → ``finalized``
     (the process ends, cleanly).
 

@@ -21,7 +21,7 @@ Topics (relative names, so a namespace or remap moves them):
   applied at the next sample boundary and logged with its sample
   (:mod:`~piezo_force_control.control.grasp`).
 - managed (``managed:=true``, :mod:`~piezo_force_control.nodes._lifecycle`): inactive,
-  every sample is answered with the safe voltage and the finger open.
+  every sample is answered with the safe voltage and the finger held where it is.
 
 Clock modes (``clock_mode``, fixed while running):
 
@@ -383,7 +383,7 @@ class ControllerNode(ManagedNode):
 
     # --- lifecycle --------------------------------------------------------------------
     def _lifecycle_configure(self) -> str:
-        """The design was made (and checked) at start; a cleanup reset the grasp."""
+        """The design was made (and checked) at start."""
         return ''
 
     def _lifecycle_activate(self) -> str:
@@ -397,8 +397,9 @@ class ControllerNode(ManagedNode):
         return ''
 
     def _lifecycle_cleanup(self) -> str:
-        if self.sequencer is not None:
-            self.loop.post(self.sequencer.reset)
+        """Nothing to undo. The grasp sequence keeps its sample count, grasp numbers and
+        results (a reset would number grasps from 1 again on ``grasp/result`` and break
+        the run's (sample, command) log); a grasp starts again from ``aborted``."""
         return ''
 
     def _count_result(self, result: SetParametersResult) -> SetParametersResult:
@@ -597,7 +598,7 @@ class ControllerNode(ManagedNode):
         if last is not None:
             message += f'; grasp {last["grasp"]}: {last["outcome"]}'
         if not self.loop.active:
-            return DiagnosticStatus.WARN, 'inactive: safe voltage, finger open; ' + message, \
+            return DiagnosticStatus.WARN, 'inactive: safe voltage, finger held; ' + message, \
                 values
         if seq.phase == 'aborted':
             return DiagnosticStatus.WARN, message, values

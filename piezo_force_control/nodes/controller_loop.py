@@ -197,7 +197,7 @@ class ControlLoop(Node):
         self.reference_table: tuple[list[float], list[float]] | None = None
         self.enabled = bool(enabled)
         #: lifecycle: False (inactive) answers every sample with the safe voltage, the
-        #: finger open, the grasp sequence not stepped and its commands refused
+        #: finger held where it is, the grasp sequence not stepped, its commands refused
         self.active = True
         self._commands: deque = deque()
         self._init_counters()
@@ -513,8 +513,11 @@ class ControlLoop(Node):
         ctrl = self.ctrl
         grasp = self.grasp
         s0 = time.perf_counter_ns()
-        if not self.active:           # lifecycle: inactive: safe voltage, finger open
-            r, p, hold = 0.0, grasp.sequencer.open_position, True
+        if not self.active:           # lifecycle: inactive: safe voltage, finger held
+            # (opening the finger against the object at the safe voltage makes both tips
+            # bounce on it: the force rose from 6 to 13 mN in-process; held, it relaxes)
+            grasp.sequencer.skip()
+            r, p, hold = 0.0, grasp.finger_reference, True
         else:
             cmd = grasp.sequencer.step(fx)
             r, p, hold = cmd.force_reference, cmd.finger_reference, cmd.hold
@@ -619,11 +622,19 @@ class ControlLoop(Node):
         return True, f'{what} at sample {k}'
 
     def deactivate(self, reason: str) -> None:
-        """Lifecycle: inactive now; a grasp under way aborts at the next sample."""
+        """Lifecycle: inactive now; a grasp under way aborts at the next sample, the
+        finger kept where it is (the sequence's aborted state opens it at once)."""
         self.active = False
-        seq = self.grasp.sequencer
-        if seq is not None:
-            self.post(lambda: seq.phase in ('idle', 'done', 'aborted') or seq.abort(reason))
+        grasp = self.grasp
+        seq = grasp.sequencer
+        if seq is None:
+            return
+
+        def abort() -> None:
+            if seq.phase not in ('idle', 'done', 'aborted'):
+                seq.abort(reason)
+                seq.finger_reference = grasp.finger_reference
+        self.post(abort)
 
     def _account(self, step_ns: int, callback_ns: int, publish_ns: int) -> None:
         figures = self.figures

@@ -266,8 +266,10 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
     """Step 2, composed: every node in one process, from a JSON spec in the log folder."""
     setup = run.setup
     spec = {'nodes': [{'kind': n, 'args': setup.ros_args(n)} for n in setup.nodes()],
-            'phase_topic': (run.probe.topic(contract.GRASP_PHASE.name) if setup.grasp
-                            else None)}
+            # commanded: 'done' is one grasp's end, the next may come (the run ends when
+            # bringup stops it)
+            'phase_topic': (run.probe.topic(contract.GRASP_PHASE.name)
+                            if setup.grasp and not setup.commanded else None)}
     spec_path = os.path.join(run.log_dir, 'composed.json')
     with open(spec_path, 'w', encoding='utf-8') as stream:
         json.dump(spec, stream, indent=1)
@@ -276,10 +278,8 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
     composed_env = dict(run.child_env)
     # the controller's fast path on the process's one executor: no thread hand-over
     # per sample (measured 7.5k vs 5.9k steps/s); a re-design then pauses the whole
-    # lockstep graph for its 0.3-1 s (sim time does not move). Not with commanded
-    # grasps: a command waits for the next sample boundary in the loop's own thread,
-    # the same code path as in separate processes
-    if SCHEME_ENV not in os.environ and not setup.commanded:
+    # lockstep graph for its 0.3-1 s (sim time does not move)
+    if SCHEME_ENV not in os.environ:
         composed_env[SCHEME_ENV] = 'one-executor'
     run.processes['composed'] = run.launcher.start_command(
         [sys.executable, '-m', 'piezo_force_control.bringup.composed', spec_path],

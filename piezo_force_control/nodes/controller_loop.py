@@ -576,16 +576,15 @@ class ControlLoop(Node):
                need_active: bool = True) -> tuple[bool, str]:
         """Apply a grasp command at the next sample boundary (in the loop thread, before
         that sample's step): (accepted, message). Waits (bounded) for that sample; the
-        command is dropped if none comes in ``timeout`` s. Thread: any but the loop's
-        (in the one-executor scheme, where the loop has no thread, it applies at once:
-        between two callbacks is a sample boundary too)."""
+        command is dropped if none comes in ``timeout`` s. Thread: any but the loop's.
+        In the one-executor scheme (composed), where the loop has no thread, the caller
+        is a callback of the loop's own executor, between two samples: the command is
+        queued and the queue run there, the same path and order as at a sample."""
         seq = self.grasp.sequencer
         if seq is None:
             return False, 'no grasp sequence (grasp.enabled and grasp.commanded are false)'
         if need_active and not self.active:
             return False, 'the controller is inactive: activate it first'
-        if not self.running:
-            return self._apply(name, value, need_active)
         done = threading.Event()
         lock = threading.Lock()
         box: dict[str, Any] = {}
@@ -596,6 +595,8 @@ class ControlLoop(Node):
                     box['reply'] = self._apply(name, value, need_active)
             done.set()
         self.post(run)
+        if not self.running:               # one executor: this is a sample boundary
+            self._run_commands()
         if not done.wait(timeout):
             with lock:
                 if 'reply' not in box:

@@ -76,7 +76,7 @@ class MatchDecision:
     """What the matcher decided at the probe (SI)."""
 
     sample: int
-    estimate: ObjectEstimate
+    estimate: ObjectEstimate | None       #: None: the estimate failed (reason says why)
     design_stiffness: float | None       #: N/m of the chosen design; None: the fixed one
     setpoint: float                      #: N, the set-point kept (lowered if infeasible)
     required_voltage: float              #: V of swing the asked set-point needs
@@ -85,7 +85,8 @@ class MatchDecision:
     reason: str = ''
 
     def as_dict(self) -> dict[str, Any]:
-        return {'sample': self.sample, 'estimate': self.estimate.as_dict(),
+        return {'sample': self.sample,
+                'estimate': self.estimate.as_dict() if self.estimate else None,
                 'design_stiffness': self.design_stiffness, 'setpoint_n': self.setpoint,
                 'required_voltage_v': self.required_voltage,
                 'available_voltage_v': self.available_voltage, 'feasible': self.feasible,
@@ -96,6 +97,14 @@ class MatchDecision:
 class ObjectMatcher:
     """Per-sample companion of a grasp sequencer that matches the controller to the object.
 
+    The same calls, in the same order, in the in-process gripper
+    (:func:`~piezo_force_control.sim.gripper.run_gripper`) and in the controller node, so
+    the graph reproduces the in-process run: :meth:`observe` after each
+    ``sequencer.step``; the compression of sample i (finger tip position q_i, as the
+    finger publishes it, plus the measured deflection delta_i) is read only for samples
+    at least ``lag`` samples old (:meth:`needs` says which one must have arrived), so a
+    node never waits for a value that depends on its own answer.
+
     Parameters
     ----------
     bank : ObjectMatchedBank
@@ -105,41 +114,72 @@ class ObjectMatcher:
     margin : float
         Share of the voltage swing a set-point may use (the rest for the transient and the
         hysteresis).
+    lag : int
+        Samples between the probe and the decision (the compression data's age).
     """
 
     bank: ObjectMatchedBank
     probe_fraction: float = 0.25
     margin: float = 0.9
+    lag: int = 5
     decision: MatchDecision | None = None
-    _force: list = field(default_factory=list, repr=False)
-    _compression: list = field(default_factory=list, repr=False)
+    decisions: list = field(default_factory=list)
+    _start: int | None = field(default=None, repr=False)
+    _forces: list = field(default_factory=list, repr=False)
+    _probe: int | None = field(default=None, repr=False)
     _step_voltage: float | None = field(default=None, repr=False)
 
-    def observe(self, sequencer, force: float, compression: float, controller) -> None:
-        """Feed sample k (after ``sequencer.step``): the measured force (N) and compression
-        (finger position + deflection, m); at the probe, decide and swap ``controller``."""
+    def needs(self, k: int) -> int:
+        """The sample whose compression must be known before sample ``k`` is processed
+        (-1: none)."""
+        if self.decision is None and self._probe is not None and k >= self._probe + self.lag:
+            return self._probe
+        return -1
+
+    def observe(self, sequencer, k: int, force: float, compression, controller) -> None:
+        """Sample ``k`` (after ``sequencer.step``): ``force`` N measured; ``compression(i)``
+        m of an older sample i <= :meth:`needs`; at the decision, ``controller`` is swapped
+        to the matched design (and back to the fixed one when the next grasp approaches)."""
         phase = sequencer.phase
-        if self.decision is not None or phase in ('idle', 'done', 'aborted'):
+        if phase == 'approach' and self._start is not None and self.decision is not None:
+            controller.swap(self.bank.fixed.controller())     # a new grasp: start robust
+            self._reset()
+        if phase == 'approach' and self._start is None:
+            self._start = k
+            self._forces = []
+        if self._start is None or self.decision is not None:
             return
-        if phase in ('approach', 'settle', 'regulate'):
-            self._force.append(force)
-            self._compression.append(compression)
+        if phase in ('idle', 'done', 'aborted', 'open'):
+            self._reset()
+            return
+        self._forces.append(force)
         if phase != 'regulate':
             return
         if self._step_voltage is None:
             self._step_voltage = float(controller.voltage)
-        if force < self.probe_fraction * sequencer.setpoint:
-            return
-        self._decide(sequencer, controller)
+        if self._probe is None and force >= self.probe_fraction * sequencer.setpoint:
+            self._probe = k
+        if self._probe is not None and k >= self._probe + self.lag:
+            self._decide(sequencer, k, compression, controller)
 
-    def _decide(self, sequencer, controller) -> None:
+    def _reset(self) -> None:
+        self._start, self._forces, self._probe, self._step_voltage = None, [], None, None
+        self.decision = None
+
+    def _decide(self, sequencer, k: int, compression, controller) -> None:
         p = self.bank.params
+        start, probe = self._start, self._probe
+        forces = np.asarray(self._forces[:probe - start + 1])
+        comp = np.array([compression(i) for i in range(start, probe + 1)])
         try:
-            estimate = estimate_object(np.asarray(self._force), np.asarray(self._compression))
-        except InputError as exc:
-            self.decision = None
-            sequencer.notes = getattr(sequencer, 'notes', []) + [f'object estimate: {exc}']
-            self._force = [math.nan]          # decide once: keep the fixed design
+            estimate = estimate_object(forces, comp)
+        except InputError as exc:              # keep the fixed design, say why
+            estimate = None
+            reason = f'object estimate: {exc}; the fixed design goes on'
+        if estimate is None:
+            self.decision = MatchDecision(k, None, None, sequencer.setpoint, math.nan,
+                                          math.nan, True, reason)
+            self.decisions.append(self.decision)
             return
         ke = estimate.stiffness
         alpha_o, alpha_e, sp = p['model.alpha_o'], p['model.alpha_e'], p['model.sp']
@@ -157,5 +197,6 @@ class ObjectMatcher:
         design_ke, design = self.bank.select(ke)
         if design_ke is not None:
             controller.swap(design.controller())
-        self.decision = MatchDecision(sequencer.k - 1, estimate, design_ke,
-                                      sequencer.setpoint, needed, available, feasible, reason)
+        self.decision = MatchDecision(k, estimate, design_ke, sequencer.setpoint, needed,
+                                      available, feasible, reason)
+        self.decisions.append(self.decision)

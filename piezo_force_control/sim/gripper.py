@@ -340,7 +340,8 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     matcher : ObjectMatcher, optional
         Matches the force controller to the object at the squeeze
         (:mod:`piezo_force_control.control.object_matching`; with ``sequencer``): fed the
-        measured force and compression (finger position + deflection) of every sample.
+        measured force and compression (the finger's tip position, as the finger node
+        publishes it, plus the measured deflection) of every sample.
     """
     n = int(steps)
     if cantilever.sample_period != finger.sample_period:
@@ -363,6 +364,7 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     finger_step = finger.step
     loop = finger.loop
     seq_step = sequencer.step if sequencer is not None else None
+    compression = np.empty(n) if matcher is not None else None   # q_k + delta_k, m
     done = n
     for k in range(n):
         if on_step is not None:
@@ -373,7 +375,8 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
             cmd = seq_step(F)
             if matcher is not None:
                 # (a lowered set-point applies from the next sample)
-                matcher.observe(sequencer, F, finger.measured_position + dc, controller)
+                compression[k] = finger.position + dc
+                matcher.observe(sequencer, k, F, compression.__getitem__, controller)
             r, p = cmd.force_reference, cmd.finger_reference
             v = ctrl_hold() if cmd.hold else ctrl_step(F, r)
             ph[k] = cmd.phase
@@ -394,8 +397,7 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     if sequencer is not None:
         summary['setpoint_n'] = sequencer.setpoint
     if matcher is not None:
-        summary['object_match'] = (matcher.decision.as_dict() if matcher.decision
-                                   else None)
+        summary['object_match'] = [d.as_dict() for d in matcher.decisions]
     return GripperResult(sim=sim, voltage_command=u[:done], force_reference=r_out[:done],
                          finger_reference=p_out[:done], finger_position=q_out[:done],
                          finger_measured=qm_out[:done], finger_voltage=uf_out[:done],

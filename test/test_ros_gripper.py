@@ -215,3 +215,22 @@ def test_finger_node_wall_clock_mode_follows_its_reference(launcher, ros_node):
     n0 = len(seen)
     spin_until(ros_node.executor, lambda: time.monotonic() - t0 > 1.0, 2.0)
     assert len(seen) - n0 > 200
+
+
+def test_graph_matches_the_controller_to_a_soft_object_as_in_process(tmp_path):
+    """Issue 14 on the graph: the controller node estimates the soft object at the squeeze
+    and swaps to its matched design at the same sample as the in-process gripper; the
+    bag equals the in-process run; the squeeze meets the specs."""
+    from piezo_force_control.bringup.graph import run_graph
+    setup = _setup(tmp_path, 'soft', preset='soft', **{'grasp.match.enabled': True})
+    assert setup.matching
+    result = run_graph(setup, log_dir=str(tmp_path / 'logs'))
+    assert result.ok, result.error
+    assert result.phase == 'done'
+    assert result.counters['voltages_late'] == 0 and result.counters['voltages_missing'] == 0
+    ref, seq = _check_reproduction(setup, tmp_path)
+    decisions = ref.sequencer['object_match']
+    assert len(decisions) == 1 and decisions[0]['design_stiffness'] is not None
+    assert 200 < decisions[0]['estimate']['stiffness'] < 600      # the preset: 300 N/m
+    fig = ref.figures()
+    assert fig['response_time_s'] <= 0.010 and fig['overshoot'] <= 0.005

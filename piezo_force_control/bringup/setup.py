@@ -158,6 +158,12 @@ class GripperSetup:
         return bool(params.get('grasp.enabled', False) or params.get('grasp.commanded', False))
 
     @property
+    def matching(self) -> bool:
+        """The controller matches itself to the object (it then also listens to the
+        deflection and the finger's position)."""
+        return self.grasp and bool(self.grasp_params().get('grasp.match.enabled', False))
+
+    @property
     def commanded(self) -> bool:
         """Grasps on request (``grasp.commanded``): the run ends when stopped, not at done."""
         return bool(self.grasp_params().get('grasp.commanded', False))
@@ -222,7 +228,8 @@ class GripperSetup:
                     'lockstep_timeout': LOCKSTEP_TIMEOUT}
         elif node == 'finger':
             over = dict(contact_from_cantilever(self.params('cantilever')))
-            over.update({'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
+            over.update({'clock_mode': 'lockstep',
+                         'start_subscribers': 1 + rec + self.matching,
                          'lockstep_timeout': LOCKSTEP_TIMEOUT})
             over['lockstep_inputs'] = (['force', 'deflection', 'position_reference',
                                         'force_reference'] if self.grasp
@@ -268,8 +275,11 @@ class GripperSetup:
         """``topic: (publishers, subscribers)`` the running graph must show (at least)."""
         rec = 1 if self.bag is not None else 0
         grasp = self.grasp
-        want = {contract.FORCE.name: (1, 2 + rec), contract.DEFLECTION.name: (1, 1 + rec),
-                contract.VOLTAGE.name: (1, 1 + rec), contract.FINGER_POSITION.name: (1, 1 + rec),
+        mat = 1 if self.matching else 0       # the controller's matcher listens too
+        want = {contract.FORCE.name: (1, 2 + rec),
+                contract.DEFLECTION.name: (1, 1 + rec + mat),
+                contract.VOLTAGE.name: (1, 1 + rec),
+                contract.FINGER_POSITION.name: (1, 1 + rec + mat),
                 self.clock_topic(): (1, 1 + rec)}
         if grasp:
             want[contract.FINGER_REFERENCE.name] = (1, 1 + rec)
@@ -304,7 +314,11 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
                                                   plant.sample_period))
     fr = float(setup.params('controller').get('reference', 0.0))
     pr = float(setup.params('finger').get('reference', 0.0))
+    matcher = None
+    if sequencer is not None:
+        from ..control.object_matching import matcher_from_params
+        matcher = matcher_from_params(sequencer.params, setup.controller_design_params())
     result = run_gripper(plant, finger, controller, n, sequencer=sequencer,
                          force_reference=fr, finger_reference=pr,
-                         stop_when_finished=stop_when_finished)
+                         stop_when_finished=stop_when_finished, matcher=matcher)
     return result, sequencer

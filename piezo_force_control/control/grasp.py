@@ -86,6 +86,14 @@ def _count(value: Any) -> str | None:
     return None if isinstance(value, int) and value >= 1 else 'must be an integer >= 1'
 
 
+def _fraction(value: Any) -> str | None:
+    return None if 0.0 < value <= 1.0 else f'must be within (0, 1], got {value}'
+
+
+def _above_one(value: Any) -> str | None:
+    return None if value > 1.0 else f'must be > 1, got {value}'
+
+
 def grasp_parameter_specs() -> list[ParamSpec]:
     """The grasp script's parameters (``grasp.*``, in the controller's params file)."""
     p = PREFIX
@@ -135,6 +143,22 @@ def grasp_parameter_specs() -> list[ParamSpec]:
                   'open_position', (positive,)),
         ParamSpec(p + 'open_settle', 1e-2, 's', 'after the finger is open, before done',
                   (non_negative,)),
+        # --- the controller matched to the object (control/object_matching.py) ---------
+        ParamSpec(p + 'match.enabled', False, '', 'estimate the object at the squeeze and '
+                  'hand over to the H-infinity design matched to it (false: the fixed '
+                  'design, the paper\'s Eq. 17, throughout)'),
+        ParamSpec(p + 'match.probe_fraction', 0.25, '1', 'share of the set-point the fixed '
+                  'design squeezes to before the object is estimated', (_fraction,)),
+        ParamSpec(p + 'match.lag', 5, '', 'samples between the probe and the decision (the '
+                  'age of the compression data it uses)', (_count,)),
+        ParamSpec(p + 'match.margin', 0.9, '1', 'share of the voltage swing a set-point may '
+                  'use on the measured object (the rest for the transient)', (_fraction,)),
+        ParamSpec(p + 'match.stiffness_min', 100.0, 'N/m', 'softest object of the design '
+                  'bank', (positive,)),
+        ParamSpec(p + 'match.rigid_above', 3.0e4, 'N/m', 'stiffer objects keep the fixed '
+                  'design (their compliance is < 2.5 % of the cantilever\'s)', (positive,)),
+        ParamSpec(p + 'match.grid_ratio', 2.0, '1', 'stiffness ratio between neighbouring '
+                  'designs of the bank', (_above_one,)),
     ]
 
 

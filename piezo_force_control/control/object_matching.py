@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import InputError
 from .object_estimate import ObjectEstimate, estimate_object, feasible_force, required_voltage
 
-__all__ = ['ObjectMatchedBank', 'ObjectMatcher', 'MatchDecision']
+__all__ = ['ObjectMatchedBank', 'ObjectMatcher', 'MatchDecision', 'matcher_from_params']
 
 
 class ObjectMatchedBank:
@@ -200,3 +200,16 @@ class ObjectMatcher:
         self.decision = MatchDecision(k, estimate, design_ke, sequencer.setpoint, needed,
                                       available, feasible, reason)
         self.decisions.append(self.decision)
+
+
+def matcher_from_params(grasp: Mapping[str, Any], design_params: Mapping[str, Any]
+                        ) -> ObjectMatcher | None:
+    """The :class:`ObjectMatcher` of resolved ``grasp.match.*`` parameters (None when
+    ``grasp.match.enabled`` is false), its bank designed from ``design_params`` (the
+    controller's; a few seconds)."""
+    if not grasp.get('grasp.match.enabled', False):
+        return None
+    bank = ObjectMatchedBank(design_params, grasp['grasp.match.stiffness_min'],
+                             grasp['grasp.match.rigid_above'], grasp['grasp.match.grid_ratio'])
+    return ObjectMatcher(bank, grasp['grasp.match.probe_fraction'],
+                         grasp['grasp.match.margin'], int(grasp['grasp.match.lag']))

@@ -71,6 +71,7 @@ from ..control.parameters import controller_parameter_specs, resolve_controller_
 from ..errors import InputError, SynthesisError
 from ..control.grasp import PREFIX as GRASP_PREFIX
 from ..control.grasp import GraspSequencer, grasp_parameter_specs
+from ..control.object_matching import matcher_from_params
 from ..params import ParamSpec, finite, non_negative, one_of, positive
 from ._params import add_param_validator, declare_params
 from ..errors import one_line
@@ -186,6 +187,8 @@ class ControllerNode(ManagedNode):
             raise InputError(f'{where}: {one_line(exc)}') from None
         self.ctrl_params = dict(self.design.params)
         self.sequencer = self._make_sequencer(self.grasp_params, self.design.dt)
+        self.matcher = (matcher_from_params(self.sequencer.params, self.ctrl_params)
+                        if self.sequencer is not None else None)
         self.controller = self.design.controller()
         _warm_up(self.design)
         self.scheme = _scheme()
@@ -209,7 +212,8 @@ class ControllerNode(ManagedNode):
             ('force', contract.FORCE), ('reference', contract.FORCE_REFERENCE),
             ('voltage', contract.VOLTAGE), ('clock', contract.CLOCK),
             ('finger_reference', contract.FINGER_REFERENCE),
-            ('phase', contract.GRASP_PHASE), ('result', contract.GRASP_RESULT))}
+            ('phase', contract.GRASP_PHASE), ('result', contract.GRASP_RESULT),
+            ('deflection', contract.DEFLECTION), ('finger_position', contract.FINGER_POSITION))}
         self.loop = ControlLoop(
             name=f'_{self.get_name()}_loop', namespace=self.get_namespace(),
             topics=topics, controller=self.controller, mode=self.mode,
@@ -217,7 +221,8 @@ class ControllerNode(ManagedNode):
             reference=self.node_params['reference'], enabled=self.node_params['enabled'],
             start_subscribers=self.node_params['start_subscribers'],
             start_force_subscribers=self.node_params['start_force_subscribers'],
-            sequencer=self.sequencer, notify=self._diag_event.set, context=self.context)
+            sequencer=self.sequencer, notify=self._diag_event.set, context=self.context,
+            matcher=self.matcher)
         self.loop.reference_table = reference_table
         inner = add_param_validator(self, self.specs, self._apply_changes)
         self.remove_on_set_parameters_callback(inner)

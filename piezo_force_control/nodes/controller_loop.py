@@ -146,6 +146,58 @@ class _Timing:
     publish_ns_sum: int = 0
 
 
+class _Matching:
+    """The object matcher's inputs in the node (control/object_matching.py): the deflection
+    and the finger's position of every sample, by order, and the force samples held back
+    while the compression of an older sample the matcher needs has not arrived (those
+    values were sent before the force sample, so the wait is short and cannot deadlock)."""
+
+    def __init__(self, matcher) -> None:
+        self.matcher = matcher
+        self.deflection: list[float] = []
+        self.finger: list[float] = []
+        self.held: deque = deque()             # (sample index, serialized force message)
+        self.resume: Callable[[bytes], None] | None = None
+        self.reported = None
+        self.waits = 0                         # force samples that had to wait
+        self.subscriptions: list = []
+
+    def subscribe(self, node: 'ControlLoop') -> None:
+        self.resume = node._grasp_sample
+        self.subscriptions = [node.create_subscription(
+            Float64, node.topics[topic], lambda data, into=into: self.on_data(into, data),
+            DATA_QOS, raw=True) for topic, into in (('deflection', self.deflection),
+                                                    ('finger_position', self.finger))]
+
+    def matched(self) -> bool:
+        """Both inputs' publishers are on the graph (none needed without a matcher)."""
+        return self.matcher is None or all(sub.get_publisher_count() >= 1
+                                           for sub in self.subscriptions)
+
+    def compression(self, i: int) -> float:
+        """m, sample i: the finger's tip position plus the measured deflection."""
+        return self.finger[i] + self.deflection[i]
+
+    def _missing(self, k: int) -> bool:
+        needed = self.matcher.needs(k)
+        return needed >= 0 and (len(self.deflection) <= needed or len(self.finger) <= needed)
+
+    def defer(self, k: int, data: bytes) -> bool:
+        """True: sample k is held back (the matcher needs data that has not arrived, or an
+        earlier sample waits); :meth:`on_data` resumes it."""
+        if not self.held and not self._missing(k):
+            return False
+        self.waits += 1
+        self.held.append((k, data))
+        return True
+
+    def on_data(self, into: list, data: bytes) -> None:
+        into.append(float64_from_cdr(data))
+        while self.held and not self._missing(self.held[0][0]):
+            _, held = self.held.popleft()
+            self.resume(held)
+
+
 class ControlLoop(Node):
     """Force samples and references in, voltages out (see the module docstring).
 
@@ -182,7 +234,7 @@ class ControlLoop(Node):
     def __init__(self, *, name: str, namespace: str, topics: dict, controller, mode: str,
                  sensor_timeout: float, reference: float, enabled: bool,
                  start_subscribers: int, notify: Callable[[], None], context=None,
-                 start_force_subscribers: int = 0, sequencer=None):
+                 start_force_subscribers: int = 0, sequencer=None, matcher=None):
         super().__init__(name, namespace=namespace, context=context,
                          use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
@@ -213,6 +265,9 @@ class ControlLoop(Node):
         on_force = self._make_reference_io()
         self.force_sub = self.create_subscription(WrenchStamped, self.topics['force'],
                                                   on_force, DATA_QOS, raw=True)
+        self.matching = _Matching(matcher)
+        if matcher is not None:
+            self.matching.subscribe(self)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = None
         self._make_timers()
@@ -351,7 +406,8 @@ class ControlLoop(Node):
     def _check_force_matched(self) -> None:
         gate = self.gate
         ready = (self.force_sub.get_publisher_count() >= 1 and
-                 self.count_subscribers(self.topics['force']) >= gate.force_subscribers)
+                 self.count_subscribers(self.topics['force']) >= gate.force_subscribers
+                 and self.matching.matched())
         if not ready:
             gate.ready_since = None
             return
@@ -505,6 +561,14 @@ class ControlLoop(Node):
 
     def _on_force_grasp(self, data: bytes) -> None:
         """Lockstep with the grasp sequence: as run_gripper, sample for sample."""
+        matching = self.matching
+        if matching.matcher is not None and matching.defer(self.samples + len(matching.held),
+                                                           data):
+            return                       # resumed by matching.on_data when it has arrived
+        self._grasp_sample(data)
+
+    def _grasp_sample(self, data: bytes) -> None:
+        matching = self.matching
         t0 = time.perf_counter_ns()
         stamp, fx = force_from_cdr(data)
         k = self._take_sample(stamp, fx)
@@ -518,6 +582,11 @@ class ControlLoop(Node):
         else:
             cmd = grasp.sequencer.step(fx)
             r, p, hold = cmd.force_reference, cmd.finger_reference, cmd.hold
+            if matching.matcher is not None:
+                matching.matcher.observe(grasp.sequencer, k, fx, matching.compression, ctrl)
+                if matching.matcher.decision is not matching.reported:
+                    matching.reported = matching.matcher.decision
+                    self.notify()
         if fx - fx == 0.0:
             self.last_valid_ns = stamp
             if self.sensor_state != 'ok':

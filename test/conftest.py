@@ -12,7 +12,14 @@
 """
 from __future__ import annotations
 
+import os
+import tempfile
+
 import pytest
+
+#: the object-matching bank's design cache of this test session (not the user's ~/.cache):
+#: the first graph test designs it, the others and their nodes read it
+os.environ.setdefault('PIEZO_FORCE_CACHE', tempfile.mkdtemp(prefix='pfc_test_cache_'))
 
 #: ROS domains leased by this session's tests: their Fast DDS port files are swept at the
 #: end (the test process's own nodes are not a Launcher's, so no launcher sweeps them)

@@ -76,3 +76,20 @@ def test_infeasible_setpoint_is_lowered_with_the_voltage_it_needs(bank):
     assert 2e-3 < decision['setpoint_n'] < 8e-3
     assert figures['peak_force_n'] < 1.1 * decision['setpoint_n']   # no silent saturation
     assert figures['static_error'] <= 0.001                        # at the lowered set-point
+
+
+def test_bank_is_cached_between_runs_and_a_changed_parameter_misses(tmp_path):
+    import numpy as np
+    params = load_params_file('config/controller.yaml', 'controller')
+    first = ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0)
+    again = ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0)
+    assert not first.from_cache and again.from_cache
+    for a, b in zip([first.fixed, *first.designs], [again.fixed, *again.designs]):
+        assert np.array_equal(a.A, b.A) and a.D == b.D
+    other = ObjectMatchedBank({**params, 'specs.response_time': 0.009},
+                              cache_dir=str(tmp_path), ratio=4.0)
+    assert not other.from_cache
+    (tmp_path / 'garbage').write_text('x')
+    for path in tmp_path.glob('object_bank_*.pickle'):
+        path.write_bytes(b'not a pickle')               # a damaged cache is a miss
+    assert not ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0).from_cache

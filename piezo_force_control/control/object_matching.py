@@ -48,8 +48,8 @@ class ObjectMatchedBank:
     """
 
     def __init__(self, params: Mapping[str, Any], stiffness_min: float = 100.0,
-                 rigid_above: float = 3.0e4, ratio: float = 2.0):
-        from .designer import design_in_process
+                 rigid_above: float = 3.0e4, ratio: float = 2.0,
+                 cache_dir: str | None = None):
         if not (0 < stiffness_min < rigid_above and ratio > 1):
             raise InputError(f'object bank: need 0 < stiffness_min < rigid_above and ratio '
                              f'> 1, got {stiffness_min:g}, {rigid_above:g}, {ratio:g}')
@@ -57,11 +57,22 @@ class ObjectMatchedBank:
         self.rigid_above = float(rigid_above)
         count = int(math.floor(math.log(rigid_above / stiffness_min) / math.log(ratio))) + 1
         self.stiffness = stiffness_min * ratio ** np.arange(count)
-        self.fixed = design_in_process({**self.params, 'model.object.stiffness': 0.0},
-                                       'object bank (fixed)')
-        self.designs = [design_in_process({**self.params, 'model.object.stiffness': float(k)},
-                                          f'object bank ({k:.4g} N/m)')
-                        for k in self.stiffness]
+        self.cache_path = _cache_path(self.params, self.stiffness, cache_dir)
+        self.from_cache = False
+        designs = _load(self.cache_path)
+        if designs is None:
+            designs = self._design()
+            _store(self.cache_path, designs)
+        else:
+            self.from_cache = True
+        self.fixed, *self.designs = designs
+
+    def _design(self) -> list:
+        """The fixed design, then one per grid stiffness (a few seconds)."""
+        from .designer import design_in_process
+        return [design_in_process({**self.params, 'model.object.stiffness': float(k)},
+                                  f'object bank ({k:.4g} N/m)' if k else 'object bank')
+                for k in (0.0, *self.stiffness)]
 
     def select(self, stiffness: float):
         """(design stiffness N/m or None for the fixed design, DesignResult) nearest in log."""
@@ -69,6 +80,63 @@ class ObjectMatchedBank:
             return None, self.fixed
         i = int(np.argmin(np.abs(np.log(self.stiffness) - math.log(max(stiffness, 1e-9)))))
         return float(self.stiffness[i]), self.designs[i]
+
+
+#: the bank's designs are kept here between runs (``$PIEZO_FORCE_CACHE``, else
+#: ``$XDG_CACHE_HOME/piezo_force_control``, else ``~/.cache/piezo_force_control``)
+CACHE_ENV = 'PIEZO_FORCE_CACHE'
+_CACHE_VERSION = 1
+
+
+def _cache_path(params: Mapping[str, Any], stiffness: np.ndarray,
+                cache_dir: str | None) -> str | None:
+    """The cache file of this bank (its parameters and grid, hashed), or None (no cache
+    folder can be had)."""
+    import hashlib
+    import json
+    import os
+    folder = cache_dir or os.environ.get(CACHE_ENV) or os.path.join(
+        os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
+        'piezo_force_control')
+    here = os.path.dirname(os.path.abspath(__file__))
+    code = hashlib.sha256()                # the design code itself: a change is a miss
+    for name in sorted(os.listdir(here)):
+        if name.endswith('.py'):
+            with open(os.path.join(here, name), 'rb') as stream:
+                code.update(stream.read())
+    key = json.dumps([_CACHE_VERSION, code.hexdigest(),
+                      sorted((k, repr(v)) for k, v in params.items()),
+                      [repr(float(k)) for k in stiffness]])
+    digest = hashlib.sha256(key.encode()).hexdigest()[:24]
+    return os.path.join(folder, f'object_bank_{digest}.pickle')
+
+
+def _load(path: str | None):
+    """The cached designs, or None (none, unreadable or of another version)."""
+    import pickle
+    if path is None:
+        return None
+    try:
+        with open(path, 'rb') as stream:
+            return pickle.load(stream)
+    except Exception:  # noqa: BLE001 - a bad cache is only a miss
+        return None
+
+
+def _store(path: str | None, designs: list) -> None:
+    """Write the designs atomically; a cache that cannot be written is only a miss."""
+    import os
+    import pickle
+    if path is None:
+        return
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f'{path}.tmp{os.getpid()}'
+        with open(tmp, 'wb') as stream:
+            pickle.dump(designs, stream, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except OSError:
+        pass
 
 
 @dataclass

@@ -7,7 +7,7 @@ cantilever:
       gap: 1.0e-05  # the object is 10 um from the force cantilever's tip at rest [m]
 controller:
   ros__parameters:
-    grasp:  # the grasp sequence (piezo_force_control/sim/grasp.py), run by the controller node
+    grasp:  # the grasp sequence (piezo_force_control/control/grasp.py), run by the controller node
       enabled: true
       force_setpoint: 0.008  # Fig. 15: 8 mN [N]
       max_force: 0.015  # any measured force above aborts to the safe state [N]
@@ -29,6 +29,9 @@ controller:
       release_time: 0.01  # [s]
       open_speed: 0.002  # [m/s]
       open_settle: 0.01  # [s]
+      match:  # the controller matched to the object at the squeeze (control/object_matching.py)
+        enabled: true  # false: the paper's fixed design (Eq. 17) throughout
+        probe_fraction: 0.25  # the fixed design squeezes to this share of the set-point first
 finger:
   ros__parameters:
     lockstep_inputs: [force, deflection, position_reference, force_reference]

@@ -20,15 +20,16 @@ def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
         assert rows[name]['simulated'] == pytest.approx(rows[name]['paper'], rel=rel)
     assert 3.0 < rows['creep over 60 s [% of step]']['simulated'] < 7.0
     for png in ('slow_sine', 'weight_test', 'step_response', 'creep', 'harmonic',
-                'grasp_fig15', 'grasp_fig16'):
+                'grasp_fig15', 'grasp_fig16', 'stiffness_sweep'):
         data = (out / 'plots' / f'{png}.png').read_bytes()
         assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 10_000, png
     for bag in ('slow_sine', 'weight_test', 'step_response', 'creep',
-                'grasp_flexible', 'grasp_rigid'):
+                'grasp_soft', 'grasp_flexible', 'grasp_rigid'):
         assert (out / 'bags' / bag / 'metadata.yaml').exists(), bag
-    # closed loop on the graph (Section V): both objects grasped like the paper's Fig. 15/16
+    # closed loop on the graph (Section V): the paper's two objects and a soft one, grasped
+    # like the paper's Fig. 15/16, the controller matched to each at the squeeze
     objects = summary['gripper']['objects']
-    for preset in ('flexible', 'rigid'):
+    for preset in ('soft', 'flexible', 'rigid'):
         obj = objects[preset]
         fig = obj['figures']
         assert obj['phase'] == 'done'
@@ -37,7 +38,7 @@ def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
         assert obj['reproduction_max_relative_difference'] <= 1e-9
         # ~10 ms, no overshoot (rigid: < 1.5 %: the tips ring after touching it)
         assert fig['response_time_s'] < 0.012
-        assert fig['overshoot'] < (0.002 if preset == 'flexible' else 0.015)
+        assert fig['overshoot'] < (0.015 if preset == 'rigid' else 0.005)
         assert fig['static_error'] < 0.001
         # flat at low frequencies, rolling off beyond the loop's bandwidth
         mag = {float(f): m for f, m in fig['magnitude'].items()}
@@ -45,6 +46,16 @@ def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
         counts = obj['bag_counts']
         assert counts['/cantilever/force'] >= obj['samples'] > 5000
         assert counts['/clock'] >= obj['samples']
+    # the stiffness sweep: matched within the specs over 300 N/m - 100 kN/m, 2.5x faster
+    # than the fixed design on the soft end
+    sweep = summary['gripper']['stiffness_sweep']
+    for ke, fixed, matched in zip(sweep['stiffness_n_per_m'], sweep['fixed'], sweep['matched']):
+        assert matched['phase'] == 'done' and fixed['phase'] == 'done'
+        if ke >= 300:
+            assert matched['response_time_s'] <= 0.010, ke
+            assert matched['static_error'] <= 0.001, ke
+        if ke <= 300:
+            assert fixed['response_time_s'] > 2.5 * matched['response_time_s'], ke
     table = capfd.readouterr().out
     assert 'alpha_o' in table and 'paper' in table
     assert 'flexible: response time' in table and 'rigid: overshoot' in table

@@ -5,12 +5,10 @@ safe force with the voltage it would have needed. (Not yet on the graph: the con
 node does not run the matcher; see README.)"""
 import pytest
 
-from piezo_force_control.bringup.setup import GripperSetup
-from piezo_force_control.control.grasp import GraspSequencer
-from piezo_force_control.control.object_matching import ObjectMatchedBank, ObjectMatcher
+from piezo_force_control.bringup.setup import grasp_on_object
+from piezo_force_control.control.object_matching import ObjectMatchedBank
 from piezo_force_control.params import load_params_file
-from piezo_force_control.physics import CantileverPlant, OBJECT_PRESETS
-from piezo_force_control.sim.gripper import Finger, run_gripper
+from piezo_force_control.physics import OBJECT_PRESETS
 
 ALPHA_E = 64 / 502
 
@@ -21,21 +19,10 @@ def bank():
 
 
 def grasp(bank, ke, ce, me, matched=True, alpha=1.0, setpoint=8e-3):
-    setup = GripperSetup.default(object_preset='custom', overrides={
-        'cantilever': {'object.stiffness': ke, 'object.damping': ce, 'object.mass': me},
-        'controller': {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
-                       'grasp.hold_time': 0.02}})
-    params = setup.cantilever_plant_params()
-    params['dynamics.dp'] *= alpha                     # the piezo gain off by alpha
-    plant = CantileverPlant(params)
-    sequencer = GraspSequencer(setup.grasp_params(), plant.sample_period)
-    matcher = ObjectMatcher(bank) if matched else None
-    result = run_gripper(plant, Finger(setup.finger_params()), bank.fixed.controller(),
-                         int(round(setup.sim_duration() / plant.sample_period)),
-                         sequencer=sequencer, matcher=matcher)
-    assert result.sequencer['phase'] == 'done', result.sequencer.get('reason')
-    matches = result.sequencer.get('object_match')
-    return result.figures(), (matches[0] if matches else None)
+    run = grasp_on_object(ke, ce, me, bank=bank if matched else None, alpha_scale=alpha,
+                          setpoint=setpoint)
+    assert run['phase'] == 'done', run['reason']
+    return run['figures'], run['decision']
 
 
 @pytest.mark.parametrize('name, ke, ce, me', [

@@ -322,3 +322,37 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
                          force_reference=fr, finger_reference=pr,
                          stop_when_finished=stop_when_finished, matcher=matcher)
     return result, sequencer
+
+
+def grasp_on_object(stiffness: float, damping: float, mass: float, *, bank=None,
+                    alpha_scale: float = 1.0, setpoint: float = 8e-3,
+                    overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """One in-process 8 mN grasp (no analysis phase) on an object ``(ke N/m, ce N s/m,
+    me kg)``: with ``bank`` (an :class:`~piezo_force_control.control.object_matching.
+    ObjectMatchedBank`) the controller is matched to the object at the squeeze, else the
+    fixed design runs throughout; ``alpha_scale`` scales the plant's piezo gain (the
+    robustness over alpha_o +- alpha_e). Returns the step figures, the phase and the
+    matcher's decision (None without a bank)."""
+    from ..control.designer import design_in_process
+    from ..control.grasp import GraspSequencer
+    from ..control.object_matching import ObjectMatcher
+    from ..physics import CantileverPlant
+    from ..sim.gripper import Finger, run_gripper
+    controller_over = {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
+                       'grasp.hold_time': 0.02, **dict(overrides or {})}
+    setup = GripperSetup.default(object_preset='custom', overrides={
+        'cantilever': {'object.stiffness': float(stiffness), 'object.damping': float(damping),
+                       'object.mass': float(mass)}, 'controller': controller_over})
+    params = setup.cantilever_plant_params()
+    params['dynamics.dp'] *= alpha_scale
+    plant = CantileverPlant(params)
+    sequencer = GraspSequencer(setup.grasp_params(), plant.sample_period)
+    fixed = bank.fixed if bank is not None else design_in_process(
+        setup.controller_design_params())
+    matcher = ObjectMatcher(bank) if bank is not None else None
+    result = run_gripper(plant, Finger(setup.finger_params()), fixed.controller(),
+                         int(round(setup.sim_duration() / plant.sample_period)),
+                         sequencer=sequencer, matcher=matcher)
+    decisions = result.sequencer.get('object_match') or [None]
+    return {'figures': result.figures(), 'phase': result.sequencer['phase'],
+            'reason': result.sequencer.get('reason', ''), 'decision': decisions[0]}

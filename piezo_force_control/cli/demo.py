@@ -29,6 +29,10 @@ from ..sim.recording import write_simulation_bag
 from ..files import check_outputs, write_json
 
 HELP = "run the simulated gripper through the paper's experiments (bags, PNG plots, table)"
+#: the objects grasped on the gripper graph (the paper's two and a soft one, issue 14)
+GRAPH_PRESETS = ('soft', 'flexible', 'rigid')
+#: N/m, the in-process stiffness sweep (fixed design vs matched to the object)
+SWEEP_STIFFNESS = (200.0, 300.0, 1000.0, 4000.0, 2.0e4, 5.0e4, 1.0e5)
 MARKER = '.piezo-force-demo'
 
 
@@ -160,7 +164,7 @@ def run_graph_part(out: str, first: int, total: int) -> tuple[list, dict]:
     rows, summary = [], {'objects': {}}
     fig15, fig16 = {}, {}
     frequencies = None
-    for i, preset in enumerate(('flexible', 'rigid')):
+    for i, preset in enumerate(GRAPH_PRESETS):
         start = time.monotonic()
         _say(f'[demo] {first + i}/{total} gripper graph, {preset} object: grasp at 8 mN '
              f'(Fig. 15) + multisine (Fig. 16), 4 processes in lockstep ...')
@@ -214,6 +218,81 @@ def run_graph_part(out: str, first: int, total: int) -> tuple[list, dict]:
                                     title='Fig. 16: |Fm/Fmc| on the gripper graph '
                                           '(multisine around 8 mN)')
     return rows, summary
+
+
+def sweep_object(stiffness: float) -> tuple[float, float, float]:
+    """(ke, ce, me) of the sweep: damping and mass log-interpolated from the soft preset
+    (300 N/m, 0.07 N s/m, 1e-9 kg) to the rigid one (1e5 N/m, 1 N s/m, 1e-7 kg)."""
+    import math
+    x = math.log(stiffness / 300.0) / math.log(1e5 / 300.0)
+    return stiffness, 0.07 * (1.0 / 0.07) ** x, 1e-9 * 100.0 ** x
+
+
+def run_stiffness_sweep(out: str, step: int, total: int) -> tuple[list, dict]:
+    """8 mN grasps in-process over :data:`SWEEP_STIFFNESS`, the fixed design and the one
+    matched to the object at the squeeze; a PNG and rows for the table."""
+    from ..bringup.setup import grasp_on_object
+    from ..control.object_matching import ObjectMatchedBank
+    from .. import params as params_module
+    _say(f'[demo] {step}/{total} stiffness sweep in-process: {len(SWEEP_STIFFNESS)} objects '
+         f'from {SWEEP_STIFFNESS[0]:g} to {SWEEP_STIFFNESS[-1]:g} N/m, fixed and matched '
+         f'design ...')
+    from ..bringup.setup import config_path
+    bank = ObjectMatchedBank(params_module.load_params_file(config_path('controller.yaml'),
+                                                            'controller'))
+    sweep = {'stiffness_n_per_m': list(SWEEP_STIFFNESS), 'fixed': [], 'matched': []}
+    for ke in SWEEP_STIFFNESS:
+        obj = sweep_object(ke)
+        for kind, b in (('fixed', None), ('matched', bank)):
+            run = grasp_on_object(*obj, bank=b)
+            fig = run['figures']
+            entry = {'response_time_s': fig.get('response_time_s'),
+                     'overshoot': fig.get('overshoot'), 'static_error': fig.get('static_error'),
+                     'setpoint_n': fig.get('setpoint_n'), 'phase': run['phase'],
+                     'decision': run['decision']}
+            sweep[kind].append(entry)
+        m, f = sweep['matched'][-1], sweep['fixed'][-1]
+        _say(f'[demo]     {ke:8.0f} N/m: fixed {f["response_time_s"] * 1e3:5.1f} ms, matched '
+             f'{m["response_time_s"] * 1e3:5.1f} ms'
+             + (f' ({m["decision"]["reason"]})' if m['decision'] and m['decision']['reason']
+                else ''))
+    _plot_sweep(sweep, os.path.join(out, 'plots', 'stiffness_sweep.png'))
+    rows = []
+    for kind in ('fixed', 'matched'):
+        times = [e['response_time_s'] for e in sweep[kind] if e['response_time_s']]
+        rows.append((f'sweep {SWEEP_STIFFNESS[0]:g}-{SWEEP_STIFFNESS[-1]:g} N/m, {kind}: '
+                     f'slowest / fastest response [ms]', max(times) * 1e3, None))
+        rows.append((f'sweep, {kind}: slowest / fastest', max(times) / min(times), 1.0))
+    return rows, sweep
+
+
+def _plot_sweep(sweep: dict, path: str) -> str:
+    """Response time, overshoot and static error against the object's stiffness."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    ke = sweep['stiffness_n_per_m']
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for kind, style in (('fixed', 'o--'), ('matched', 's-')):
+        rows = sweep[kind]
+        for ax, key, scale in zip(axes, ('response_time_s', 'overshoot', 'static_error'),
+                                  (1e3, 100, 100)):
+            ax.semilogx(ke, [(r[key] or float('nan')) * scale for r in rows], style,
+                        label=f'{kind} design')
+    for ax, title, spec in zip(axes, ('5 % response time [ms]', 'overshoot [%]',
+                                      'static error [%]'), (10.0, 0.5, 0.1)):
+        ax.axhline(spec, color='k', lw=0.8, ls=':')
+        ax.set_title(title)
+        ax.set_xlabel('object stiffness ke [N/m]')
+        ax.grid(alpha=0.3, which='both')
+        ax.legend(fontsize=8)
+    fig.suptitle('8 mN grasps in-process: the paper\'s fixed design vs the design matched '
+                 'to the object at the squeeze (dotted: the specs)')
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _plot_grasps(runs: dict, path: str) -> str:
@@ -270,16 +349,20 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     extra = {}
     if args.parts in ('all', 'open-loop'):
-        rows += run_open_loop(params, args.out, 7 if args.parts == 'all' else None)
+        rows += run_open_loop(params, args.out, 5 + len(GRAPH_PRESETS) + 1
+                              if args.parts == 'all' else None)
     code = 0
     if args.parts in ('all', 'graph'):
-        total, first = (7, 6) if args.parts == 'all' else (2, 1)
+        graphs = len(GRAPH_PRESETS)
+        total, first = (5 + graphs + 1, 6) if args.parts == "all" else (graphs + 1, 1)
         try:
             graph_rows, extra = run_graph_part(args.out, first, total)
             rows += graph_rows
         except _GraphFailed as exc:
             print(f'piezo-force demo: error: {exc}', file=sys.stderr, flush=True)
             code = 1
+        sweep_rows, extra['stiffness_sweep'] = run_stiffness_sweep(args.out, total, total)
+        rows += sweep_rows
     if rows:
         print_table(rows)
     summary = {'model': model, 'rows': [{'quantity': n, 'simulated': v, 'paper': p}

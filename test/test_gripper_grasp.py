@@ -163,10 +163,11 @@ def test_grasp_in_process_reaches_8mN_without_overshoot(preset, controller_facto
     # released and opened: no force, finger back, voltage safe
     assert result.force[-1] < 5e-5 and abs(result.finger_position[-1]) < 5e-7
     assert result.voltage_command[-1] == 0.0
-    # the finger held during the squeeze (load feedforward + integral action)
+    # the finger held during the squeeze (load feedforward + integral action, the latter
+    # at position_loop.squeeze_integral_gain: 0.3 of it trades up to 0.7 um of drift in
+    # these 60 ms for a third of the rigid object's overshoot; at 1: 0.07 um)
     squeeze = slice(seq.step_sample + 100, seq.step_sample + 600)
-    assert np.ptp(result.finger_position[squeeze]) < (1e-7 if preset == "flexible"
-                                                      else 1e-6)
+    assert np.ptp(result.finger_position[squeeze]) < 1e-6
 
 
 def test_stiff_surprise_aborts_and_opens(controller_factory):

@@ -158,6 +158,7 @@ class Finger:
         self._sample = self.plant.measure()
         self._previous = self._sample.deflection_true      # q_(k-1), m
         self.steps = 0
+        self._squeezed = 0                 # samples since the force loop began squeezing
 
     def _object_block(self) -> dict[str, Any]:
         k = self.contact['contact.stiffness']
@@ -250,8 +251,11 @@ class Finger:
             force, cantilever_deflection = 0.0, -1.0      # no valid sample: no contact
         surface = self.surface(force, cantilever_deflection)
         self._previous = self._sample.deflection_true
+        squeezing = force_reference > 0.0
+        self._squeezed = self._squeezed + 1 if squeezing else 0
         voltage = self.loop.step(self._sample.deflection, reference,
-                                 force if force_reference > 0.0 else 0.0)
+                                 force if squeezing else 0.0,
+                                 self.loop.integral_gain_squeezing(self._squeezed))
         self._sample = self.plant.step(voltage, surface, 0.0)
         self.steps += 1
         return self._sample.deflection_true

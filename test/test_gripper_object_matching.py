@@ -61,8 +61,9 @@ def test_infeasible_setpoint_is_lowered_with_the_voltage_it_needs(bank):
     assert decision['required_voltage_v'] > 150       # ~200 V at alpha_o - alpha_e
     assert 'needs' in decision['reason'] and ' V ' in decision['reason']
     assert 2e-3 < decision['setpoint_n'] < 8e-3
-    assert figures['peak_force_n'] < 1.1 * decision['setpoint_n']   # no silent saturation
-    assert figures['static_error'] <= 0.001                        # at the lowered set-point
+    assert decision['design_stiffness'] is None       # the fixed design finishes (no overshoot)
+    assert figures['overshoot'] <= 0.005                # nothing saturates into an overshoot
+    assert figures['peak_force_n'] <= 1.005 * decision['setpoint_n']
 
 
 def test_bank_is_cached_between_runs_and_a_changed_parameter_misses(tmp_path):

@@ -339,7 +339,7 @@ def grasp_on_object(stiffness: float, damping: float, mass: float, *, bank=None,
     from ..physics import CantileverPlant
     from ..sim.gripper import Finger, run_gripper
     controller_over = {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
-                       'grasp.hold_time': 0.02, **dict(overrides or {})}
+                       **dict(overrides or {})}
     setup = GripperSetup.default(object_preset='custom', overrides={
         'cantilever': {'object.stiffness': float(stiffness), 'object.damping': float(damping),
                        'object.mass': float(mass)}, 'controller': controller_over})

@@ -257,13 +257,16 @@ class ObjectMatcher:
         reachable = feasible_force(ke, alpha_o, alpha_e, sp, available, self.margin)
         feasible = asked <= reachable
         reason = ''
+        design_ke, design = self.bank.select(ke)
         if not feasible:
+            # lowered mid-squeeze, the fast matched design overshoots the new set-point
+            # (2.5 % measured at 200 N/m): the fixed, slower design finishes the squeeze
             reason = (f'set-point {asked * 1e3:.3g} mN needs {needed:.0f} V of swing on this '
                       f'object (ke ~ {ke:.3g} N/m), {available:.0f} V left: holding '
-                      f'{reachable * 1e3:.3g} mN')
+                      f'{reachable * 1e3:.3g} mN with the fixed design')
             sequencer.setpoint = reachable
-        design_ke, design = self.bank.select(ke)
-        if design_ke is not None:
+            design_ke = None
+        elif design_ke is not None:
             controller.swap(design.controller())
         self.decision = MatchDecision(k, estimate, design_ke, sequencer.setpoint, needed,
                                       available, feasible, reason)

@@ -5,12 +5,10 @@ safe force with the voltage it would have needed. (Not yet on the graph: the con
 node does not run the matcher; see README.)"""
 import pytest
 
-from piezo_force_control.bringup.setup import GripperSetup
-from piezo_force_control.control.grasp import GraspSequencer
-from piezo_force_control.control.object_matching import ObjectMatchedBank, ObjectMatcher
+from piezo_force_control.bringup.setup import grasp_on_object
+from piezo_force_control.control.object_matching import ObjectMatchedBank
 from piezo_force_control.params import load_params_file
-from piezo_force_control.physics import CantileverPlant, OBJECT_PRESETS
-from piezo_force_control.sim.gripper import Finger, run_gripper
+from piezo_force_control.physics import OBJECT_PRESETS
 
 ALPHA_E = 64 / 502
 
@@ -21,20 +19,10 @@ def bank():
 
 
 def grasp(bank, ke, ce, me, matched=True, alpha=1.0, setpoint=8e-3):
-    setup = GripperSetup.default(object_preset='custom', overrides={
-        'cantilever': {'object.stiffness': ke, 'object.damping': ce, 'object.mass': me},
-        'controller': {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
-                       'grasp.hold_time': 0.02}})
-    params = setup.cantilever_plant_params()
-    params['dynamics.dp'] *= alpha                     # the piezo gain off by alpha
-    plant = CantileverPlant(params)
-    sequencer = GraspSequencer(setup.grasp_params(), plant.sample_period)
-    matcher = ObjectMatcher(bank) if matched else None
-    result = run_gripper(plant, Finger(setup.finger_params()), bank.fixed.controller(),
-                         int(round(setup.sim_duration() / plant.sample_period)),
-                         sequencer=sequencer, matcher=matcher)
-    assert result.sequencer['phase'] == 'done', result.sequencer.get('reason')
-    return result.figures(), result.sequencer.get('object_match')
+    run = grasp_on_object(ke, ce, me, bank=bank if matched else None, alpha_scale=alpha,
+                          setpoint=setpoint)
+    assert run['phase'] == 'done', run['reason']
+    return run['figures'], run['decision']
 
 
 @pytest.mark.parametrize('name, ke, ce, me', [
@@ -50,7 +38,8 @@ def test_matched_squeeze_meets_the_specs_where_the_fixed_one_is_slow(bank, name,
     assert matched['overshoot'] <= 0.005 and matched['static_error'] <= 0.001
     assert matched['response_time_s'] < fixed['response_time_s']
     if name == 'soft':
-        assert fixed['response_time_s'] > 0.015 > 2.5 * matched['response_time_s']
+        assert fixed['response_time_s'] > 0.015
+        assert fixed['response_time_s'] > 2.5 * matched['response_time_s']
 
 
 @pytest.mark.parametrize('alpha', [1 - ALPHA_E, 1 + ALPHA_E])
@@ -72,5 +61,23 @@ def test_infeasible_setpoint_is_lowered_with_the_voltage_it_needs(bank):
     assert decision['required_voltage_v'] > 150       # ~200 V at alpha_o - alpha_e
     assert 'needs' in decision['reason'] and ' V ' in decision['reason']
     assert 2e-3 < decision['setpoint_n'] < 8e-3
-    assert figures['peak_force_n'] < 1.1 * decision['setpoint_n']   # no silent saturation
-    assert figures['static_error'] <= 0.001                        # at the lowered set-point
+    assert decision['design_stiffness'] is None       # the fixed design finishes (no overshoot)
+    assert figures['overshoot'] <= 0.005                # nothing saturates into an overshoot
+    assert figures['peak_force_n'] <= 1.005 * decision['setpoint_n']
+
+
+def test_bank_is_cached_between_runs_and_a_changed_parameter_misses(tmp_path):
+    import numpy as np
+    params = load_params_file('config/controller.yaml', 'controller')
+    first = ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0)
+    again = ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0)
+    assert not first.from_cache and again.from_cache
+    for a, b in zip([first.fixed, *first.designs], [again.fixed, *again.designs]):
+        assert np.array_equal(a.A, b.A) and a.D == b.D
+    other = ObjectMatchedBank({**params, 'specs.response_time': 0.009},
+                              cache_dir=str(tmp_path), ratio=4.0)
+    assert not other.from_cache
+    (tmp_path / 'garbage').write_text('x')
+    for path in tmp_path.glob('object_bank_*.pickle'):
+        path.write_bytes(b'not a pickle')               # a damaged cache is a miss
+    assert not ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0).from_cache

@@ -179,6 +179,12 @@ class GripperSetup:
         return bool(params.get('grasp.enabled', False) or params.get('grasp.commanded', False))
 
     @property
+    def matching(self) -> bool:
+        """The controller matches itself to the object (it then also listens to the
+        deflection and the finger's position)."""
+        return self.grasp and bool(self.grasp_params().get('grasp.match.enabled', False))
+
+    @property
     def commanded(self) -> bool:
         """Grasps on request (``grasp.commanded``): the run ends when stopped, not at done."""
         return bool(self.grasp_params().get('grasp.commanded', False))
@@ -243,7 +249,8 @@ class GripperSetup:
                     'lockstep_timeout': LOCKSTEP_TIMEOUT}
         elif node == 'finger':
             over = dict(contact_from_cantilever(self.params('cantilever')))
-            over.update({'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
+            over.update({'clock_mode': 'lockstep',
+                         'start_subscribers': 1 + rec + self.matching,
                          'lockstep_timeout': LOCKSTEP_TIMEOUT})
             over['lockstep_inputs'] = (['force', 'deflection', 'position_reference',
                                         'force_reference'] if self.grasp
@@ -293,8 +300,11 @@ class GripperSetup:
         """``topic: (publishers, subscribers)`` the running graph must show (at least)."""
         rec = 1 if self.bag is not None else 0
         grasp = self.grasp
-        want = {contract.FORCE.name: (1, 2 + rec), contract.DEFLECTION.name: (1, 1 + rec),
-                contract.VOLTAGE.name: (1, 1 + rec), contract.FINGER_POSITION.name: (1, 1 + rec),
+        mat = 1 if self.matching else 0       # the controller's matcher listens too
+        want = {contract.FORCE.name: (1, 2 + rec),
+                contract.DEFLECTION.name: (1, 1 + rec + mat),
+                contract.VOLTAGE.name: (1, 1 + rec),
+                contract.FINGER_POSITION.name: (1, 1 + rec + mat),
                 self.clock_topic(): (1, 1 + rec)}
         if grasp:
             want[contract.FINGER_REFERENCE.name] = (1, 1 + rec)
@@ -333,7 +343,45 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
                                                   plant.sample_period))
     fr = float(setup.params('controller').get('reference', 0.0))
     pr = float(setup.params('finger').get('reference', 0.0))
+    matcher = None
+    if sequencer is not None:
+        from ..control.object_matching import matcher_from_params
+        matcher = matcher_from_params(sequencer.params, setup.controller_design_params())
     result = run_gripper(plant, finger, controller, n, sequencer=sequencer,
                          force_reference=fr, finger_reference=pr,
-                         stop_when_finished=stop_when_finished)
+                         stop_when_finished=stop_when_finished, matcher=matcher)
     return result, sequencer
+
+
+def grasp_on_object(stiffness: float, damping: float, mass: float, *, bank=None,
+                    alpha_scale: float = 1.0, setpoint: float = 8e-3,
+                    overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """One in-process 8 mN grasp (no analysis phase) on an object ``(ke N/m, ce N s/m,
+    me kg)``: with ``bank`` (an :class:`~piezo_force_control.control.object_matching.
+    ObjectMatchedBank`) the controller is matched to the object at the squeeze, else the
+    fixed design runs throughout; ``alpha_scale`` scales the plant's piezo gain (the
+    robustness over alpha_o +- alpha_e). Returns the step figures, the phase and the
+    matcher's decision (None without a bank)."""
+    from ..control.designer import design_in_process
+    from ..control.grasp import GraspSequencer
+    from ..control.object_matching import ObjectMatcher
+    from ..physics import CantileverPlant
+    from ..sim.gripper import Finger, run_gripper
+    controller_over = {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
+                       **dict(overrides or {})}
+    setup = GripperSetup.default(object_preset='custom', overrides={
+        'cantilever': {'object.stiffness': float(stiffness), 'object.damping': float(damping),
+                       'object.mass': float(mass)}, 'controller': controller_over})
+    params = setup.cantilever_plant_params()
+    params['dynamics.dp'] *= alpha_scale
+    plant = CantileverPlant(params)
+    sequencer = GraspSequencer(setup.grasp_params(), plant.sample_period)
+    fixed = bank.fixed if bank is not None else design_in_process(
+        setup.controller_design_params())
+    matcher = ObjectMatcher(bank) if bank is not None else None
+    result = run_gripper(plant, Finger(setup.finger_params()), fixed.controller(),
+                         int(round(setup.sim_duration() / plant.sample_period)),
+                         sequencer=sequencer, matcher=matcher)
+    decisions = result.sequencer.get('object_match') or [None]
+    return {'figures': result.figures(), 'phase': result.sequencer['phase'],
+            'reason': result.sequencer.get('reason', ''), 'decision': decisions[0]}

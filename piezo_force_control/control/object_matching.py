@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import InputError
 from .object_estimate import ObjectEstimate, estimate_object, feasible_force, required_voltage
 
-__all__ = ['ObjectMatchedBank', 'ObjectMatcher', 'MatchDecision']
+__all__ = ['ObjectMatchedBank', 'ObjectMatcher', 'MatchDecision', 'matcher_from_params']
 
 
 class ObjectMatchedBank:
@@ -48,8 +48,8 @@ class ObjectMatchedBank:
     """
 
     def __init__(self, params: Mapping[str, Any], stiffness_min: float = 100.0,
-                 rigid_above: float = 3.0e4, ratio: float = 2.0):
-        from .designer import design_in_process
+                 rigid_above: float = 3.0e4, ratio: float = 2.0,
+                 cache_dir: str | None = None):
         if not (0 < stiffness_min < rigid_above and ratio > 1):
             raise InputError(f'object bank: need 0 < stiffness_min < rigid_above and ratio '
                              f'> 1, got {stiffness_min:g}, {rigid_above:g}, {ratio:g}')
@@ -57,11 +57,22 @@ class ObjectMatchedBank:
         self.rigid_above = float(rigid_above)
         count = int(math.floor(math.log(rigid_above / stiffness_min) / math.log(ratio))) + 1
         self.stiffness = stiffness_min * ratio ** np.arange(count)
-        self.fixed = design_in_process({**self.params, 'model.object.stiffness': 0.0},
-                                       'object bank (fixed)')
-        self.designs = [design_in_process({**self.params, 'model.object.stiffness': float(k)},
-                                          f'object bank ({k:.4g} N/m)')
-                        for k in self.stiffness]
+        self.cache_path = _cache_path(self.params, self.stiffness, cache_dir)
+        self.from_cache = False
+        designs = _load(self.cache_path)
+        if designs is None:
+            designs = self._design()
+            _store(self.cache_path, designs)
+        else:
+            self.from_cache = True
+        self.fixed, *self.designs = designs
+
+    def _design(self) -> list:
+        """The fixed design, then one per grid stiffness (a few seconds)."""
+        from .designer import design_in_process
+        return [design_in_process({**self.params, 'model.object.stiffness': float(k)},
+                                  f'object bank ({k:.4g} N/m)' if k else 'object bank')
+                for k in (0.0, *self.stiffness)]
 
     def select(self, stiffness: float):
         """(design stiffness N/m or None for the fixed design, DesignResult) nearest in log."""
@@ -71,12 +82,69 @@ class ObjectMatchedBank:
         return float(self.stiffness[i]), self.designs[i]
 
 
+#: the bank's designs are kept here between runs (``$PIEZO_FORCE_CACHE``, else
+#: ``$XDG_CACHE_HOME/piezo_force_control``, else ``~/.cache/piezo_force_control``)
+CACHE_ENV = 'PIEZO_FORCE_CACHE'
+_CACHE_VERSION = 1
+
+
+def _cache_path(params: Mapping[str, Any], stiffness: np.ndarray,
+                cache_dir: str | None) -> str | None:
+    """The cache file of this bank (its parameters and grid, hashed), or None (no cache
+    folder can be had)."""
+    import hashlib
+    import json
+    import os
+    folder = cache_dir or os.environ.get(CACHE_ENV) or os.path.join(
+        os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
+        'piezo_force_control')
+    here = os.path.dirname(os.path.abspath(__file__))
+    code = hashlib.sha256()                # the design code itself: a change is a miss
+    for name in sorted(os.listdir(here)):
+        if name.endswith('.py'):
+            with open(os.path.join(here, name), 'rb') as stream:
+                code.update(stream.read())
+    key = json.dumps([_CACHE_VERSION, code.hexdigest(),
+                      sorted((k, repr(v)) for k, v in params.items()),
+                      [repr(float(k)) for k in stiffness]])
+    digest = hashlib.sha256(key.encode()).hexdigest()[:24]
+    return os.path.join(folder, f'object_bank_{digest}.pickle')
+
+
+def _load(path: str | None):
+    """The cached designs, or None (none, unreadable or of another version)."""
+    import pickle
+    if path is None:
+        return None
+    try:
+        with open(path, 'rb') as stream:
+            return pickle.load(stream)
+    except Exception:  # noqa: BLE001 - a bad cache is only a miss
+        return None
+
+
+def _store(path: str | None, designs: list) -> None:
+    """Write the designs atomically; a cache that cannot be written is only a miss."""
+    import os
+    import pickle
+    if path is None:
+        return
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        tmp = f'{path}.tmp{os.getpid()}'
+        with open(tmp, 'wb') as stream:
+            pickle.dump(designs, stream, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 @dataclass
 class MatchDecision:
     """What the matcher decided at the probe (SI)."""
 
     sample: int
-    estimate: ObjectEstimate
+    estimate: ObjectEstimate | None       #: None: the estimate failed (reason says why)
     design_stiffness: float | None       #: N/m of the chosen design; None: the fixed one
     setpoint: float                      #: N, the set-point kept (lowered if infeasible)
     required_voltage: float              #: V of swing the asked set-point needs
@@ -85,7 +153,8 @@ class MatchDecision:
     reason: str = ''
 
     def as_dict(self) -> dict[str, Any]:
-        return {'sample': self.sample, 'estimate': self.estimate.as_dict(),
+        return {'sample': self.sample,
+                'estimate': self.estimate.as_dict() if self.estimate else None,
                 'design_stiffness': self.design_stiffness, 'setpoint_n': self.setpoint,
                 'required_voltage_v': self.required_voltage,
                 'available_voltage_v': self.available_voltage, 'feasible': self.feasible,
@@ -96,6 +165,14 @@ class MatchDecision:
 class ObjectMatcher:
     """Per-sample companion of a grasp sequencer that matches the controller to the object.
 
+    The same calls, in the same order, in the in-process gripper
+    (:func:`~piezo_force_control.sim.gripper.run_gripper`) and in the controller node, so
+    the graph reproduces the in-process run: :meth:`observe` after each
+    ``sequencer.step``; the compression of sample i (finger tip position q_i, as the
+    finger publishes it, plus the measured deflection delta_i) is read only for samples
+    at least ``lag`` samples old (:meth:`needs` says which one must have arrived), so a
+    node never waits for a value that depends on its own answer.
+
     Parameters
     ----------
     bank : ObjectMatchedBank
@@ -105,41 +182,72 @@ class ObjectMatcher:
     margin : float
         Share of the voltage swing a set-point may use (the rest for the transient and the
         hysteresis).
+    lag : int
+        Samples between the probe and the decision (the compression data's age).
     """
 
     bank: ObjectMatchedBank
     probe_fraction: float = 0.25
     margin: float = 0.9
+    lag: int = 5
     decision: MatchDecision | None = None
-    _force: list = field(default_factory=list, repr=False)
-    _compression: list = field(default_factory=list, repr=False)
+    decisions: list = field(default_factory=list)
+    _start: int | None = field(default=None, repr=False)
+    _forces: list = field(default_factory=list, repr=False)
+    _probe: int | None = field(default=None, repr=False)
     _step_voltage: float | None = field(default=None, repr=False)
 
-    def observe(self, sequencer, force: float, compression: float, controller) -> None:
-        """Feed sample k (after ``sequencer.step``): the measured force (N) and compression
-        (finger position + deflection, m); at the probe, decide and swap ``controller``."""
+    def needs(self, k: int) -> int:
+        """The sample whose compression must be known before sample ``k`` is processed
+        (-1: none)."""
+        if self.decision is None and self._probe is not None and k >= self._probe + self.lag:
+            return self._probe
+        return -1
+
+    def observe(self, sequencer, k: int, force: float, compression, controller) -> None:
+        """Sample ``k`` (after ``sequencer.step``): ``force`` N measured; ``compression(i)``
+        m of an older sample i <= :meth:`needs`; at the decision, ``controller`` is swapped
+        to the matched design (and back to the fixed one when the next grasp approaches)."""
         phase = sequencer.phase
-        if self.decision is not None or phase in ('idle', 'done', 'aborted'):
+        if phase == 'approach' and self._start is not None and self.decision is not None:
+            controller.swap(self.bank.fixed.controller())     # a new grasp: start robust
+            self._reset()
+        if phase == 'approach' and self._start is None:
+            self._start = k
+            self._forces = []
+        if self._start is None or self.decision is not None:
             return
-        if phase in ('approach', 'settle', 'regulate'):
-            self._force.append(force)
-            self._compression.append(compression)
+        if phase in ('idle', 'done', 'aborted', 'open'):
+            self._reset()
+            return
+        self._forces.append(force)
         if phase != 'regulate':
             return
         if self._step_voltage is None:
             self._step_voltage = float(controller.voltage)
-        if force < self.probe_fraction * sequencer.setpoint:
-            return
-        self._decide(sequencer, controller)
+        if self._probe is None and force >= self.probe_fraction * sequencer.setpoint:
+            self._probe = k
+        if self._probe is not None and k >= self._probe + self.lag:
+            self._decide(sequencer, k, compression, controller)
 
-    def _decide(self, sequencer, controller) -> None:
+    def _reset(self) -> None:
+        self._start, self._forces, self._probe, self._step_voltage = None, [], None, None
+        self.decision = None
+
+    def _decide(self, sequencer, k: int, compression, controller) -> None:
         p = self.bank.params
+        start, probe = self._start, self._probe
+        forces = np.asarray(self._forces[:probe - start + 1])
+        comp = np.array([compression(i) for i in range(start, probe + 1)])
         try:
-            estimate = estimate_object(np.asarray(self._force), np.asarray(self._compression))
-        except InputError as exc:
-            self.decision = None
-            sequencer.notes = getattr(sequencer, 'notes', []) + [f'object estimate: {exc}']
-            self._force = [math.nan]          # decide once: keep the fixed design
+            estimate = estimate_object(forces, comp)
+        except InputError as exc:              # keep the fixed design, say why
+            estimate = None
+            reason = f'object estimate: {exc}; the fixed design goes on'
+        if estimate is None:
+            self.decision = MatchDecision(k, None, None, sequencer.setpoint, math.nan,
+                                          math.nan, True, reason)
+            self.decisions.append(self.decision)
             return
         ke = estimate.stiffness
         alpha_o, alpha_e, sp = p['model.alpha_o'], p['model.alpha_e'], p['model.sp']
@@ -149,13 +257,30 @@ class ObjectMatcher:
         reachable = feasible_force(ke, alpha_o, alpha_e, sp, available, self.margin)
         feasible = asked <= reachable
         reason = ''
+        design_ke, design = self.bank.select(ke)
         if not feasible:
+            # lowered mid-squeeze, the fast matched design overshoots the new set-point
+            # (2.5 % measured at 200 N/m): the fixed, slower design finishes the squeeze
             reason = (f'set-point {asked * 1e3:.3g} mN needs {needed:.0f} V of swing on this '
                       f'object (ke ~ {ke:.3g} N/m), {available:.0f} V left: holding '
-                      f'{reachable * 1e3:.3g} mN')
+                      f'{reachable * 1e3:.3g} mN with the fixed design')
             sequencer.setpoint = reachable
-        design_ke, design = self.bank.select(ke)
-        if design_ke is not None:
+            design_ke = None
+        elif design_ke is not None:
             controller.swap(design.controller())
-        self.decision = MatchDecision(sequencer.k - 1, estimate, design_ke,
-                                      sequencer.setpoint, needed, available, feasible, reason)
+        self.decision = MatchDecision(k, estimate, design_ke, sequencer.setpoint, needed,
+                                      available, feasible, reason)
+        self.decisions.append(self.decision)
+
+
+def matcher_from_params(grasp: Mapping[str, Any], design_params: Mapping[str, Any]
+                        ) -> ObjectMatcher | None:
+    """The :class:`ObjectMatcher` of resolved ``grasp.match.*`` parameters (None when
+    ``grasp.match.enabled`` is false), its bank designed from ``design_params`` (the
+    controller's; a few seconds)."""
+    if not grasp.get('grasp.match.enabled', False):
+        return None
+    bank = ObjectMatchedBank(design_params, grasp['grasp.match.stiffness_min'],
+                             grasp['grasp.match.rigid_above'], grasp['grasp.match.grid_ratio'])
+    return ObjectMatcher(bank, grasp['grasp.match.probe_fraction'],
+                         grasp['grasp.match.margin'], int(grasp['grasp.match.lag']))

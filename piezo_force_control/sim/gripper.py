@@ -158,6 +158,7 @@ class Finger:
         self._sample = self.plant.measure()
         self._previous = self._sample.deflection_true      # q_(k-1), m
         self.steps = 0
+        self._squeezed = 0                 # samples since the force loop began squeezing
 
     def _object_block(self) -> dict[str, Any]:
         k = self.contact['contact.stiffness']
@@ -250,8 +251,11 @@ class Finger:
             force, cantilever_deflection = 0.0, -1.0      # no valid sample: no contact
         surface = self.surface(force, cantilever_deflection)
         self._previous = self._sample.deflection_true
+        squeezing = force_reference > 0.0
+        self._squeezed = self._squeezed + 1 if squeezing else 0
         voltage = self.loop.step(self._sample.deflection, reference,
-                                 force if force_reference > 0.0 else 0.0)
+                                 force if squeezing else 0.0,
+                                 self.loop.integral_gain_squeezing(self._squeezed))
         self._sample = self.plant.step(voltage, surface, 0.0)
         self.steps += 1
         return self._sample.deflection_true
@@ -340,7 +344,8 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     matcher : ObjectMatcher, optional
         Matches the force controller to the object at the squeeze
         (:mod:`piezo_force_control.control.object_matching`; with ``sequencer``): fed the
-        measured force and compression (finger position + deflection) of every sample.
+        measured force and compression (the finger's tip position, as the finger node
+        publishes it, plus the measured deflection) of every sample.
     """
     n = int(steps)
     if cantilever.sample_period != finger.sample_period:
@@ -363,6 +368,7 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     finger_step = finger.step
     loop = finger.loop
     seq_step = sequencer.step if sequencer is not None else None
+    compression = np.empty(n) if matcher is not None else None   # q_k + delta_k, m
     done = n
     for k in range(n):
         if on_step is not None:
@@ -373,7 +379,8 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
             cmd = seq_step(F)
             if matcher is not None:
                 # (a lowered set-point applies from the next sample)
-                matcher.observe(sequencer, F, finger.measured_position + dc, controller)
+                compression[k] = finger.position + dc
+                matcher.observe(sequencer, k, F, compression.__getitem__, controller)
             r, p = cmd.force_reference, cmd.finger_reference
             v = ctrl_hold() if cmd.hold else ctrl_step(F, r)
             ph[k] = cmd.phase
@@ -394,8 +401,7 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     if sequencer is not None:
         summary['setpoint_n'] = sequencer.setpoint
     if matcher is not None:
-        summary['object_match'] = (matcher.decision.as_dict() if matcher.decision
-                                   else None)
+        summary['object_match'] = [d.as_dict() for d in matcher.decisions]
     return GripperResult(sim=sim, voltage_command=u[:done], force_reference=r_out[:done],
                          finger_reference=p_out[:done], finger_position=q_out[:done],
                          finger_measured=qm_out[:done], finger_voltage=uf_out[:done],

@@ -176,8 +176,10 @@ def test_controller_node_is_wired_by_the_contract(ros_context):
         ('force', contract.FORCE), ('reference', contract.FORCE_REFERENCE),
         ('voltage', contract.VOLTAGE), ('clock', contract.CLOCK),
         ('finger_reference', contract.FINGER_REFERENCE), ('phase', contract.GRASP_PHASE),
-        ('result', contract.GRASP_RESULT))}
+        ('result', contract.GRASP_RESULT), ('deflection', contract.DEFLECTION),
+        ('finger_position', contract.FINGER_POSITION))}
     assert published == _expected(contract.FORCE_REFERENCE, contract.FINGER_REFERENCE,
                                   contract.GRASP_PHASE, contract.GRASP_RESULT,
                                   contract.DIAGNOSTICS)
+    # (the deflection and the finger's position only while matching to the object)
     assert subscribed == _expected(contract.FORCE)

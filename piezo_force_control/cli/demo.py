@@ -258,11 +258,18 @@ def run_stiffness_sweep(out: str, step: int, total: int) -> tuple[list, dict]:
                 else ''))
     _plot_sweep(sweep, os.path.join(out, 'plots', 'stiffness_sweep.png'))
     rows = []
+    # the objects on which 8 mN is feasible (the matcher's decision says; the others hold
+    # a lowered set-point and are no measure of "the same performances")
+    feasible = [not (m['decision'] and not m['decision']['feasible'])
+                for m in sweep['matched']]
+    span = [k for k, ok in zip(SWEEP_STIFFNESS, feasible) if ok]
     for kind in ('fixed', 'matched'):
-        times = [e['response_time_s'] for e in sweep[kind] if e['response_time_s']]
-        rows.append((f'sweep {SWEEP_STIFFNESS[0]:g}-{SWEEP_STIFFNESS[-1]:g} N/m, {kind}: '
-                     f'slowest / fastest response [ms]', max(times) * 1e3, None))
-        rows.append((f'sweep, {kind}: slowest / fastest', max(times) / min(times), 1.0))
+        times = [e['response_time_s'] for e, ok in zip(sweep[kind], feasible)
+                 if ok and e['response_time_s']]
+        rows.append((f'sweep {span[0]:g}-{span[-1]:g} N/m, {kind}: slowest response [ms]',
+                     max(times) * 1e3, 10.0))
+        rows.append((f'sweep {span[0]:g}-{span[-1]:g} N/m, {kind}: slowest / fastest',
+                     max(times) / min(times), 1.0))
     return rows, sweep
 
 

@@ -42,7 +42,8 @@ def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
         assert fig['static_error'] < 0.001
         # flat at low frequencies, rolling off beyond the loop's bandwidth
         mag = {float(f): m for f, m in fig['magnitude'].items()}
-        assert abs(mag[5.0] - 1.0) < 0.02 and mag[640.0] < 0.1
+        # (the designs matched to the soft and flexible objects roll off later: -10 to -13 dB)
+        assert abs(mag[5.0] - 1.0) < 0.02 and mag[640.0] < (0.1 if preset == 'rigid' else 0.4)
         counts = obj['bag_counts']
         assert counts['/cantilever/force'] >= obj['samples'] > 5000
         assert counts['/clock'] >= obj['samples']

@@ -17,7 +17,9 @@ from piezo_force_control.physics import OBJECT_PRESETS
 def grasps():
     out = {}
     for preset in ('soft', 'flexible', 'rigid'):
-        result, _ = run_in_process(GripperSetup.default(object_preset=preset))
+        # the fixed design's squeeze (the estimate is what the matcher is given)
+        result, _ = run_in_process(GripperSetup.default(
+            object_preset=preset, overrides={'controller': {'grasp.match.enabled': False}}))
         events = {e['phase']: e['sample'] for e in result.sequencer['events']}
         out[preset] = result, events
     return out

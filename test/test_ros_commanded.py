@@ -128,15 +128,8 @@ def test_three_commanded_grasps_on_one_graph(ros_env, ros_node, tmp_path):
     rec = read_bag(setup.bag, strict=True)
     force = rec['cantilever/force'].values
     n = force.size
-    from piezo_force_control.control.grasp import GraspSequencer
-    from piezo_force_control.physics import CantileverPlant
-    from piezo_force_control.sim.gripper import Finger, run_gripper
-    from piezo_force_control.control.designer import design_in_process
-    plant = CantileverPlant(setup.cantilever_plant_params())
-    seq = GraspSequencer(setup.grasp_params(), plant.sample_period)
-    twin = run_gripper(plant, Finger(setup.finger_params()),
-                       design_in_process(setup.controller_design_params()).controller(), n,
-                       sequencer=seq, on_step=seq.replay(commands))
+    from piezo_force_control.bringup.setup import run_in_process
+    twin, seq = run_in_process(setup, steps=n, commands=commands)
     assert np.max(np.abs(force - twin.force)) <= 1e-9 * np.max(np.abs(twin.force))
     assert [r['outcome'] for r in seq.results] == ['reached', 'released'] * 3
     for r, force_n in zip(seq.results[::2], (4e-3, 6e-3, 8e-3)):

@@ -32,12 +32,8 @@ def _results(bag: str) -> list[dict]:
                          ids=['processes', 'composed-managed'])
 def test_bringup_orchestrator_pick_and_place(ros_env, tmp_path, mode):
     from piezo_force_control.bag import read_bag
-    from piezo_force_control.bringup.setup import GripperSetup
-    from piezo_force_control.control.designer import design_in_process
-    from piezo_force_control.control.grasp import GraspSequencer
+    from piezo_force_control.bringup.setup import GripperSetup, run_in_process
     from piezo_force_control.params import dump_params_file
-    from piezo_force_control.physics import CantileverPlant
-    from piezo_force_control.sim.gripper import Finger, run_gripper
     short = tmp_path / 'short_grasps.yaml'           # shorter windows: a short test
     dump_params_file(short, {'controller': COMMANDED})
     bag, summary = tmp_path / 'bag', tmp_path / 'run.json'
@@ -67,11 +63,7 @@ def test_bringup_orchestrator_pick_and_place(ros_env, tmp_path, mode):
                                  extra_files={'controller': [str(short)]}, orchestrator={})
     commands = [tuple(c) for r in results for c in r['commands']]
     force = read_bag(str(bag), strict=True)['cantilever/force'].values
-    plant = CantileverPlant(setup.cantilever_plant_params())
-    seq = GraspSequencer(setup.grasp_params(), plant.sample_period)
-    twin = run_gripper(plant, Finger(setup.finger_params()),
-                       design_in_process(setup.controller_design_params()).controller(),
-                       force.size, sequencer=seq, on_step=seq.replay(commands))
+    twin, _ = run_in_process(setup, steps=force.size, commands=commands)
     assert np.max(np.abs(force - twin.force)) <= 1e-9 * np.max(np.abs(twin.force))
     print('figures', mode, [(r['setpoint_n'], r['response_time_s'], r['overshoot'],
                              r['static_error']) for r in results[::2]])

@@ -326,9 +326,11 @@ class GripperSetup:
 
 
 def run_in_process(setup: GripperSetup, controller=None, steps: int | None = None,
-                   stop_when_finished: bool = False):
+                   stop_when_finished: bool = False, commands: Sequence | None = None):
     """The in-process gripper (:func:`~piezo_force_control.sim.gripper.run_gripper`) for
-    ``setup``: the reference a graph run reproduces. Returns (result, sequencer or None)."""
+    ``setup``: the reference a graph run reproduces (with the same object matcher as the
+    controller node, and, for a commanded graph run, its logged ``commands`` (sample,
+    name, value) applied at their samples). Returns (result, sequencer or None)."""
     from ..physics import CantileverPlant
     from ..sim.gripper import Finger, run_gripper
     from ..control.grasp import GraspSequencer
@@ -347,9 +349,11 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
     if sequencer is not None:
         from ..control.object_matching import matcher_from_params
         matcher = matcher_from_params(sequencer.params, setup.controller_design_params())
+    on_step = sequencer.replay(commands) if commands and sequencer is not None else None
     result = run_gripper(plant, finger, controller, n, sequencer=sequencer,
                          force_reference=fr, finger_reference=pr,
-                         stop_when_finished=stop_when_finished, matcher=matcher)
+                         stop_when_finished=stop_when_finished, matcher=matcher,
+                         on_step=on_step)
     return result, sequencer
 
 

@@ -11,6 +11,7 @@ cantilever:
     duration: 0.0  # simulated time after which the node stops (0: never) [s]
     frame_id: force_cantilever_tip  # frame_id of the force messages
     lockstep_inputs: [voltage]  # topics awaited each step: voltage, and finger when the finger is simulated
+    max_force: 0.05  # the plant's own guard: beyond this measured force the amplifier applies 0 V instead of the commanded voltage [N]
     # --- plant ---
     sample_rate: 10000.0  # plant and sensor sample rate (ZOH voltage) [Hz]
     seed: 0  # seed of the sensor noise (same seed, same samples)

@@ -56,7 +56,7 @@ from ..errors import InputError
 from .launch import DomainLease, LaunchError, Launcher, pid_alive
 from .setup import GripperSetup
 
-__all__ = ['GraphError', 'GraphResult', 'run_graph', 'lockstep_counters',
+__all__ = ['GraphError', 'GraphResult', 'run_graph', 'lockstep_counters', 'envelope_error',
            'LOCKSTEP_COUNTERS', 'BROKEN_LOCKSTEP']
 
 #: s, after the controller stopped (the lockstep stalls), for the recorder to take what
@@ -421,6 +421,25 @@ def lockstep_counters(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
     return counters, [n for n in _CHECKED_NODES if n not in heard]
 
 
+def envelope_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
+                   namespace: str = '') -> str:
+    """'' if the force stayed within the safety envelope, else the reason (one line):
+    the controller's trip and the cantilever's guard, from their final
+    ``/diagnostics`` statuses (as :func:`lockstep_counters` reads them)."""
+    ns = namespace.rstrip('/')
+    loop = statuses.get(f'{ns}/controller', {}).get('controller: force loop', {})
+    plant = statuses.get(f'{ns}/cantilever', {}).get('cantilever: plant', {})
+    reasons = []
+    if loop.get('tripped') == 'True':
+        reasons.append(f'controller tripped at sample {loop.get("trip_sample")} (t = '
+                       f'{int(loop.get("trip_stamp_ns", -1)) * 1e-9:.4f} s): '
+                       f'{loop.get("trip_reason")}')
+    if int(plant.get('guard_steps', '0') or 0):
+        reasons.append(f'cantilever guard: {plant["guard_steps"]} steps at 0 V, the first '
+                       f'{plant.get("guard_first", "")}')
+    return ('force left the safety envelope: ' + '; '.join(reasons)) if reasons else ''
+
+
 def _collect(run: _GraphRun, statuses, report) -> GraphResult:
     """Step 6: the result: counters from the final statuses, the phase (the probe's,
     else the controller's final status), the first error (a node's, a broken lockstep
@@ -436,8 +455,11 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
     if not error:
         failed = [r for r in report.results if not r.ok]
         broken = {k: counters[k] for k in BROKEN_LOCKSTEP if counters.get(k)}
+        envelope = envelope_error(statuses, setup.ns)
         if failed:
             error = '; '.join(_one_line(r) for r in failed)
+        elif envelope:
+            error = envelope
         elif broken:
             error = (f'lockstep exchange broken: {broken} (see the logs in '
                      f'{run.log_dir})')

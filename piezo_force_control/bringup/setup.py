@@ -105,19 +105,19 @@ class GripperSetup:
                 overrides: Mapping[str, Mapping[str, Any]] | None = None,
                 namespace: str = '', bag: str | None = None,
                 duration: float | None = None) -> 'GripperSetup':
-        """The package's params files (+ ``gripper.yaml`` with ``grasp``), then
-        ``extra_files`` and ``overrides``; ``object_preset``/``gap`` set the object."""
-        files = {'cantilever': [config_path('cantilever.yaml')],
-                 'finger': [config_path('finger.yaml')],
-                 'controller': [config_path('controller.yaml')]}
-        if grasp:
-            for node in files:
-                files[node].append(config_path('gripper.yaml'))
+        """The package's params files, then ``gripper.yaml`` (the object's gap, the
+        lockstep inputs: the same gripper with or without the grasp; ``grasp`` False
+        switches its sequence off, ``grasp.enabled`` false), then ``extra_files`` and
+        ``overrides``; ``object_preset``/``gap`` set the object."""
+        files = {node: [config_path(f'{node}.yaml'), config_path('gripper.yaml')]
+                 for node in ('cantilever', 'finger', 'controller')}
         for node, paths in (extra_files or {}).items():
             if node not in files:
                 raise InputError(f'unknown node {node!r} (cantilever, finger, controller)')
             files[node] += [os.fspath(p) for p in paths]
         over = {node: dict(values) for node, values in (overrides or {}).items()}
+        if not grasp:
+            over.setdefault('controller', {}).setdefault('grasp.enabled', False)
         if object_preset is not None:
             over.setdefault('cantilever', {})['object.preset'] = object_preset
         if gap is not None:
@@ -298,6 +298,7 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
     if controller is None:
         from ..control.designer import design_in_process
         controller = design_in_process(setup.controller_design_params()).controller()
+    controller.arm_trip()                # the safety envelope, as the controller node's
     sequencer = (GraspSequencer(setup.grasp_params(), plant.sample_period)
                  if setup.grasp else None)
     n = steps if steps is not None else int(round(setup.sim_duration() /

@@ -29,6 +29,14 @@ A non-finite force sample never enters the state: the controller holds the last 
 and counts it (``invalid_samples``); :meth:`hold` applies a chosen voltage (e.g. the safe
 voltage after a sensor time-out) and the next valid sample resumes bumplessly.
 
+The safety envelope (:meth:`ForceController.arm_trip`, armed by the controller node and the
+in-process gripper): a measured force beyond ``±max_force`` trips the controller, latched:
+from that sample on every :meth:`step` holds the safe voltage and the state is not
+updated, until :meth:`ForceController.clear_trip` (the node: ``~/enable`` true). The
+voltage limits are the kernel's clamp: no output ever leaves [voltage_min, voltage_max]; a
+non-finite output (a broken design) trips as well. ``trip`` says why, at which force and
+sample.
+
 Speed: :meth:`step` is one call of a numba kernel (``@njit(cache=True)``) that does the
 reference clamp, the NaN check, the output, the limits and the state update on three
 packed arrays (few arguments: numba's dispatch cost grows with each one); the slow path
@@ -247,6 +255,10 @@ class ForceController:
         self.invalid_samples = 0                # non-finite force samples seen
         self.holding = False
         self.swaps = 0
+        #: None, or why the controller tripped: ``reason``, ``force_N``, ``sample``
+        self.trip: dict[str, Any] | None = None
+        self.trip_armed = False
+        self._trip_level = math.inf             # N; -1 once tripped (every sample holds)
 
     # --- status (kept in the kernel's vector) ---------------------------------------
     @property
@@ -332,6 +344,33 @@ class ForceController:
         self._p[P_RMIN], self._p[P_RMAX] = self.reference_min, self.max_force
         if safe_voltage is not None:
             self.safe_voltage = float(min(max(safe_voltage, voltage_min), voltage_max))
+        if getattr(self, 'trip', None) is None:
+            self._trip_level = self.max_force if getattr(self, 'trip_armed', False) else math.inf
+
+    # --- the safety envelope --------------------------------------------------------
+    def arm_trip(self, armed: bool = True) -> None:
+        """Trip (latched, see the module docstring) when ``|force_measured| > max_force``."""
+        self.trip_armed = bool(armed)
+        if self.trip is None:
+            self._trip_level = self.max_force if armed else math.inf
+
+    def clear_trip(self) -> bool:
+        """Regulate again (bumplessly from the safe voltage held); False if not tripped."""
+        if self.trip is None:
+            return False
+        self.trip = None
+        self._trip_level = self.max_force if self.trip_armed else math.inf
+        return True
+
+    def _tripped_step(self, force_measured: float) -> float:
+        """A sample beyond the envelope (or after the trip): the safe voltage."""
+        if self.trip is None:
+            self.trip = {'reason': f'|force| {abs(force_measured):.6g} N > max_force '
+                                   f'{self.max_force:.6g} N: safe_voltage '
+                                   f'{self.safe_voltage:g} V held',
+                         'force_N': float(force_measured), 'sample': self.n_steps}
+            self._trip_level = -1.0
+        return self.hold()
 
     @property
     def dt(self) -> float:
@@ -363,12 +402,22 @@ class ForceController:
         """One sample: measured force y_k (N) and reference r_k (N) → voltage u_k (V).
 
         A non-finite ``force_measured`` holds the last voltage (state untouched); a
-        non-finite ``reference`` keeps the last reference.
+        non-finite ``reference`` keeps the last reference. Tripped (or beyond an armed
+        envelope): the safe voltage.
         """
+        if not abs(force_measured) <= self._trip_level:    # beyond, tripped, or NaN
+            if self.trip is not None or force_measured == force_measured:
+                return self._tripped_step(force_measured)
         if self._slow:
             return self._step_slow(force_measured, reference)
         v = self._kernel(self._M, self._x, self._p, force_measured, reference)
         if v != v:
+            if force_measured == force_measured and self.trip_armed:
+                self.trip = {'reason': f'non-finite output for a finite force sample: '
+                                       f'safe_voltage {self.safe_voltage:g} V held',
+                             'force_N': float(force_measured), 'sample': self.n_steps - 1}
+                self._trip_level = -1.0
+                return self.hold()
             return self._invalid()
         return v
 

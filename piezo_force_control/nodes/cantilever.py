@@ -30,6 +30,12 @@ Clock modes (``clock_mode``):
     Wall clock: samples at ``sample_rate`` (produced in ticks of at least 1 ms, each
     stamped with its own sample time), using the latest voltage.
 
+The plant's own guard (the simulated amplifier's protection, whoever drives it): while
+the last measured force is beyond ``±max_force`` (N, default 0.05: well above any grasp
+and the controller's own envelope), the plant steps with the safe voltage 0 V instead
+of the commanded one; such steps are counted (``guard_steps``, with the first one's
+time and force) and named on /diagnostics (WARN).
+
 A NaN/inf voltage is refused and counted; the last valid voltage is held (in lockstep it
 still answers its sample). ``duration`` > 0 ends the node after that much sim time
 (``round(duration · sample_rate)`` samples and voltages). Counters go to /diagnostics
@@ -139,6 +145,9 @@ class CantileverNode(ManagedNode):
         self.tip_load = 0.0            # N, external tip load (latest finite value)
         self.tip_loads_received = 0
         self.tip_loads_rejected = 0
+        self.last_force = 0.0          # N, the force of the sample last published
+        self.guard_steps = 0           # steps with 0 V: |last_force| > max_force
+        self.guard_first = ''          # the first one: time and force
         self.started = False
         self.finished = False
         self._wait_start = 0.0         # monotonic s: when the current sample went out
@@ -263,6 +272,7 @@ class CantileverNode(ManagedNode):
             self.clock_pub.publish(self._pack_clock(sec, nanosec))
         self.deflection_pub.publish(self._pack_deflection(sample.deflection))
         self.force_pub.publish(self._pack_force(sec, nanosec, sample.force))
+        self.last_force = sample.force
         self.published += 1
 
     def _on_input(self, item: _Input, value: float, info) -> None:
@@ -334,7 +344,10 @@ class CantileverNode(ManagedNode):
         """One plant step on the held inputs; None once ``duration`` is reached (the
         node finishes), else the new sample."""
         inputs = self.inputs
-        sample = self.plant.step(inputs['voltage'].value,
+        voltage = inputs['voltage'].value
+        if not abs(self.last_force) <= self.params.node['max_force']:
+            voltage = self._guard()
+        sample = self.plant.step(voltage,
                                  finger_position=inputs['finger'].value,
                                  tip_force=self.tip_load)
         self.steps += 1
@@ -343,6 +356,17 @@ class CantileverNode(ManagedNode):
             self._finish()
             return None
         return sample
+
+    def _guard(self) -> float:
+        """The safe voltage for a step whose last force left ``±max_force``."""
+        self.guard_steps += 1
+        if self.guard_steps == 1:
+            self.guard_first = (f'|force| {abs(self.last_force):.6g} N > max_force '
+                                f'{self.params.node["max_force"]:g} N at t = '
+                                f'{self.plant.time:.6f} s: 0 V applied')
+            self.get_logger().error(f'guard: {self.guard_first}')
+            self.publish_diagnostics()
+        return 0.0
 
     def _step(self) -> None:
         if not self.lifecycle_active:           # inactive: the lockstep pauses here
@@ -394,7 +418,9 @@ class CantileverNode(ManagedNode):
                'extra_voltages': self.extra_voltages,
                'skipped_samples': self.skipped_samples,
                'tip_load_N': self.tip_load, 'tip_loads_received': self.tip_loads_received,
-               'tip_loads_rejected': self.tip_loads_rejected}
+               'tip_loads_rejected': self.tip_loads_rejected,
+               'max_force_N': self.params.node['max_force'],
+               'guard_steps': self.guard_steps, 'guard_first': self.guard_first}
         elapsed = time.monotonic() - self._wall_start if self.started else 0.0
         out['real_time_factor'] = self.plant.time / elapsed if elapsed > 0 else 0.0
         for item in self.inputs.values():
@@ -408,7 +434,7 @@ class CantileverNode(ManagedNode):
         self.diagnostics_pub.publish(diagnostics_array(
             f'{self.get_name()}: plant', self.get_fully_qualified_name(), self.counters(),
             ('voltage_rejected', 'voltage_late', 'voltage_missing', 'finger_rejected',
-             'finger_late', 'finger_missing', 'skipped_samples'),
+             'finger_late', 'finger_missing', 'skipped_samples', 'guard_steps'),
             'running' if self.started else 'waiting for a controller', stamp_ns))
 
     def on_shutdown(self) -> None:

@@ -11,7 +11,12 @@ Topics (relative names, so a namespace or remap moves them):
   (diagnostic_msgs/DiagnosticArray: ``<name>: force loop`` and ``<name>: design``);
 - service ``~/enable`` (std_srvs/SetBool): hand ``cantilever/voltage`` over to another
   node (False: publish nothing) and take it back (True: bumpless from the voltage the
-  other node applied last). Same as setting the ``enabled`` parameter.
+  other node applied last). Same as setting the ``enabled`` parameter; True also
+  clears a trip of the safety envelope (below).
+- the safety envelope, in every mode: a measured force beyond ``±max_force`` trips the
+  controller (latched, ``ForceController.arm_trip``): the safe voltage from that sample
+  on, ``/diagnostics`` ERROR with the force and the sample (``tripped``, ``trip_*``),
+  until ``~/enable`` true resumes regulation bumplessly from the safe voltage.
 - commanded grasps (``grasp.commanded``): services ``~/grasp`` and ``~/release``
   (std_srvs/Trigger: start a grasp at ``grasp.force_setpoint``, release it; refused with
   the reason when unsafe or out of order), the parameters ``grasp.force_setpoint``
@@ -454,7 +459,10 @@ class ControllerNode(ManagedNode):
         return design, controller
 
     def _on_enable(self, request, response):
-        """``~/enable``: the ``enabled`` parameter, through the same validation."""
+        """``~/enable``: the ``enabled`` parameter, through the same validation; true
+        also clears a trip of the safety envelope."""
+        if request.data and self.loop.ctrl.trip is not None:
+            self.loop.post(lambda: self.loop.set_enabled(True))
         result: SetParametersResult = self.set_parameters(
             [Parameter('enabled', value=bool(request.data))])[0]
         response.success = bool(result.successful)
@@ -518,6 +526,11 @@ class ControllerNode(ManagedNode):
             'references_received': loop.references_received,
             'references_rejected': loop.references_rejected,
             'max_force_N': ctrl.max_force, 'safe_voltage_V': ctrl.safe_voltage,
+            'tripped': ctrl.trip is not None,
+            'trip_reason': ctrl.trip['reason'] if ctrl.trip else '',
+            'trip_force_N': ctrl.trip['force_N'] if ctrl.trip else 0.0,
+            'trip_sample': ctrl.trip['sample'] if ctrl.trip else -1,
+            'trip_stamp_ns': loop.trip_stamp_ns if ctrl.trip else -1,
             'voltage_min_V': ctrl.voltage_min, 'voltage_max_V': ctrl.voltage_max,
             'swaps': ctrl.swaps, 'last_swap_sample': loop.last_swap_sample,
             'last_swap_stamp_ns': loop.last_swap_stamp_ns,
@@ -536,6 +549,10 @@ class ControllerNode(ManagedNode):
             'callback_ns_total': timing['callback_ns_sum'],
             'publish_ns_total': timing['publish_ns_sum'],
         }
+        if ctrl.trip is not None:
+            return DiagnosticStatus.ERROR, (f'tripped at sample {ctrl.trip["sample"]}: '
+                                            f'{ctrl.trip["reason"]} (~/enable true '
+                                            f'resumes)'), values
         if loop.sensor_state == 'timeout' and loop.enabled:
             return DiagnosticStatus.ERROR, f'force sensor: {loop.sensor_reason}', values
         warn = []

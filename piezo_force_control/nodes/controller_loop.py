@@ -189,6 +189,7 @@ class ControlLoop(Node):
         if sequencer is not None and mode != 'lockstep':
             raise ValueError('the grasp sequence runs in lockstep only')
         self.ctrl = controller
+        controller.arm_trip()        # the safety envelope, in every mode (ForceController)
         self.mode = mode
         self.topics = dict(topics)
         self.notify = notify
@@ -242,6 +243,8 @@ class ControlLoop(Node):
         self.sample_period_ns = 0        # between the last two force stamps
         self.disabled_since_ns = 0
         self.observed_voltage: float | None = None   # other publisher's, while disabled
+        self._trip_reported = None                   # the controller's trip last reported
+        self.trip_stamp_ns = -1                      # the sample time of the trip
         self.started_wall_ns = time.monotonic_ns()
 
     def _init_sample_state(self, controller) -> None:
@@ -420,6 +423,11 @@ class ControlLoop(Node):
 
     def _after_step(self, sample: int, stamp_ns: int) -> None:
         ctrl = self.ctrl
+        if ctrl.trip is not self._trip_reported:         # tripped or cleared: report it
+            self._trip_reported = ctrl.trip
+            if ctrl.trip is not None:
+                self.trip_stamp_ns = stamp_ns
+            self.notify()
         if ctrl.saturated:
             self.saturated_samples += 1
         if ctrl.reference_clamped:
@@ -761,7 +769,11 @@ class ControlLoop(Node):
     def set_enabled(self, enabled: bool) -> None:
         """Hand ``cantilever/voltage`` over (False) or take it back (True, bumplessly
         from the voltage the other publisher applied last, else our own last one).
-        Runs in the loop thread (use :meth:`post`)."""
+        Runs in the loop thread (use :meth:`post`). True also clears a trip of the
+        safety envelope (:meth:`ForceController.clear_trip`): regulation resumes
+        bumplessly from the safe voltage."""
+        if enabled and self.ctrl.clear_trip():
+            self.notify()
         if enabled == self.enabled:
             return
         if enabled:

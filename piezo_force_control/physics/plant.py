@@ -60,6 +60,9 @@ NODE_SPECS = (
     ParamSpec('frame_id', 'force_cantilever_tip', '', 'frame_id of the force messages'),
     ParamSpec('lockstep_inputs', ['voltage'], '',
               'topics awaited each step: voltage, and finger when the finger is simulated'),
+    ParamSpec('max_force', 0.05, 'N',
+              'the plant\'s own guard: beyond this measured force the amplifier applies '
+              '0 V instead of the commanded voltage', (positive,)),
 )
 
 

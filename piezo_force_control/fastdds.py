@@ -21,7 +21,7 @@ from .contract import FASTDDS_PROFILE_ENV
 
 __all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML', 'write_fastdds_profile',
            'own_profile_wanted', 'SHM_DIR', 'domain_shm_ports', 'shm_files_of',
-           'shm_owned_by', 'shm_mapped', 'leaked_shm', 'clean_shm']
+           'shm_owned_by', 'shm_mapped', 'leaked_shm', 'clean_shm', 'leftover_candidates']
 
 #: where Fast DDS keeps its shared-memory transport files on Linux
 SHM_DIR = '/dev/shm'
@@ -137,6 +137,16 @@ def _remove(path: str) -> bool:
         return True
     except OSError:
         return False
+
+
+def leftover_candidates() -> set[str]:
+    """The names of every Fast DDS port and segment file in /dev/shm (for
+    :func:`clean_shm`, which removes only the unlocked, unmapped, old enough ones)."""
+    try:
+        names = os.listdir(SHM_DIR)
+    except OSError:
+        return set()
+    return {n for n in names if _PORT_RE.match(n) or _SEGMENT_RE.match(n)}
 
 
 def clean_shm(domain_id: int | None = None, segments: Iterable[str] = (),

@@ -78,14 +78,13 @@ def test_ctrl_c_on_the_controller_is_quiet_in_every_process(ros_env, tmp_path):
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(reason='open (issue 11 item 5): the launcher\'s own segment is swept by its '
-                          'orphaned nodes, but port files of the domain are still left',
-                   strict=False)
 def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
-    """kill -9 of ``piezo-force bringup`` while its graph runs: its nodes notice, stop and
-    leave no shared-memory file of the domain (bounded wait)."""
+    """kill -9 of ``piezo-force bringup`` while its graph runs: its nodes notice and stop
+    (bounded wait), sweeping what they can; the port files that were still mapped by a
+    dying peer then are removed by the next launch in the domain (the issue's "or the next
+    launch sweeps what no live process maps"), so nothing of the domain is left."""
     from piezo_force_control.bringup.launch import DomainLease, child_environment
-    from piezo_force_control.fastdds import domain_shm_ports, shm_files_of
+    from piezo_force_control.fastdds import domain_shm_ports, shm_owned_by
     with DomainLease() as lease:
         env = child_environment(domain_id=lease.id, log_dir=tmp_path / 'ros_log')
         proc = subprocess.Popen([sys.executable, '-m', 'piezo_force_control.cli', 'bringup',
@@ -97,8 +96,11 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
             seen = _read_until(proc.stderr, 'all connections matched', 120)
             assert 'all connections matched' in seen, seen
             nodes = _children(proc.pid)
-            files = set().union(*(shm_files_of(p) for p in nodes))
-            assert files, 'the nodes map no Fast DDS shm file?'
+            # what the bringup process and its nodes own (lock): theirs to leave or remove;
+            # what they only map may be a live peer's
+            owned = shm_owned_by([proc.pid, *nodes])
+            files = set().union(*owned.values())
+            assert files, 'the nodes own no Fast DDS shm file?'
             proc.kill()
             proc.wait(10)
             deadline = time.monotonic() + 30
@@ -107,6 +109,9 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
                 time.sleep(0.1)
             assert not [p for p in nodes if os.path.exists(f'/proc/{p}')]
             ports = {f'fastrtps_port{p}' for p in domain_shm_ports(lease.id)}
+            time.sleep(1.1)                      # the sweep leaves files younger than 1 s
+            from piezo_force_control.bringup.launch import Launcher
+            Launcher(domain_id=lease.id, log_dir=tmp_path / 'next').stop()   # the next launch
             deadline = time.monotonic() + 10
             while time.monotonic() < deadline:
                 present = set(os.listdir('/dev/shm'))

@@ -40,7 +40,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 from ..contract import PARENT_PID_ENV
 from ..errors import InputError
-from ..fastdds import clean_shm, domain_in_use, shm_owned_by
+from ..fastdds import clean_shm, domain_in_use, leftover_candidates, shm_owned_by
 
 __all__ = ['PACKAGE', 'BOOTSTRAP_ENV', 'VALID_DOMAIN_IDS', 'find_executable',
            'ros_arguments', 'child_environment', 'DomainLease', 'allocate_domain_id',
@@ -493,6 +493,10 @@ class Launcher:
     stop_timeout : float
         Seconds :meth:`stop` waits after SIGINT before it sends SIGTERM, and again before
         SIGKILL.
+
+    Starting, it removes the Fast DDS files of its domain that an earlier, killed launch
+    left (see :func:`~piezo_force_control.fastdds.clean_shm`: only files no live process
+    locks or maps).
     """
 
     def __init__(self, *, domain_id: int | None = None, log_dir: str | os.PathLike | None = None,
@@ -512,8 +516,13 @@ class Launcher:
         self.package = package
         self.stop_timeout = float(stop_timeout)
         self.processes: list[ManagedProcess] = []
-        #: leaked shared-memory files removed so far
-        self.shm_removed: list[str] = []
+        #: leaked shared-memory files removed so far: first what earlier, killed launches
+        #: left (a launcher killed with SIGKILL cannot remove its own files, and its nodes
+        #: still map them while they exit): every Fast DDS file that no live process locks
+        #: or maps and that is older than 1 s, whatever its domain (its owner is dead and
+        #: nobody writes to it)
+        self.shm_removed: list[str] = clean_shm(self.domain_id, leftover_candidates(),
+                                                min_age=1.0)
         self._names: dict[str, int] = {}
         self._report: LaunchReport | None = None
         self._lock = threading.RLock()

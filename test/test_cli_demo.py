@@ -55,7 +55,10 @@ def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
         if ke >= 300:
             assert matched['response_time_s'] <= 0.010, ke
             assert matched['static_error'] <= 0.001, ke
-        if ke <= 300:
+        decision = matched['decision']
+        if ke < 300:          # 8 mN needs ~110 V there: lowered, the reason says by how much
+            assert not decision['feasible'] and 'needs' in decision['reason'], ke
+        elif ke == 300:
             assert fixed['response_time_s'] > 2.5 * matched['response_time_s'], ke
     table = capfd.readouterr().out
     assert 'alpha_o' in table and 'paper' in table

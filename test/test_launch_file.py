@@ -63,9 +63,11 @@ def _run(module, tmp_path, **arguments):
     context = types.SimpleNamespace(launch_configurations={**declared, **arguments})
     opaque = [e for e in entities if type(e).__name__ == 'OpaqueFunction']
     assert len(opaque) == 1
-    monkeypatch_dir = str(tmp_path / 'launch_params')
-    os.makedirs(monkeypatch_dir)
-    module.tempfile.mkdtemp = lambda prefix='': monkeypatch_dir
+    folder = tmp_path / 'launch_params'
+    folder.mkdir()
+    # the file's merged params files go to tmp_path (the module's own name for tempfile
+    # is replaced, not the tempfile module itself)
+    module.tempfile = types.SimpleNamespace(mkdtemp=lambda prefix='': str(folder))
     return opaque[0].kwargs['function'](context)
 
 

@@ -87,6 +87,7 @@ def _header(result, bag: str) -> str:
     names = result.identified_cantilever_names()
     lines.append('cantilever identified: ' + (', '.join(names) or 'nothing')
                  + '; every other cantilever parameter is the default')
+    lines += result.cantilever_notes()
     return '\n'.join(lines)
 
 

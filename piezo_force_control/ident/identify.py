@@ -49,6 +49,21 @@ class Identification:
     notes: list[str] = field(default_factory=list)
     #: a force sensor read a contact force during the experiments (the object is unknown)
     contact_seen: bool = False
+    #: when the simulator fit failed: the blocks it would have set, from the experiments'
+    #: own figures (Bouc-Wen from alpha_o, alpha_e) or switched off, and why (one line)
+    fallback: dict[str, Any] = field(default_factory=dict)
+    fallback_reason: str = ''
+
+    def cantilever_notes(self) -> list[str]:
+        """Lines for the params file: what the cantilever section does not take from the
+        simulator fit, and why."""
+        sim = self.simulator
+        lines = []
+        if sim is not None and sim.reason:
+            lines.append(f'simulator: {sim.reason}')
+        if self.fallback_reason:
+            lines.append(self.fallback_reason)
+        return lines
 
     def controller_params(self) -> dict[str, float]:
         """``model.*`` of the controller for every identified parameter."""
@@ -70,6 +85,7 @@ class Identification:
                 params[key] = float(self.estimates[name].value)
         if self.simulator is not None and self.simulator.ok:
             params.update(self.simulator.params)
+        params.update(self.fallback)
         noise = self.sensor_noise()
         if noise is not None:
             params['deflection_sensor.noise_std'] = noise
@@ -89,6 +105,7 @@ class Identification:
                                 ('sp', 'dynamics.sp')) if self.estimates[n].ok]
         if self.simulator is not None and self.simulator.ok:
             names += list(self.simulator.params)
+        names += [k for k in self.fallback if k not in names]
         if self.sensor_noise() is not None:
             names.append('deflection_sensor.noise_std')
         return names
@@ -101,6 +118,8 @@ class Identification:
         out: dict[str, Any] = {name: self.estimates[name].as_dict() for name in PARAMETERS}
         out['dynamics'] = self.dynamics.as_dict() if self.dynamics else None
         out['simulator'] = self.simulator.as_dict() if self.simulator else None
+        out['simulator_fallback'] = ({'params': self.fallback, 'reason': self.fallback_reason}
+                                     if self.fallback_reason else None)
         out['deflection_noise_std_m'] = self.sensor_noise()
         out['model_fit_percent'] = self.model_fit
         out['segments'] = self.segments.as_list(rec)
@@ -122,6 +141,8 @@ class Identification:
             state = 'ok' if self.simulator.ok else self.simulator.reason
             lines.append(f'simulator fit: {figures} ({state})' if figures
                          else f'simulator fit: {state}')
+        if self.fallback_reason:
+            lines.append(self.fallback_reason)
         return lines
 
 
@@ -299,7 +320,11 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
             base['dynamics.sp'] = est['sp'].value
         sim = fit_simulator(rec, segs.sine[0] if segs.sine else None, segs.step, base,
                             est['alpha_o'].value if est['alpha_o'].ok else None,
-                            est['alpha_e'].value if est['alpha_e'].ok else None)
+                            est['alpha_e'].value if est['alpha_e'].ok else None,
+                            step_delay=dyn.delay if dyn.ok else None)
+    fallback, fallback_reason = {}, ''
+    if sim is not None and not sim.ok and segs.sine:
+        fallback, fallback_reason = _blocks_without_the_fit(est, segs, rec, base)
     force = rec.force
     contact = False
     if force is not None:
@@ -315,4 +340,32 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                                  f'{seg.kind} at {seg.start * rec.period:.4g} s: the '
                                  f'cantilever was not free, sp F adds to the deflection')
     model_fit = _nominal_fit(rec, segs, est, dyn, load if segs.weight else None)
-    return Identification(est, segs, rec, dyn, piezo, sim, model_fit, notes, contact)
+    return Identification(est, segs, rec, dyn, piezo, sim, model_fit, notes, contact,
+                          fallback, fallback_reason)
+
+
+def _blocks_without_the_fit(est: dict[str, Estimate], segs: SegmentSet, rec: Recording,
+                            base: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """The hysteresis, creep and delay blocks when the simulator fit failed: Bouc-Wen
+    calibrated to the quadrilateral's alpha_o, alpha_e on the recorded sine (else off),
+    creep and delay off; never the simulator's defaults. Returns (params, one line)."""
+    from .bouc_wen_calibration import calibrate_bouc_wen
+    params: dict[str, Any] = {'creep.enabled': False, 'delay.enabled': False}
+    seg = segs.sine[0]
+    period = float(seg.info.get('period_samples') or seg.length) * rec.period
+    amplitude = float(seg.info.get('amplitude_v') or 0.0)
+    hysteresis = 'hysteresis off (no alpha_o, alpha_e)'
+    if est['alpha_o'].ok and est['alpha_e'].ok and amplitude > 0:
+        try:
+            bw = calibrate_bouc_wen(est['alpha_o'].value, est['alpha_e'].value, amplitude,
+                                    1.0 / period, base_params={**base, 'creep.enabled': False})
+            params.update(bw.as_params())
+            params['hysteresis.enabled'] = True
+            hysteresis = 'Bouc-Wen calibrated to the identified alpha_o, alpha_e'
+        except InputError as exc:
+            params['hysteresis.enabled'] = False
+            hysteresis = f'hysteresis off ({exc})'
+    else:
+        params['hysteresis.enabled'] = False
+    return params, (f'simulator fit not used: {hysteresis}; creep and delay off (not '
+                    f'identified)')

@@ -23,6 +23,10 @@ the span: more than that is signal content, e.g. a multisine):
   ``--weight-force N``: inside such a still run, the deflection shows two levels more
   than 30 noise-sigmas apart with a sharp transition (less than 2 % of the run between
   the 25 % and 75 % levels); the load is ``N`` in the level the run did not start in.
+  Without either but with the force sensor recorded (``cantilever/force``): the same two
+  sharp levels in the force; the load is their difference in magnitude (a hung weight
+  pulls: read |F|), signed the way the deflection moved. A step whose hold runs into a
+  weight test ends where the weight test starts (dropped if less than 20 samples remain).
 - **excitation** (broadband: multisine, noise, chirp): at least 256 samples not still and
   not in a step or sine segment, with at least 20 reversals of more than 5 % of their range.
 
@@ -328,6 +332,59 @@ def _weight_from_deflection(rec: Recording, st: _Stats, lo: int, hi: int,
     return out, load
 
 
+def _weight_from_force_sensor(rec: Recording, st: _Stats
+                              ) -> tuple[list[Segment], np.ndarray | None]:
+    """Weight tests seen only by the tip's force sensor: inside a still run of the
+    voltage, the force shows two sharp levels (the rules of :func:`reconstruct_load`).
+    The load is the levels' difference in magnitude (a hung weight pulls: the sensor may
+    read it as a tension), signed so that it deflects the tip the way the deflection
+    moved (sp > 0 in ``sp D(s) F``)."""
+    f_all, y_all = rec.force, rec.deflection
+    load = np.zeros(len(rec))
+    out = []
+    for a, b in st.runs:
+        if b - a < 200:
+            continue
+        on, _ = reconstruct_load(f_all[a:b], 1.0)
+        if on is None:
+            continue
+        on = on > 0.5
+        f, y = f_all[a:b], y_all[a:b]
+        magnitude = abs(float(np.nanmedian(f[on]) - np.nanmedian(f[~on])))
+        dy = float(np.nanmedian(y[on]) - np.nanmedian(y[~on]))
+        if not magnitude > 0 or not np.isfinite(dy):
+            continue
+        load[a:b] = np.where(on, magnitude * (1.0 if dy >= 0 else -1.0), 0.0)
+        out.append(Segment('weight', int(a), int(b), 'detected', {
+            'load_n': magnitude, 'load_from': f'force sensor ({contract.FORCE})'}))
+    return out, (load if out else None)
+
+
+def _steps_clear_of(steps: list[Segment], weights: list[Segment], notes: list[str],
+                    period: float) -> list[Segment]:
+    """The step segments cut short where a weight test starts inside their hold (the
+    tip load is not part of a step response); a step whose hold would fall below 20
+    samples is dropped."""
+    out = []
+    for s in steps:
+        cut = min((w.start for w in weights if w.start < s.stop and w.stop > s.start),
+                  default=None)
+        if cut is None:
+            out.append(s)
+            continue
+        idx = s.info.get('step_index')
+        hold = cut - idx if idx is not None else cut - s.start
+        if idx is None or cut <= idx or hold < 20:
+            notes.append(f'step at {s.start * period:.6g} s: overlaps the weight test, '
+                         f'not used as a step')
+            continue
+        s.stop = int(cut)
+        s.info['hold_samples'] = int(cut - idx - s.info.get('ramp_samples', 0))
+        s.info['cut_at_weight_test'] = True
+        out.append(s)
+    return out
+
+
 def find_excitation(u: np.ndarray, st: _Stats, taken: list[Segment],
                     min_samples: int = 256) -> list[Segment]:
     """Broadband segments: moving, not a sine or step, many reversals."""
@@ -451,6 +508,9 @@ def detect_segments(rec: Recording, windows: dict[str, Any] | None = None,
     elif weight_force is not None:
         result.weight, result.tip_load = _weight_from_deflection(rec, st, 0, len(rec),
                                                                  weight_force, 'detected')
-    # a weight test is not a step of the voltage: nothing to exclude
+    elif rec.force is not None:
+        result.weight, result.tip_load = _weight_from_force_sensor(rec, st)
+    if result.weight and 'step' not in windows:
+        result.step = _steps_clear_of(result.step, result.weight, result.notes, rec.period)
     result.excitation = find_excitation(u, st, result.sine + result.step + result.weight)
     return result

@@ -7,12 +7,15 @@ cantilever, no sensor noise) and ``scipy.optimize.least_squares`` adjusts
   ``hysteresis.gamma`` (1/V, ``|gamma| <= beta``): from the slow-sine segment;
 - ``delay.time`` (s): an input delay (interpolated, so continuous in the fit), as real rigs
   and measurement chains have;
-- creep ``creep.gains`` (m/V) and ``creep.time_constants`` (s), two terms when a step is
-  held for 10 s or more, one for 1 to 10 s, none (creep off, its effect folded into the
+- creep ``creep.gains`` (m/V) and ``creep.time_constants`` (s): when a step is held for
+  10 s or more, up to four terms spread over the decades from 10 ms to ten times the
+  hold, time constants fixed and its gain fitted (a piezo's creep is close to logarithmic in time);
+  one fitted term for a 1 to 10 s hold; none (creep off, its effect folded into the
   Bouc-Wen parameters) without such a hold,
 
 so that the simulated deflection matches the measured one (one free sensor offset per
-simulated stretch). Hysteresis and creep are slow (rate-independent, seconds), so the
+fitted segment: each experiment has its own zero, and a constant is not what the slow
+blocks are fitted for). Hysteresis and creep are slow (rate-independent, seconds), so the
 plant runs at ``fit_rate`` (at least 200 Hz, more for short recordings) on the
 block-averaged voltage with a quasi-static D(s); the 20 ms after each voltage jump are
 left out. Stretches start up to ``warmup`` s before their segment so that the hysteresis
@@ -95,6 +98,41 @@ class _Blocks:
     measured: np.ndarray
     mask: np.ndarray
     names: np.ndarray
+    region: np.ndarray          #: index of the region of each block (-1: none)
+
+    weight: np.ndarray | None = None   #: per counted block, see :func:`_weigh_regions`
+
+    def offsets_removed(self, r: np.ndarray) -> np.ndarray:
+        """``r`` (on the counted blocks) with each region's mean removed: every
+        experiment has its own sensor zero."""
+        ids = self.region[self.mask]
+        out = r.copy()
+        for i in np.unique(ids):
+            sel = ids == i
+            out[sel] -= out[sel].mean()
+        return out
+
+
+def _weigh_regions(blocks: list[_Blocks], scale: float) -> None:
+    """Each fitted segment weighs the same in the cost relative to its own variation
+    (its NRMSE, not its length: a 10 s hold's creep counts as much as a sine's 20 s
+    loop), scaled so that the weights average one measured ``scale`` (m)."""
+    sizes, spreads = [], []
+    for b in blocks:
+        ids = b.region[b.mask]
+        for i in np.unique(ids):
+            y = b.measured[b.mask][ids == i]
+            sizes.append(y.size)
+            spreads.append(float(np.std(y)) or scale)
+    total = float(sum(sizes))
+    k = 0
+    for b in blocks:
+        ids = b.region[b.mask]
+        w = np.ones(ids.size)
+        for i in np.unique(ids):
+            w[ids == i] = scale / spreads[k] * math.sqrt(total / (len(sizes) * sizes[k]))
+            k += 1
+        b.weight = w
 
 
 @dataclass
@@ -108,6 +146,7 @@ class _Plan:
     long_steps: list[Segment]
     hold_max: float            #: s, the longest hold among ``long_steps``
     n_creep: int
+    creep_taus: list[float] | None   #: s, fixed time constants (None: fitted)
     skip: int                  #: recording samples left out after a voltage jump
     stretches: list[_Stretch]
     blocks: list[_Blocks]
@@ -126,7 +165,7 @@ class _Start:
 
 
 #: index of the first creep parameter in the fitted vector (log_dp, alpha, log_betaA,
-#: gamma_ratio, delay_s, then log_k*, log_tau*)
+#: gamma_ratio, delay_s, then k* (m/V, linear: a term may vanish), log_tau*)
 NC = 5
 
 
@@ -134,7 +173,7 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                   base_params: Mapping[str, Any] | None = None,
                   alpha_o: float | None = None, alpha_e: float | None = None,
                   fit_rate: float = 200.0, warmup: float = 30.0,
-                  max_nfev: int = 60) -> SimulatorFit:
+                  max_nfev: int = 60, step_delay: float | None = None) -> SimulatorFit:
     """Fit the Bouc-Wen and creep blocks to the sine and step segments of ``rec``.
 
     The steps: :func:`_plan` (grid, creep terms, stretches and their blocks),
@@ -149,6 +188,13 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
         Other plant parameters (flat), e.g. the identified ``dynamics.sp``; kept as given.
     alpha_o, alpha_e : float, optional
         The quadrilateral slopes (m/V), for the start values.
+    step_delay : float, optional
+        The input delay (s) the D(s) fit measured at the recording's rate; the fitted
+        delay is enabled only when it agrees (see :func:`_delay`).
+
+    The fit has failed (``ok`` false, ``reason`` says why in one line) when a segment
+    fits below :data:`MIN_SEGMENT_FIT` % or dp or a creep gain ends at a bound: the
+    parameters are then not a description of the device and must not be written.
     """
     base = dict(base_params or {})
     if sine is None:
@@ -168,21 +214,20 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
     fixed, limits = _fixed_params(base, u_all, plan.Tf)
     amp = max(float(sine.info.get('amplitude_v') or 0.0),
               0.5 * float(np.nanmax(us) - np.nanmin(us)), 1e-6)
-    model = _SimulatorModel(fixed, amp, plan.n_creep, plan.Tf, plan.blocks,
-                            float(np.nanstd(ys)) or 1.0)
+    scale = float(np.nanstd(ys)) or 1.0
+    _weigh_regions(plan.blocks, scale)
+    model = _SimulatorModel(fixed, amp, plan.n_creep, plan.Tf, plan.blocks, scale,
+                            plan.creep_taus)
     sol = _solve(model, start, max_nfev)
     s2, r1, sd, corr = _uncertainty(sol, model.scale)
     fit_percent = _fit_percent(model, sol.x)
     out_params, est, creep_reason = _estimates(model.to_params(sol.x), sol.x, sd,
-                                               plan.n_creep)
+                                               plan.n_creep, plan.creep_taus)
     out_params.update(limits)
-    _delay(out_params, est, sol.x, sd, base)
-    sine_fit = fit_percent.get('sine', float('nan'))
-    ok = bool(np.isfinite(sine_fit) and sine_fit >= 80.0)
-    reason = creep_reason
-    if not ok:
-        reason = (f'poor simulator fit on the sine ({sine_fit:.1f} % NRMSE): best-fit '
-                  f'parameters given, the model may lack a block. ' + reason).strip()
+    delay_reason = _delay(out_params, est, sol.x, sd, base, step_delay)
+    failure = _failure(fit_percent, sol.x, start)
+    ok = not failure
+    reason = '; '.join(r for r in (failure, creep_reason, delay_reason) if r)
     details = {'fit_rate_hz': 1.0 / plan.Tf, 'nfev': int(sol.nfev), 'cost': float(sol.cost),
                'residual_rms_m': math.sqrt(s2), 'residual_lag1_corr': r1,
                'parameters': start.names,
@@ -206,7 +251,8 @@ def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
                   and s.info.get('hold_samples', 0) * rec.period >= 1.0]
     long_steps = sorted(long_steps, key=lambda s: -s.info['hold_samples'])[:2]
     hold_max = max((s.info['hold_samples'] * rec.period for s in long_steps), default=0.0)
-    n_creep = 2 if hold_max >= 10.0 else (1 if hold_max >= 1.0 else 0)
+    creep_taus = _creep_time_constants(hold_max, Tf)
+    n_creep = len(creep_taus) if creep_taus else (1 if hold_max >= 1.0 else 0)
     skip = int(math.ceil(0.02 / rec.period))
     regions = [(sine.start, sine.stop, 'sine')]
     for s in long_steps:
@@ -216,7 +262,24 @@ def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
     blocks = [b for st in stretches
               if (b := _blocks(st, rec.voltage, rec.deflection, q,
                                Tf)) is not None]
-    return _Plan(q, Tf, long_steps, hold_max, n_creep, skip, stretches, blocks)
+    return _Plan(q, Tf, long_steps, hold_max, n_creep, creep_taus, skip, stretches, blocks)
+
+
+#: the simulator's creep block holds at most this many terms
+MAX_CREEP_TERMS = 4
+
+
+def _creep_time_constants(hold_max: float, Tf: float) -> list[float] | None:
+    """Fixed creep time constants, one per decade (at most :data:`MAX_CREEP_TERMS`,
+    evenly spread in log) from 10 ms (at least 4 fit periods) to ten times the hold, for a hold of 10 s or more (None below: one fitted term).
+    A piezo's creep is close to logarithmic in time (a constant rise per decade); terms
+    spread over the decades follow it, where two fitted ones leave a misfit that the
+    other blocks (the delay, the hysteresis) then absorb."""
+    if hold_max < 10.0:
+        return None
+    t_lo, t_hi = max(0.01, 4 * Tf), 10 * hold_max
+    n = min(MAX_CREEP_TERMS, int(math.ceil(math.log10(t_hi / t_lo) - 1e-9)) + 1)
+    return [float(t) for t in np.geomspace(t_lo, t_hi, n)]
 
 
 def _stretches(regions: list[tuple[int, int, str]], warmup_samples: int) -> list[_Stretch]:
@@ -247,16 +310,18 @@ def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, q: int,
     ymeas[1:] = yb[:-1]
     mask = np.zeros(m, dtype=bool)
     names = np.full(m, '', dtype=object)
-    for a, b, name in st.regions:
+    region = np.full(m, -1)
+    for i, (a, b, name) in enumerate(st.regions):
         j0 = int(math.ceil((a - st.start) / q)) + 1
         j1 = (b - st.start) // q
         mask[j0:j1] = True
         names[j0:j1] = name
+        region[j0:j1] = i
     jumps = np.flatnonzero(np.abs(np.diff(v)) > 0.05 * (np.ptp(v) or 1.0)) + 1
     for jj in jumps:
         mask[jj:jj + int(math.ceil(0.02 / Tf)) + 1] = False
     mask &= np.isfinite(ymeas)
-    return _Blocks(v, ymeas, mask, names)
+    return _Blocks(v, ymeas, mask, names, region)
 
 
 def _sine_slope(us: np.ndarray, ys: np.ndarray) -> float:
@@ -289,19 +354,19 @@ def _start_values(rec: Recording, sine: Segment, plan: _Plan, slope: float,
         late = float(np.nanmean(y_all[max(i_s + skip, s.stop - skip):s.stop]))
         ktot = max(abs((late - early) / jump), 1e-3 * dp0)
         k0 = [ktot / n_creep] * n_creep
-        tau0 = [hold_max / 8] if n_creep == 1 else [hold_max / 10, hold_max / 1.5]
+        tau0 = [] if plan.creep_taus else [hold_max / 8]
     period_sine = float(sine.info.get('period_samples') or (sine.stop - sine.start)) * rec.period
     max_delay = min(0.5, 0.2 * period_sine)
     d_lin = _linear_lag(rec.voltage[sine.start:sine.stop],
                         y_all[sine.start:sine.stop], rec.period, max_delay)
     names = ['log_dp', 'alpha', 'log_betaA', 'gamma_ratio', 'delay_s'] + \
-        [f'log_k{i}' for i in range(n_creep)] + [f'log_tau{i}' for i in range(n_creep)]
+        [f'k{i}' for i in range(n_creep)] + [f'log_tau{i}' for i in range(len(tau0))]
     x0 = [math.log(dp0), alpha0, math.log(betaA0), 0.5, 0.0] + \
-        [math.log(k) for k in k0] + [math.log(t) for t in tau0]
+        list(k0) + [math.log(t) for t in tau0]
     lo = [math.log(dp0 / 5), 0.0, math.log(1e-3), -0.999, 0.0] + \
-        [math.log(1e-6 * dp0)] * n_creep + [math.log(2 * Tf)] * n_creep
+        [0.0] * n_creep + [math.log(2 * Tf)] * len(tau0)
     hi = [math.log(dp0 * 5), 5.0, math.log(50.0), 0.999, max_delay] + \
-        [math.log(10 * dp0)] * n_creep + [math.log(max(20 * hold_max, 10 * Tf))] * n_creep
+        [10 * dp0] * n_creep + [math.log(max(20 * hold_max, 10 * Tf))] * len(tau0)
     x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
     return _Start(names, x0, lo, hi, max_delay, d_lin)
 
@@ -347,6 +412,7 @@ class _SimulatorModel:
     Tf: float
     blocks: list[_Blocks]
     scale: float
+    creep_taus: list[float] | None = None     #: s, fixed (None: fitted, in ``x``)
 
     def to_params(self, x) -> dict[str, Any]:
         """The flat plant parameters of ``x``."""
@@ -358,8 +424,9 @@ class _SimulatorModel:
                   'hysteresis.gamma': float(x[3]) * beta})
         if n_creep:
             p.update({'creep.enabled': True,
-                      'creep.gains': [math.exp(v) for v in x[NC:NC + n_creep]],
-                      'creep.time_constants': [math.exp(v) for v in x[NC + n_creep:]]})
+                      'creep.gains': [float(v) for v in x[NC:NC + n_creep]],
+                      'creep.time_constants': list(self.creep_taus) if self.creep_taus
+                      else [math.exp(v) for v in x[NC + n_creep:]]})
         else:
             p['creep.enabled'] = False
         return p
@@ -379,11 +446,12 @@ class _SimulatorModel:
         return outs
 
     def residuals(self, x) -> np.ndarray:
-        """The counted blocks' residuals, each stretch's mean removed, over ``scale``."""
+        """The counted blocks' residuals, each region's mean removed and weighed
+        (:func:`_weigh_regions`), over ``scale``."""
         parts = []
         for block, ysim in zip(self.blocks, self.simulate(x)):
             r = (ysim - block.measured)[block.mask]
-            parts.append((r - r.mean()) / self.scale)
+            parts.append(block.offsets_removed(r) * block.weight / self.scale)
         return np.concatenate(parts)
 
 
@@ -420,21 +488,25 @@ def _uncertainty(sol, scale: float):
 
 
 def _fit_percent(model: _SimulatorModel, x) -> dict[str, float]:
-    """% NRMSE fit per region kind (sine, step), each stretch with its best offset."""
+    """% NRMSE fit per region kind (sine, step), each region with its best offset."""
     fits: dict[str, list] = {}
     for block, ysim in zip(model.blocks, model.simulate(x)):
         ymeas, mask = block.measured, block.mask
-        off = float(np.mean((ymeas - ysim)[mask]))
+        ysim = ysim.copy()
+        for i in np.unique(block.region[mask]):
+            sel = mask & (block.region == i)
+            ysim[sel] += float(np.mean((ymeas - ysim)[sel]))
         for kind in ('sine', 'step'):
             sel = mask & (block.names == kind)
             if np.count_nonzero(sel) > 2:
-                fits.setdefault(kind, []).append((ymeas[sel], ysim[sel] + off))
+                fits.setdefault(kind, []).append((ymeas[sel], ysim[sel]))
     return {k: nrmse_fit(np.concatenate([a for a, _ in v]),
                          np.concatenate([b for _, b in v])) for k, v in fits.items()}
 
 
 def _estimates(params: dict[str, Any], x, sd: np.ndarray,
-               n_creep: int) -> tuple[dict[str, Any], dict[str, Estimate], str]:
+               n_creep: int, creep_taus: list[float] | None = None
+               ) -> tuple[dict[str, Any], dict[str, Estimate], str]:
     """The fitted plant parameters, their estimates (1 sigma through the log scales),
     and why creep is off ('' when fitted)."""
     out_params = {k: params[k] for k in ('dynamics.dp', 'hysteresis.enabled',
@@ -456,11 +528,12 @@ def _estimates(params: dict[str, Any], x, sd: np.ndarray,
         out_params['creep.time_constants'] = params['creep.time_constants']
         for i in range(n_creep):
             k, tau = params['creep.gains'][i], params['creep.time_constants'][i]
-            est[f'creep.gains[{i}]'] = Estimate(f'creep.gains[{i}]', k, k * sd[NC + i], 'm/V',
+            est[f'creep.gains[{i}]'] = Estimate(f'creep.gains[{i}]', k, float(sd[NC + i]), 'm/V',
                                                 'simulator fit')
             est[f'creep.time_constants[{i}]'] = Estimate(
-                f'creep.time_constants[{i}]', tau, tau * sd[NC + n_creep + i], 's',
-                'simulator fit')
+                f'creep.time_constants[{i}]', tau,
+                0.0 if creep_taus else tau * sd[NC + n_creep + i], 's',
+                'fixed: one per decade' if creep_taus else 'simulator fit')
         return out_params, est, ''
     creep_reason = ('no step held >= 1 s: creep not identifiable; creep.enabled false, '
                     'its effect on the loop folded into the Bouc-Wen parameters')
@@ -468,16 +541,57 @@ def _estimates(params: dict[str, Any], x, sd: np.ndarray,
     return out_params, est, creep_reason
 
 
+#: %, the NRMSE fit below which a fitted segment says the simulator fit failed: the
+#: simulator's blocks describe a piezo cantilever's slow response far better than this,
+#: a lower figure means the fit went astray (or the model lacks a block)
+MIN_SEGMENT_FIT = 90.0
+
+
+def _failure(fit_percent: dict[str, float], x, start: _Start) -> str:
+    """Why the fit failed, in one line ('' when it did not): a segment below
+    :data:`MIN_SEGMENT_FIT`, or dp or a creep gain at its bound."""
+    low = [f'{k} {v:.1f} %' for k, v in fit_percent.items()
+           if not (np.isfinite(v) and v >= MIN_SEGMENT_FIT)]
+    pinned = []
+    for i, name in enumerate(start.names):
+        if name == 'log_dp' or name.startswith('k'):
+            width = start.hi[i] - start.lo[i]
+            if x[i] >= start.hi[i] - 1e-3 * width or (
+                    name == 'log_dp' and x[i] <= start.lo[i] + 1e-3 * width):
+                pinned.append(name.removeprefix('log_'))
+    parts = []
+    if low:
+        parts.append(f'segment fit {", ".join(low)} (< {MIN_SEGMENT_FIT:.0f} %)')
+    if pinned:
+        parts.append(f'{", ".join(pinned)} at the bound')
+    if not parts:
+        return ''
+    return 'simulator fit failed: ' + ' and '.join(parts)
+
+
 def _delay(out_params: dict[str, Any], est: dict[str, Estimate], x, sd: np.ndarray,
-           base: Mapping[str, Any]) -> None:
-    """The input delay's estimate into ``est``; into ``out_params`` enabled only when it
-    is at least half a plant sample."""
-    delay = float(x[4])
-    est['delay.time'] = Estimate('delay.time', delay, float(sd[4]), 's',
+           base: Mapping[str, Any], step_delay: float | None) -> str:
+    """The input delay's estimate into ``est``; into ``out_params`` enabled only when the
+    recording shows it: at least half a plant sample, its 95 % interval excluding zero,
+    and, when the D(s) fit measured a delay, agreeing with it (within the interval, or
+    a quarter of it, or one plant sample). A slow fit's misfit (e.g. a creep faster than
+    its terms) can pull the delay off zero; the step's sharp edge cannot be fooled so.
+    Returns the reason it is off ('' when enabled or below half a sample)."""
+    delay, sd_d = float(x[4]), float(sd[4])
+    est['delay.time'] = Estimate('delay.time', delay, sd_d, 's',
                                  'simulator fit (input delay)')
     plant_period = 1.0 / float(base.get('sample_rate', 10000.0))
-    if delay >= 0.5 * plant_period:
-        out_params['delay.enabled'] = True
-        out_params['delay.time'] = delay
-    else:
-        out_params['delay.enabled'] = False
+    out_params['delay.enabled'] = False
+    if delay < 0.5 * plant_period:
+        return ''
+    half_width = 1.96 * sd_d if np.isfinite(sd_d) else math.inf
+    if delay - half_width <= 0:
+        return (f'fitted input delay {delay * 1e3:.3g} ms not enabled: its 95 % interval '
+                f'+-{half_width * 1e3:.3g} ms includes zero')
+    if step_delay is not None and abs(delay - step_delay) > max(
+            half_width, 0.25 * abs(step_delay), plant_period):
+        return (f'fitted input delay {delay * 1e3:.3g} ms not enabled: the D(s) fit '
+                f'measures {step_delay * 1e3:.3g} ms')
+    out_params['delay.enabled'] = True
+    out_params['delay.time'] = delay
+    return ''

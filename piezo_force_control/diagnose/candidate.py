@@ -99,8 +99,19 @@ class CandidateEffect:
     #: skip the simulator fit when the signature explains less than this share of the
     #: residual (only for candidates whose signature surrogate covers the whole effect)
     min_evidence: ClassVar[float | None] = None
+    #: the parameter that switches this block on in a model ('' when the effect is not a
+    #: block a model has, e.g. the object in contact: a fit of it is never a re-fit)
+    switch: ClassVar[str] = ''
+    #: why :meth:`fit` proposed no block (set by a fit that returns None)
+    why_not: str = ''
 
     # ------------------------------------------------------------------ interface
+    def refines(self, model: Mapping[str, Any]) -> bool:
+        """True if ``model`` (flat parameters, defaults resolved) already has this block
+        switched on: a fit of it is then a re-fit of the model's own block (a
+        refinement), not physics the model left out."""
+        return bool(self.switch) and bool(model.get(self.switch, False))
+
     def applicable(self, ctx: DiagnosisContext) -> str | None:
         """None if the recording can show the effect, else the reason it cannot."""
         return None
@@ -124,8 +135,10 @@ class CandidateEffect:
 
         ``gain`` is the relative reduction of the held-out residual energy, ``explained``
         the share of the held-out excess over the noise floor that it removes,
-        ``fit_gain`` the mean held-out NRMSE fit change (percentage points), ``dbic_est``
-        and ``dbic_val`` the change of BIC on each part (negative: pays for itself).
+        ``fit_gain`` the mean held-out NRMSE fit change (percentage points),
+        ``fit_gain_se`` the standard error the sensor noise gives it,
+        ``dbic_est`` and ``dbic_val`` the change of BIC on each part (negative: pays for
+        itself).
         """
         base, ev = ctx.baseline, fit.evaluation
         n_est = int(np.count_nonzero(ctx.est)) * len(ctx.signals)
@@ -135,6 +148,7 @@ class CandidateEffect:
         fit_gain = float(np.mean([ev.fit_val[k] - base.fit_val[k] for k in ctx.signals]))
         return {'gain': float(gain), 'explained': float(min(max(explained, 0.0), 1.0)),
                 'explained_raw': float(explained), 'fit_gain': fit_gain,
+                'fit_gain_se': ctx.fit_gain_se(fit.outputs, ev),
                 'dbic_est': bic_delta(ev.sse_est, base.sse_est, n_est, fit.n_params),
                 'dbic_val': bic_delta(ev.sse_val, base.sse_val, n_val, fit.n_params),
                 'min_signal_gain': float(min(ev.fit_val[k] - base.fit_val[k]

@@ -11,7 +11,7 @@ held-out part gives the NRMSE fit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Mapping
 
@@ -19,7 +19,7 @@ import numpy as np
 from scipy import signal as sps
 
 from ..metrics import nrmse_fit
-from .metrics import noise_std, split_masks, welch_nperseg
+from .metrics import fit_gain_standard_error, noise_std, split_masks, welch_nperseg
 from ..recording import Recording
 from .replay import Prediction, Replay
 
@@ -44,6 +44,8 @@ class Evaluation:
     fit_val: dict[str, float]
     fit_est: dict[str, float]
     fit_all: dict[str, float]
+    #: per signal, the held-out residual energy (unweighted, offset as fitted)
+    sse_val_raw: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -144,7 +146,7 @@ class DiagnosisContext:
 
     def evaluate(self, outputs: Mapping[str, np.ndarray]) -> Evaluation:
         """Score predicted ``outputs`` (see class docstring)."""
-        offsets, fit_val, fit_est, fit_all = {}, {}, {}, {}
+        offsets, fit_val, fit_est, fit_all, sse_val_raw = {}, {}, {}, {}, {}
         sse_est = sse_val = 0.0
         for k in self.signals:
             y, p = self.y[k], outputs[k]
@@ -154,10 +156,24 @@ class DiagnosisContext:
             sse_est += float(np.dot(r[self.est], r[self.est]))
             sse_val += float(np.dot(r[self.val], r[self.val]))
             offsets[k] = off
+            rv = (diff - off)[self.val]
+            sse_val_raw[k] = float(np.dot(rv, rv))
             fit_val[k] = nrmse_fit(y[self.val], p[self.val] + off)
             fit_est[k] = nrmse_fit(y[self.est], p[self.est] + off)
             fit_all[k] = nrmse_fit(y, p + off)
-        return Evaluation(offsets, sse_est, sse_val, fit_val, fit_est, fit_all)
+        return Evaluation(offsets, sse_est, sse_val, fit_val, fit_est, fit_all, sse_val_raw)
+
+    def fit_gain_se(self, outputs: Mapping[str, np.ndarray], evaluation: Evaluation) -> float:
+        """Standard error (points) that the sensor noise gives the mean held-out fit gain
+        of predicted ``outputs`` (scored as ``evaluation``) over the current model."""
+        se2 = 0.0
+        for k in self.signals:
+            change = (outputs[k] - self.prediction.outputs[k])[self.val]
+            change = change - change.mean()
+            yv = self.y[k][self.val]
+            se2 += fit_gain_standard_error(change, self.noise[k], evaluation.sse_val_raw[k],
+                                           float(np.dot(yv - yv.mean(), yv - yv.mean()))) ** 2
+        return math.sqrt(se2) / max(len(self.signals), 1)
 
     @cached_property
     def est_index(self) -> np.ndarray:

@@ -16,6 +16,22 @@ parameters) and returns a :class:`Diagnosis`:
 5. with that block in the model, repeat from 3 (so two missing effects are both found),
    re-fitting earlier blocks once the later ones are in; stop when nothing pays.
 
+Practical significance, so that ``none`` means "nothing worth changing in this model": a
+block is added only if its held-out NRMSE fit gain is at least ``max(MIN_FIT_GAIN,
+FIT_GAIN_SE_FACTOR x its standard error)``, on top of removing ``min_gain`` of the held-out
+residual energy and ``MIN_EXPLAINED`` of the mismatch above the noise and lowering the BIC
+on both parts. The standard error is what the measurement noise gives the gain (the
+estimated sensor noise against the block's change of the held-out prediction,
+:meth:`DiagnosisContext.fit_gain_se`); ``MIN_FIT_GAIN`` (a quarter point) stands for the
+model's own identified uncertainty: identify's simulator fit reaches 99-99.8 % on its
+segments, and a change under a quarter point of held-out fit is within what identifying
+the same device again moves. (A block-jackknife of the gain was tried: an effect seen only
+at a few voltage steps is concentrated in one or two held-out blocks, and its gain's
+spread over blocks is then as large as the gain, however certain the effect.) A block the model already has
+switched on (hysteresis, creep, ... re-fitted) is a *refinement*: kept in the augmented
+model when it is significant, reported apart (``Diagnosis.refinements``), never in the
+verdict; the verdict lists only the physics the model left out, or ``none``.
+
 Confidence of a finding: the share of the held-out excess residual (above the noise
 floor) it removes, times its separation from the competing candidates, ``p_c / sum p``
 with ``p_c = explained_c / max(1 - explained_c, resolution)`` (the resolution: three
@@ -41,12 +57,16 @@ from ..recording import Recording
 from .candidate import CandidateFit, Evidence
 from .candidates import CANDIDATES
 from .context import DiagnosisContext
-from .localize import mismatch_bands, mismatch_windows, regimes
+from .localize import mismatch_bands, mismatch_windows, regimes, spectral_match
 from .metrics import residual_tests
 from .replay import Replay
 
 #: an added block must remove at least this share of the held-out residual energy
 MIN_GAIN = 0.05
+#: an added block must improve the held-out NRMSE fit by at least this many points ...
+MIN_FIT_GAIN = 0.25
+#: ... and by this many standard errors of that gain (the noise's, see module docstring)
+FIT_GAIN_SE_FACTOR = 3.0
 
 
 @dataclass
@@ -74,11 +94,17 @@ class Finding:
     fit_gain: float
     accepted: bool = False
     variant: str = ''
+    #: a re-fit of a block the model already has (not missing physics)
+    refinement: bool = False
+    #: standard error of ``fit_gain`` (points)
+    fit_gain_se: float = 0.0
 
     def to_json(self) -> dict:
         return {'effect': self.effect, 'evidence': self.evidence,
                 'confidence': round(float(self.confidence), 4),
-                'parameters': self.parameters, 'fit_gain': round(float(self.fit_gain), 4)}
+                'parameters': self.parameters, 'fit_gain': round(float(self.fit_gain), 4),
+                'fit_gain_se': round(float(self.fit_gain_se), 4),
+                'refinement': bool(self.refinement)}
 
 
 @dataclass
@@ -106,16 +132,19 @@ class Diagnosis:
     seconds: float = 0.0
     simulations: int = 0
     notes: list[str] = field(default_factory=list)
+    #: significant re-fits of blocks the model already has (kept in ``changes``)
+    refinements: list[Finding] = field(default_factory=list)
 
     def to_json(self) -> dict:
-        """The contract's JSON (exactly these keys)."""
+        """The contract's JSON (these keys, in this order; ``refinements`` added last)."""
         return {'fit_before': {k: round(v, 4) for k, v in self.fit_before.items()},
                 'fit_after': {k: round(v, 4) for k, v in self.fit_after.items()},
                 'mismatch_windows': [{'t_start': round(w['t_start'], 6),
                                       't_end': round(w['t_end'], 6),
                                       'share': round(w['share'], 4)} for w in self.windows],
                 'findings': [f.to_json() for f in self.findings],
-                'verdict': list(self.verdict)}
+                'verdict': list(self.verdict),
+                'refinements': [f.to_json() for f in self.refinements]}
 
     def augmented_params(self) -> dict[str, Any]:
         """The model's parameters with the accepted blocks (noise as in the model)."""
@@ -144,7 +173,7 @@ def _evaluate_candidate(name: str) -> CandidateResult:
             if result.fit is not None:
                 result.score = cand.score(ctx, result.fit)
             else:
-                result.skipped = 'nothing to fit'
+                result.skipped = cand.why_not or 'nothing to fit'
     except Exception as exc:     # noqa: BLE001 - one candidate must not end the diagnosis
         # e.g. parameters that leave the plant's valid range, or a diverging simulation:
         # that candidate cannot explain the recording; the reason goes into the report
@@ -188,9 +217,16 @@ def _run_candidates(ctx: DiagnosisContext, names: list[str], workers: int,
 MIN_EXPLAINED = 0.10
 
 
+def significant(fit_gain: float, fit_gain_se: float) -> bool:
+    """True if a held-out fit gain (points) is worth a change of the model (see the
+    module docstring)."""
+    return fit_gain >= max(MIN_FIT_GAIN, FIT_GAIN_SE_FACTOR * fit_gain_se)
+
+
 def _pays(score: dict, min_gain: float) -> bool:
     return (score['gain'] >= min_gain and score['explained'] >= MIN_EXPLAINED
-            and score['dbic_est'] < 0 and score['dbic_val'] < 0 and score['fit_gain'] > 0)
+            and score['dbic_est'] < 0 and score['dbic_val'] < 0
+            and significant(score['fit_gain'], score.get('fit_gain_se', 0.0)))
 
 
 def _confidences(ctx: DiagnosisContext, results: list[CandidateResult],
@@ -248,7 +284,10 @@ def _pair_search(ctx: DiagnosisContext, results: list[CandidateResult], min_gain
             dbic_v = n_val * math.log(max(ev.sse_val, 1e-300) / base.sse_val) + k * math.log(n_val)
             dbic_e = n_est * math.log(max(ev.sse_est, 1e-300) / base.sse_est) + k * math.log(n_est)
             explained = (base.sse_val - ev.sse_val) / ctx.excess_val()
+            fit_gain = float(np.mean([ev.fit_val[k] - base.fit_val[k] for k in ctx.signals]))
+            fit_gain_se = ctx.fit_gain_se(b.fit.outputs, ev)
             if (gain >= 2 * min_gain and dbic_v < 0 and dbic_e < 0 and explained >= 0.2
+                    and significant(fit_gain, fit_gain_se)
                     and (best is None or dbic_v < best[0])):
                 # the pair's confidence: its share of the mismatch (each re-scored later)
                 a.confidence = b.confidence = float(min(max(explained, 0.0), 1.0))
@@ -261,6 +300,45 @@ def _rank_key(r: CandidateResult) -> float:
     return r.score['dbic_val'] if r.score is not None else math.inf
 
 
+#: a spectral match this much better lets a linear timing candidate take the place of
+#: the one the information criterion ranks first
+SPECTRAL_MARGIN = 0.05
+
+
+def _linear_timing(r: CandidateResult) -> bool:
+    """A delay or a first-order lag (amplifier bandwidth, sensor filter): linear filters
+    of the same residual whose phase below the corner looks alike."""
+    if r.fit is None:
+        return False
+    if r.effect == 'delay':
+        return True
+    return (r.effect in ('amplifier', 'sensor_dynamics')
+            and ('bandwidth' in r.fit.variant or 'filter' in r.fit.variant))
+
+
+def _best(ctx: DiagnosisContext, paying: list[CandidateResult]) -> CandidateResult:
+    """The best of the paying candidates: lowest held-out BIC, except that among a delay
+    and first-order lags the one whose predicted residual spectrum matches the
+    residual's (:func:`~.localize.spectral_match`) by ``SPECTRAL_MARGIN`` more is
+    preferred, if it removes at least half the held-out residual energy the first one
+    does (a lag's roll-off and a delay's flat magnitude differ where the residual is
+    coherent with the input, even when their held-out gains are close)."""
+    first = min(paying, key=_rank_key)
+    if not _linear_timing(first):
+        return first
+    family = [r for r in paying if _linear_timing(r)]
+    if len(family) < 2:
+        return first
+    for r in family:
+        r.score['spectral_match'] = spectral_match(ctx, r.fit.outputs)
+    best = max(family, key=lambda r: r.score['spectral_match'])
+    if (best is not first and best.score['gain'] >= 0.5 * first.score['gain']
+            and best.score['spectral_match'] >= first.score['spectral_match']
+            + SPECTRAL_MARGIN):
+        return best
+    return first
+
+
 def _evidence_text(r: CandidateResult) -> str:
     parts = []
     if r.evidence is not None and r.evidence.text:
@@ -269,7 +347,11 @@ def _evidence_text(r: CandidateResult) -> str:
         variant = f' ({r.fit.variant})' if r.fit is not None and r.fit.variant else ''
         parts.append(f'fitted block{variant} removes {100 * r.score["explained"]:.0f} % of '
                      f'the held-out mismatch ({100 * r.score["gain"]:.0f} % of the residual '
-                     f'energy), held-out fit {r.score["fit_gain"]:+.2f} points')
+                     f'energy), held-out fit {r.score["fit_gain"]:+.2f} points '
+                     f'(standard error {r.score.get("fit_gain_se", 0.0):.2f})')
+        if 'spectral_match' in r.score:
+            parts.append(f'its predicted residual spectrum matches the residual\'s '
+                         f'input-coherent part to {100 * r.score["spectral_match"]:.0f} %')
     elif r.skipped:
         parts.append(r.skipped)
     return '; '.join(parts)
@@ -374,6 +456,19 @@ class _Search:
         self.accepted_changes: dict[str, dict] = {}
         self.iterations: list[list[CandidateResult]] = []
         self.dropped_effects: list[str] = []
+        self.model_params = replay.params_with({})
+
+    def is_refinement(self, effect: str) -> bool:
+        """True if the model as given already has this effect's block switched on."""
+        return CANDIDATES[effect]().refines(self.model_params)
+
+    def missing(self) -> list[CandidateResult]:
+        """The accepted blocks that are physics the model left out, in order."""
+        return [r for r in self.accepted if not self.is_refinement(r.effect)]
+
+    def refinements(self) -> list[CandidateResult]:
+        """The accepted re-fits of blocks the model already has, in order."""
+        return [r for r in self.accepted if self.is_refinement(r.effect)]
 
     def context(self, changes_by_effect: Mapping[str, Mapping[str, Any]]) -> DiagnosisContext:
         """The diagnosis context with these blocks in the model."""
@@ -389,8 +484,9 @@ class _Search:
 
     # --- forward selection --------------------------------------------------------
     def forward(self, ctx: DiagnosisContext, max_effects: int) -> DiagnosisContext:
-        """Up to ``max_effects`` blocks, one per iteration; returns the last context."""
-        n_iter = max_effects + 1
+        """Up to ``max_effects`` missing blocks (and one refinement more in all), one per
+        iteration; returns the last context."""
+        n_iter = max_effects + 2
         for it in range(n_iter):
             lo = 0.1 + 0.8 * it / n_iter
             hi = 0.1 + 0.8 * (it + 1) / n_iter
@@ -410,10 +506,11 @@ class _Search:
             self.iterations.append(results)
             paying = [r for r in results if r.score is not None and
                       _pays(r.score, self.min_gain)]
-            if len(self.accepted) >= max_effects:
+            if (len(self.missing()) >= max_effects
+                    or len(self.accepted) >= max_effects + 1):
                 break
             if not paying:
-                if len(self.accepted) + 2 > max_effects:
+                if len(self.missing()) + 2 > max_effects:
                     break
                 self.say(hi, f'iteration {it + 1}: no single block pays; trying pairs')
                 pair = _pair_search(ctx, results, self.min_gain, self.workers, self.fixed,
@@ -424,7 +521,7 @@ class _Search:
                     self._accept(r)
                 ctx = self.context(self.accepted_changes)
                 continue
-            self._accept(min(paying, key=_rank_key))
+            self._accept(_best(ctx, paying))
             if len(self.accepted) > 1:
                 self._refit_earlier()
             ctx = self.context(self.accepted_changes)
@@ -551,8 +648,8 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
     after_tests = _held_out_tests(final, final.prediction.outputs, final.baseline.offsets)
     windows_after = mismatch_windows(final) if accepted else windows
     bands_after = mismatch_bands(final) if accepted else bands
-    ordered = _findings(search, base_ctx, final, before_tests, min_gain)
-    verdict = [r.effect for r in accepted] or ['none']
+    ordered, refinements = _findings(search, base_ctx, final, before_tests, min_gain)
+    verdict = [r.effect for r in search.missing()] or ['none']
     sims = base_ctx.simulations + sum(c.simulations for it_ in iterations for c in it_)
     notes = _notes(recording, replay, base_ctx, search.dropped_effects, min_gain)
     say(1.0, f'done: verdict {", ".join(verdict)}')
@@ -564,46 +661,66 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
                      changes=_merge(search.accepted_changes), baseline=base_ctx,
                      final=final, iterations=iterations, tests_before=before_tests,
                      tests_after=after_tests, seconds=time.perf_counter() - t0,
-                     simulations=sims, notes=notes)
+                     simulations=sims, notes=notes, refinements=refinements)
 
 
 def _findings(search: _Search, base_ctx: DiagnosisContext, final: DiagnosisContext,
-              before_tests: dict, min_gain: float) -> list[Finding]:
-    """The findings in order: the accepted blocks first, then the others of the first
-    iteration and 'none' by confidence; without a block, 'none' first."""
-    accepted = search.accepted
-    findings = [Finding(effect=r.effect, evidence=_evidence_text(r),
-                        confidence=min(max(r.confidence, 0.0), 1.0),
-                        parameters=dict(r.fit.parameters), fit_gain=r.score['fit_gain'],
-                        accepted=True, variant=r.fit.variant) for r in accepted]
+              before_tests: dict, min_gain: float) -> tuple[list[Finding], list[Finding]]:
+    """The findings in order, and the refinements.
+
+    Findings: the accepted missing blocks first, then the refinements (re-fits of blocks
+    the model has), then the others of the first iteration and 'none' by confidence;
+    without a missing block, 'none' first."""
+    missing = search.missing()
+
+    def accepted_finding(r: CandidateResult) -> Finding:
+        return Finding(effect=r.effect, evidence=_evidence_text(r),
+                       confidence=min(max(r.confidence, 0.0), 1.0),
+                       parameters=dict(r.fit.parameters), fit_gain=r.score['fit_gain'],
+                       accepted=True, variant=r.fit.variant,
+                       refinement=search.is_refinement(r.effect),
+                       fit_gain_se=r.score.get('fit_gain_se', 0.0))
+
+    findings = [accepted_finding(r) for r in missing]
+    refinements = [accepted_finding(r) for r in search.refinements()]
     first = search.iterations[0] if search.iterations else []
     others = [r for r in first if r.effect not in search.accepted_changes]
     others.sort(key=lambda r: (-r.confidence, _rank_key(r)))
     best_gain = max([r.score['gain'] for r in first if r.score is not None] or [0.0])
-    if accepted:
+    refined = (f'; re-fitted blocks the model has: '
+               f'{", ".join(f.effect for f in refinements)}' if refinements else '')
+    if missing:
         remaining = max(final.baseline.sse_val - final.noise_energy[1], 0.0)
         conf_none = float(min(0.5 * remaining / base_ctx.excess_val(), 0.5))
-        none_text = (f'with {", ".join(r.effect for r in accepted)} added, '
+        none_text = (f'with {", ".join(r.effect for r in missing)} added, '
                      f'{100 * remaining / base_ctx.excess_val():.0f} % of the held-out '
-                     f'mismatch remains')
+                     f'mismatch remains' + refined)
     else:
         conf_none = float(min(max(1.0 - best_gain / (2.0 * min_gain), 0.05), 1.0))
+        if refinements:
+            conf_none = max(conf_none, 0.5)
         excess_share = base_ctx.excess_val() / max(base_ctx.baseline.sse_val, 1e-300)
         t = before_tests[base_ctx.primary]
-        none_text = (f'no candidate block removes {100 * min_gain:.0f} % of the held-out '
-                     f'residual (best {100 * best_gain:.1f} %); residual '
+        none_text = (f'no missing block improves the held-out fit by {MIN_FIT_GAIN:g} '
+                     f'points and {FIT_GAIN_SE_FACTOR:g} standard errors while removing '
+                     f'{100 * min_gain:.0f} % of the held-out residual (best candidate '
+                     f'{100 * best_gain:.1f} %); residual '
                      f'{100 * max(excess_share, 0):.1f} % above the sensor noise floor, '
                      f'whiteness max |acf| {t["whiteness"]["max_abs"]:.3g} '
-                     f'(bound {t["bound"]:.3g})')
+                     f'(bound {t["bound"]:.3g})' + refined)
     none_finding = Finding(effect='none', evidence=none_text, confidence=conf_none,
-                           parameters={}, fit_gain=0.0, accepted=not accepted)
+                           parameters={}, fit_gain=0.0, accepted=not missing)
     rest = [Finding(effect=r.effect, evidence=_evidence_text(r), confidence=r.confidence,
                     parameters=dict(r.fit.parameters) if r.fit else {},
                     fit_gain=r.score['fit_gain'] if r.score else 0.0,
-                    variant=r.fit.variant if r.fit else '') for r in others]
-    if accepted:
-        return findings + sorted(rest + [none_finding], key=lambda f: -f.confidence)
-    return [none_finding] + rest
+                    variant=r.fit.variant if r.fit else '',
+                    refinement=search.is_refinement(r.effect),
+                    fit_gain_se=r.score.get('fit_gain_se', 0.0) if r.score else 0.0)
+            for r in others]
+    if missing:
+        return (findings + refinements
+                + sorted(rest + [none_finding], key=lambda f: -f.confidence)), refinements
+    return [none_finding] + refinements + rest, refinements
 
 
 def _notes(recording, replay, base_ctx: DiagnosisContext, dropped_effects: list[str],
@@ -624,4 +741,5 @@ def _notes(recording, replay, base_ctx: DiagnosisContext, dropped_effects: list[
     return notes
 
 
-__all__ = ['CandidateResult', 'Diagnosis', 'Finding', 'MIN_EXPLAINED', 'MIN_GAIN', 'diagnose']
+__all__ = ['CandidateResult', 'Diagnosis', 'FIT_GAIN_SE_FACTOR', 'Finding', 'MIN_EXPLAINED',
+           'MIN_FIT_GAIN', 'MIN_GAIN', 'diagnose', 'significant']

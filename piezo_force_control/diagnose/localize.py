@@ -8,6 +8,7 @@ concentrates.
 from __future__ import annotations
 
 import numpy as np
+from scipy import signal as sps
 
 from .context import DiagnosisContext
 
@@ -124,6 +125,76 @@ def mismatch_bands(ctx: DiagnosisContext, max_bands: int = 5) -> list[dict]:
         i = j + 1
     bands.sort(key=lambda b: -b['share'])
     return bands[:max_bands]
+
+
+def coherent_peaks(ctx: DiagnosisContext, f_min: float, f_max: float, count: int = 3,
+                   residual: dict | None = None) -> list[dict]:
+    """The frequencies in ``[f_min, f_max]`` (Hz) where the residual is most strongly
+    coherent with the input: the local maxima of the input-coherent residual power
+    ``coherence x residual PSD`` (noise-weighted, summed over outputs), largest first.
+
+    A narrow-band mismatch (a lightly damped mode on one tone of a multisine) is small in
+    the residual's total energy but stands out here. Each peak gives ``frequency_hz``,
+    ``share`` (its coherent power within +-2 bins, of the whole residual power) and
+    ``coherence`` (at the peak).
+    """
+    coherent = total = coh_peak = None
+    f = None
+    for k in ctx.signals:
+        spec = ctx.spectra(k)
+        f = spec['f']
+        w = 1.0 / ctx.scales[k] ** 2
+        c = np.nan_to_num(spec['coherence_input']) * spec['residual'] * w
+        coherent = c if coherent is None else coherent + c
+        t = spec['residual'] * w
+        total = t if total is None else total + t
+        coh_peak = (np.nan_to_num(spec['coherence_input']) if coh_peak is None
+                    else np.maximum(coh_peak, np.nan_to_num(spec['coherence_input'])))
+    if f is None:
+        return []
+    whole = max(float(total[1:].sum()), 1e-300)
+    inside = np.flatnonzero((f >= f_min) & (f <= f_max))
+    if inside.size < 3:
+        return []
+    peaks = [i for i in inside[1:-1]
+             if coherent[i] >= coherent[i - 1] and coherent[i] >= coherent[i + 1]]
+    peaks.sort(key=lambda i: -coherent[i])
+    out = []
+    for i in peaks[:count]:
+        sl = slice(max(i - 2, 0), i + 3)
+        out.append({'frequency_hz': float(f[i]), 'share': float(coherent[sl].sum() / whole),
+                    'coherence': float(min(coh_peak[i], 1.0))})
+    return out
+
+
+def spectral_match(ctx: DiagnosisContext, outputs: dict) -> float:
+    """How well a candidate's predicted change of the outputs matches the residual in
+    the frequency domain: ``1 - sum w |H_r - H_c|^2 / sum w |H_r|^2`` over the band below
+    0.45 fs, where ``H_r`` and ``H_c`` are the cross-spectra of the input with the
+    residual and with the candidate's change (``outputs`` minus the current model's),
+    each over the input's spectrum, and ``w`` the input-coherent residual power
+    (noise-weighted, summed over outputs).
+
+    This compares magnitude and phase at each frequency: a pure delay predicts a change
+    whose phase grows linearly with a flat magnitude ratio, a first-order lag one whose
+    magnitude rolls off; the one whose prediction matches the residual's spectrum scores
+    higher (1 is an exact match of the linear, input-driven part; 0 or below none).
+    """
+    num = den = 0.0
+    nper = ctx.nperseg
+    f, puu = sps.welch(ctx.u, fs=ctx.fs, nperseg=nper)
+    band = (f > 0) & (f < 0.45 * ctx.fs) & (puu > 1e-12 * max(float(puu.max()), 1e-300))
+    for k in ctx.signals:
+        spec = ctx.spectra(k)
+        change = outputs[k] - ctx.prediction.outputs[k]
+        _, pur = sps.csd(ctx.u, ctx.residual[k], fs=ctx.fs, nperseg=nper)
+        _, puc = sps.csd(ctx.u, change - change.mean(), fs=ctx.fs, nperseg=nper)
+        h_r = pur[band] / puu[band]
+        h_c = puc[band] / puu[band]
+        w = np.nan_to_num(spec['coherence_input'][band]) * puu[band] / ctx.scales[k] ** 2
+        num += float(np.sum(w * np.abs(h_r - h_c) ** 2))
+        den += float(np.sum(w * np.abs(h_r) ** 2))
+    return 1.0 - num / den if den > 0 else 0.0
 
 
 def regimes(ctx: DiagnosisContext) -> list[dict]:

@@ -105,3 +105,22 @@ def split_masks(n: int, blocks: int = 16) -> tuple[np.ndarray, np.ndarray]:
     index = (np.arange(n) * blocks) // n
     est = (index % 2) == 0
     return est, ~est
+
+
+
+def fit_gain_standard_error(change: np.ndarray, noise_std: float, residual_energy: float,
+                            spread_energy: float) -> float:
+    """Standard error (percentage points) of a held-out NRMSE fit gain that the
+    measurement noise alone gives.
+
+    A candidate changes the prediction by ``change`` (the held-out samples); white sensor
+    noise of standard deviation ``noise_std`` moves the residual energy it removes by
+    ``2 noise_std |change|`` (one standard deviation), and the fit ``100 (1 - sqrt(R /
+    S))`` by that times ``50 / sqrt(R S)``, with ``R`` the residual energy with the
+    candidate (``residual_energy``) and ``S`` the recording's energy about its mean
+    (``spread_energy``).
+    """
+    if residual_energy <= 0 or spread_energy <= 0:
+        return 0.0
+    return float(100.0 * noise_std * math.sqrt(float(np.dot(change, change)))
+                 / math.sqrt(residual_energy * spread_energy))

@@ -32,6 +32,7 @@ class Amplifier(CandidateEffect):
     blocks = ('amplifier',)
     summary = 'amplifier bandwidth, slew rate or saturation'
     relative_cost = 2.0
+    switch = 'amplifier.enabled'
     min_evidence = 0.01
 
     def _model(self, ctx: DiagnosisContext) -> dict:

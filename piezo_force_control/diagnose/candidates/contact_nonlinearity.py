@@ -53,6 +53,7 @@ class ContactNonlinearity(CandidateEffect):
     blocks = ('contact_nonlinearity',)
     summary = 'nonlinear (Hertz-like) contact stiffness'
     relative_cost = 1.5
+    switch = 'contact_nonlinearity.enabled'
 
     def _object(self, ctx: DiagnosisContext):
         p = ctx.replay.params_with(ctx.accepted)

@@ -39,6 +39,7 @@ class Creep(CandidateEffect):
     blocks = ('creep',)
     summary = 'linear creep operator (slow drift after voltage steps)'
     relative_cost = 1.2
+    switch = 'creep.enabled'
     min_evidence = 0.01
 
     def _model(self, ctx: DiagnosisContext) -> tuple[list[float], list[float], float, bool]:

@@ -38,6 +38,7 @@ class Delay(CandidateEffect):
     blocks = ('delay',)
     summary = 'input transport delay (DAC, bus, amplifier latency)'
     relative_cost = 0.3
+    switch = 'delay.enabled'
 
     def _current_lag(self, ctx: DiagnosisContext) -> int:
         p = ctx.replay.params_with(ctx.accepted)

@@ -58,6 +58,7 @@ class Hysteresis(CandidateEffect):
     blocks = ('hysteresis',)
     summary = 'rate-independent Bouc-Wen hysteresis'
     relative_cost = 2.0
+    switch = 'hysteresis.enabled'
     min_evidence = 0.01       # only when re-fitting a hysteresis the model has
 
     def _model(self, ctx: DiagnosisContext) -> dict:

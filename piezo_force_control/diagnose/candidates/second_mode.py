@@ -8,6 +8,7 @@ from scipy import signal as sps
 
 from ..candidate import CandidateEffect, CandidateFit, Evidence
 from ..context import DiagnosisContext
+from ..localize import coherent_peaks
 
 
 def zoh_second_order(a: float, b: float, period: float) -> tuple[np.ndarray, np.ndarray]:
@@ -61,6 +62,7 @@ class SecondMode(CandidateEffect):
     blocks = ('second_mode',)
     summary = 'second bending mode (resonance above the first)'
     relative_cost = 1.5
+    switch = 'second_mode.enabled'
     min_evidence = 0.01
 
     def _model(self, ctx: DiagnosisContext) -> dict:
@@ -79,7 +81,11 @@ class SecondMode(CandidateEffect):
             return 'the excitation has no power near the first resonance'
         return None
 
-    def _surrogate_search(self, ctx: DiagnosisContext, m: dict) -> tuple:
+    def _surrogate_search(self, ctx: DiagnosisContext, m: dict,
+                          tones: list[float] = ()) -> tuple:
+        """Frequency and damping of the mode on the filter surrogate: a log grid at zeta
+        0.03, plus lightly damped trials at each ``tones`` frequency (Hz; where the
+        residual is coherent with the input), refined around the best."""
         f1 = ctx.first_resonance_hz
         lo, hi = 1.2 * f1, 0.45 * ctx.fs
         best = (0.0, None, None, 0.0)
@@ -101,6 +107,14 @@ class SecondMode(CandidateEffect):
             share, w = try_point(f2, 0.03)
             if share > best[0]:
                 best = (share, float(f2), 0.03, w)
+        # a lightly damped mode on one tone of a multisine shows only at that tone: a
+        # grid point a few per cent away misses it, so each coherent peak is tried itself
+        for f2 in tones:
+            if lo <= f2 <= hi:
+                for zeta in (0.005, 0.01, 0.02, 0.03):
+                    share, w = try_point(f2, zeta)
+                    if share > best[0]:
+                        best = (share, float(f2), zeta, w)
         if best[1] is None:
             return best
         _, f2, _, _ = best
@@ -171,7 +185,11 @@ class SecondMode(CandidateEffect):
         f1 = ctx.first_resonance_hz
         peak = spectral_peak(ctx, ctx.primary, 1.2 * f1)
         hf = self.high_frequency_share(ctx)
-        share, f2, zeta, w = self._surrogate_search(ctx, m)
+        tones = coherent_peaks(ctx, 1.2 * f1, 0.45 * ctx.fs)
+        # a peak counts when the residual there is mostly input-driven (a mode is linear)
+        tones = [t for t in tones if t['coherence'] >= 0.5]
+        share, f2, zeta, w = self._surrogate_search(ctx, m,
+                                                    [t['frequency_hz'] for t in tones])
         if np.mean(ctx.prediction.in_contact) > 0.05 and not m['on'] and hf >= 0.03:
             alt = self._simulated_search(ctx, m)
             if alt[0] > share:
@@ -185,9 +203,20 @@ class SecondMode(CandidateEffect):
                     f'coherence with the input {peak["coherence"]:.2f}; a mode at '
                     f'{(f2 or 0):.4g} Hz (zeta {(zeta or 0):.3g}, weight {w:.3g}) explains '
                     f'{100 * share:.0f} %')
-        return Evidence(score=share, text=text,
+            if tones:
+                text += (f'; residual coherent with the input at '
+                         + ', '.join(f'{t["frequency_hz"]:.4g} Hz ({100 * t["share"]:.1f} %, '
+                                     f'coherence {t["coherence"]:.2f})' for t in tones))
+        # the narrow-band signature: the input-coherent residual power at the peak the
+        # mode was placed on (small in the total energy, but a mode's whole effect)
+        tone_share = max([t['share'] for t in tones
+                          if f2 is not None and abs(t['frequency_hz'] - f2) <= 0.02 * f2]
+                         or [0.0])
+        score = max(share, tone_share) if w > 0 else share
+        return Evidence(score=score, text=text,
                         statistics={'peak': peak, 'frequency_hz': f2, 'damping': zeta,
-                                    'weight': w, 'high_frequency_share': hf},
+                                    'weight': w, 'high_frequency_share': hf,
+                                    'coherent_peaks': tones},
                         hint={'f2': f2, 'zeta': zeta, 'w': w})
 
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:

@@ -30,6 +30,7 @@ class SensorDynamics(CandidateEffect):
     blocks = ('sensor_dynamics', 'force_sensor', 'deflection_sensor')
     summary = 'sensor filtering (bandwidth) or offset drift'
     relative_cost = 0.4
+    switch = 'sensor_dynamics.enabled'
 
     def _true(self, ctx: DiagnosisContext, k: str) -> np.ndarray:
         pred = ctx.prediction

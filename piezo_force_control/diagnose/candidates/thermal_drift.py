@@ -21,13 +21,16 @@ class ThermalDrift(CandidateEffect):
     (unlike creep, which follows each voltage step). Because the drift is slow against
     the cantilever's dynamics, ``g(t) * output`` is an accurate surrogate: the time
     constant is searched on it with the amplitude solved linearly, then polished on the
-    simulator.
+    simulator. A fit that wants the fastest warm-up allowed (``MIN_TAU_S``) is not a
+    warm-up: a gain error over the first second is a mis-identified static gain or fast
+    creep, and no block is proposed.
     """
 
     name = 'thermal_drift'
     blocks = ('thermal_drift',)
     summary = 'slow drift of the piezo gain (warm-up)'
     relative_cost = 0.8
+    switch = 'thermal_drift.enabled'
     min_evidence = 0.01
 
     def _clock(self, ctx: DiagnosisContext) -> np.ndarray:
@@ -112,6 +115,11 @@ class ThermalDrift(CandidateEffect):
             [5.0, hi_tau],
             steps=[max(1e-4, 0.02 * abs(amp)), 0.05], max_nfev=6)
         ch = changes(x)
+        if x[1] <= lo_tau + 0.05:
+            self.why_not = (f'the fitted warm-up is the fastest allowed '
+                            f'({ch["thermal_drift.time_constant"]:.3g} s): a gain error at the '
+                            f'start, not a slow drift')
+            return None
         return self.finish(ctx, ch, {'thermal_drift.amplitude': ch['thermal_drift.amplitude'],
                                      'thermal_drift.time_constant':
                                          ch['thermal_drift.time_constant']},

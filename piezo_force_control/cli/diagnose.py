@@ -113,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
                      for k in result.signals)
     print(f'verdict: {", ".join(result.verdict)} (held-out fit {fits}; '
           f'{result.seconds:.1f} s)')
+    if result.refinements:
+        print(f'refinements (re-fits of blocks the model has, kept in the augmented model): '
+              f'{", ".join(f"{f.effect} {f.fit_gain:+.2f} points" for f in result.refinements)}')
     for f in result.findings[:4]:
         print(f'  {f.effect:22s} confidence {f.confidence:.2f}  fit {f.fit_gain:+.2f} points'
               f'  {f.evidence[:160]}')

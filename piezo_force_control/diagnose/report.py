@@ -250,15 +250,23 @@ def summary_markdown(d: Diagnosis, model_path: str = '', files: list[str] | None
     lines.append(f'Held-out NRMSE fit (as MATLAB `compare`): {fits}.')
     lines.append('')
     if d.verdict == ['none']:
-        lines.append('**No missing effect found**: no block of the library removes '
-                     'enough of the held-out residual to pay for itself; the model is '
-                     'adequate for this recording at its noise level.')
+        lines.append('**No missing effect found**: no block of the library the model lacks '
+                     'removes enough of the held-out residual to be worth adding; the model '
+                     'is adequate for this recording at its noise level.')
     else:
         for f in d.findings:
-            if f.accepted:
+            if f.accepted and f.effect != 'none' and not f.refinement:
                 params = ', '.join(f'`{k}` = {_fmt(v)}' for k, v in f.parameters.items())
                 lines.append(f'- **{f.effect}** (confidence {f.confidence:.2f}, held-out fit '
                              f'{f.fit_gain:+.2f} points): {params}')
+    if d.refinements:
+        lines.append('')
+        lines.append('Refinements (re-fits of blocks the model already has, kept in the '
+                     'augmented model, not missing physics):')
+        lines.append('')
+        for f in d.refinements:
+            params = ', '.join(f'`{k}` = {_fmt(v)}' for k, v in f.parameters.items())
+            lines.append(f'- {f.effect} (held-out fit {f.fit_gain:+.2f} points): {params}')
     lines.append('')
     lines.append('## Findings (most likely first)')
     lines.append('')
@@ -266,7 +274,8 @@ def summary_markdown(d: Diagnosis, model_path: str = '', files: list[str] | None
     lines.append('|---|---|---|---|')
     for f in d.findings:
         ev = f.evidence.replace('|', '/')
-        mark = ' (added)' if f.accepted and f.effect != 'none' else ''
+        mark = ((' (re-fitted)' if f.refinement else ' (added)')
+                if f.accepted and f.effect != 'none' else '')
         lines.append(f'| {f.effect}{mark} | {f.confidence:.2f} | {f.fit_gain:+.3f} | {ev} |')
     lines.append('')
     lines.append('## Where the mismatch is')
@@ -337,7 +346,8 @@ def summary_markdown(d: Diagnosis, model_path: str = '', files: list[str] | None
 
 def details(d: Diagnosis) -> dict:
     """Every candidate of every iteration with its scores (for the curious)."""
-    out = {'verdict': d.verdict, 'signals': d.signals, 'noise_std': d.baseline.noise,
+    out = {'verdict': d.verdict, 'refinements': [f.effect for f in d.refinements],
+           'signals': d.signals, 'noise_std': d.baseline.noise,
            'bands': d.bands, 'bands_after': d.bands_after, 'windows_after': d.windows_after,
            'regimes': d.regimes, 'tests_before': d.tests_before, 'tests_after': d.tests_after,
            'changes': d.changes, 'notes': d.notes, 'seconds': d.seconds,

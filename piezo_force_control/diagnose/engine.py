@@ -22,10 +22,13 @@ FIT_GAIN_SE_FACTOR x its standard error)``, on top of removing ``min_gain`` of t
 residual energy and ``MIN_EXPLAINED`` of the mismatch above the noise and lowering the BIC
 on both parts. The standard error is what the measurement noise gives the gain (the
 estimated sensor noise against the block's change of the held-out prediction,
-:meth:`DiagnosisContext.fit_gain_se`); ``MIN_FIT_GAIN`` (a quarter point) stands for the
+:meth:`DiagnosisContext.fit_gain_se`); ``MIN_FIT_GAIN`` (0.4 points) stands for the
 model's own identified uncertainty: identify's simulator fit reaches 99-99.8 % on its
-segments, and a change under a quarter point of held-out fit is within what identifying
-the same device again moves. (A block-jackknife of the gain was tried: an effect seen only
+segments, and a change under half a point of held-out fit is within what identifying the
+same device again moves. (Measured: the smallest real missing block of the simulator-made
+suite gains 0.51 points, spurious blocks on independently simulated clean devices
+0.24-0.40 points, and 0.6-0.9 points for a first-order lag near 3 kHz that their
+acquisition chain does show.) (A block-jackknife of the gain was tried: an effect seen only
 at a few voltage steps is concentrated in one or two held-out blocks, and its gain's
 spread over blocks is then as large as the gain, however certain the effect.) A block the model already has
 switched on (hysteresis, creep, ... re-fitted) is a *refinement*: kept in the augmented
@@ -64,7 +67,7 @@ from .replay import Replay
 #: an added block must remove at least this share of the held-out residual energy
 MIN_GAIN = 0.05
 #: an added block must improve the held-out NRMSE fit by at least this many points ...
-MIN_FIT_GAIN = 0.25
+MIN_FIT_GAIN = 0.4
 #: ... and by this many standard errors of that gain (the noise's, see module docstring)
 FIT_GAIN_SE_FACTOR = 3.0
 

@@ -1,8 +1,7 @@
 """The force controller matched to the object at the squeeze, on the in-process gripper
 (issue 14): soft to stiff objects squeezed within the specs where the fixed design is 2-4x
 slower, robust over alpha_o +- alpha_e, and an infeasible set-point lowered to the largest
-safe force with the voltage it would have needed. (Not yet on the graph: the controller
-node does not run the matcher; see README.)"""
+safe force with the voltage it would have needed. (On the graph: test_ros_gripper.py.)"""
 import pytest
 
 from piezo_force_control.bringup.setup import grasp_on_object

@@ -8,6 +8,7 @@ cantilever:
     clock_mode: lockstep  # lockstep (sim time, owns /clock) | wall
     lockstep_timeout: 1.0  # wall time to wait for the voltage of a step before stepping anyway [s]
     start_timeout: 10.0  # wall time to wait for a matched voltage publisher before starting [s]
+    start_subscribers: 1  # lockstep: subscribers the force publisher must see before the first sample
     duration: 0.0  # simulated time after which the node stops (0: never) [s]
     frame_id: force_cantilever_tip  # frame_id of the force messages
     lockstep_inputs: [voltage]  # topics awaited each step: voltage, and finger when the finger is simulated

@@ -69,7 +69,11 @@ def _start_pair(launcher, probe, n, controller_params=None, cantilever_params=No
     assert ctrl.wait_for_output(READY, 60), ctrl.output()
     plant = launcher.start('cantilever', params_file=CANTILEVER, parameters={
         'duration': n / RATE, 'lockstep_timeout': 10.0, 'start_timeout': 60.0,
-        'use_sim_time': True, **(cantilever_params or {})})
+        'use_sim_time': True,
+        # the probe's force subscription too: else it can miss the first samples (seen:
+        # all but the last 323 of 3000 in a CI run)
+        'start_subscribers': 2 if probe.force_sub is not None else 1,
+        **(cantilever_params or {})})
     return ctrl, plant
 
 

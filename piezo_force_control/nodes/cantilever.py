@@ -225,7 +225,8 @@ class CantileverNode(ManagedNode):
     def _matched(self) -> bool:
         listening = max(self.force_pub.get_subscription_count(),
                         self.deflection_pub.get_subscription_count())
-        return self.voltage_sub.get_publisher_count() >= 1 and listening >= 1
+        wanted = max(1, int(self.params.node['start_subscribers']))
+        return self.voltage_sub.get_publisher_count() >= 1 and listening >= wanted
 
     def _lifecycle_activate(self) -> str:
         """Resume a lockstep paused by a deactivation, if its inputs are all in."""

@@ -55,6 +55,10 @@ NODE_SPECS = (
     ParamSpec('start_timeout', 10.0, 's',
               'wall time to wait for a matched voltage publisher before starting',
               (non_negative,)),
+    ParamSpec('start_subscribers', 1, '',
+              'lockstep: subscribers the force publisher must see before the first sample '
+              '(a listener the publisher has not yet discovered misses the first samples)',
+              (non_negative,)),
     ParamSpec('duration', 0.0, 's', 'simulated time after which the node stops (0: never)',
               (non_negative,)),
     ParamSpec('frame_id', 'force_cantilever_tip', '', 'frame_id of the force messages'),

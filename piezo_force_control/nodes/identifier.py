@@ -297,9 +297,12 @@ class IdentifierNode(Node):
             ns, name = self.controller_fqn.rsplit('/', 1)
             ns = ns or '/'
             own |= {(name, ns), (f'_{name}_loop', ns)}
+        # an endpoint whose node is not resolved yet (_NODE_NAME_UNKNOWN_, seen for the
+        # controller's own publisher right after a hand-over) is judged at the next check
         return sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
                       for i in self.get_publishers_info_by_topic(self.voltage_topic)
-                      if (i.node_name, i.node_namespace) not in own)
+                      if (i.node_name, i.node_namespace) not in own
+                      and i.node_name != '_NODE_NAME_UNKNOWN_')
 
     def _check_publishers(self, controller_disabled: bool) -> None:
         others = self._foreign_publishers(controller_disabled)

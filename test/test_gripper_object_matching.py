@@ -80,3 +80,54 @@ def test_bank_is_cached_between_runs_and_a_changed_parameter_misses(tmp_path):
     for path in tmp_path.glob('object_bank_*.pickle'):
         path.write_bytes(b'not a pickle')               # a damaged cache is a miss
     assert not ObjectMatchedBank(params, cache_dir=str(tmp_path), ratio=4.0).from_cache
+
+
+def test_the_design_is_chosen_for_the_stiffest_object_the_estimate_allows(bank):
+    """Rounded toward stiffer (slower, never an overshoot): the 2-sigma upper bound rounded
+    up to the grid; an estimate that does not exclude a rigid object keeps the fixed design."""
+    from piezo_force_control.control.object_estimate import ObjectEstimate
+
+    def estimate(ke, rel_std):
+        return ObjectEstimate(compliance=1 / ke, compliance_std=rel_std / ke, offset=0.0,
+                              samples=100, residual_rms=2e-8, force_span=2e-3)
+    ke_design, _ = bank.select_safe(estimate(3800.0, 0.05))      # bounds 3 455-4 222 N/m
+    assert ke_design == 6400.0 and bank.select(3800.0)[0] == 3200.0
+    assert bank.select_safe(estimate(300.0, 0.01))[0] == 400.0
+    assert bank.select_safe(estimate(3800.0, 0.6))[0] is None    # se - 2 sigma < 0
+
+
+def test_grasps_back_to_back_each_within_the_specs():
+    """An orchestrator's cycle (test_ros_orchestrator.py) in-process: grasp, hold, release,
+    re-grasp 0-20 samples after 'done', at 4, 6, 8 and 4 mN on the flexible object with the
+    short test windows: every grasp within the specs (a CI run overshot by 0.62 % when the
+    3 200 N/m design was chosen for a 3 800 +- 500 N/m estimate of the 4 000 N/m object
+    touched by a still-ringing finger)."""
+    from test_ros_commanded import COMMANDED
+
+    from piezo_force_control.bringup.setup import GripperSetup, run_in_process
+    setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
+                                 overrides={'controller': COMMANDED}, orchestrator={})
+    forces = (4e-3, 6e-3, 8e-3, 4e-3)
+    for hold, delay in ((150, 20), (500, 3), (310, 0)):
+        state = {'next': 970, 'results': 0, 'grasps': 0, 'grasp_at': None}
+
+        def cycle(k, sequencer):
+            if len(sequencer.results) > state['results']:
+                state['results'] = len(sequencer.results)
+                reached = sequencer.results[-1]['outcome'] == 'reached'
+                state['next'] = k + (hold if reached else delay)
+            if k == state['next']:
+                if sequencer.phase in ('idle', 'done') and state['grasps'] < len(forces):
+                    assert sequencer.command('setpoint', forces[state['grasps']]) == ''
+                    state['grasps'] += 1
+                    state['grasp_at'] = k + 3
+                elif sequencer.phase == 'hold':
+                    assert sequencer.command('release') == ''
+            if k == state['grasp_at']:
+                assert sequencer.command('grasp') == ''
+        run, sequencer = run_in_process(setup, steps=6500, script=cycle)
+        reached = [r for r in sequencer.results if r['outcome'] == 'reached']
+        assert [r['setpoint_n'] for r in reached] == pytest.approx(forces), sequencer.results
+        for r in reached:
+            assert r['response_time_s'] <= 0.010, (hold, delay, r)
+            assert r['overshoot'] <= 0.005 and abs(r['static_error']) <= 0.001, (hold, delay, r)

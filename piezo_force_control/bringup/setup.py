@@ -19,7 +19,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from .. import contract
 from ..errors import InputError
@@ -326,11 +326,14 @@ class GripperSetup:
 
 
 def run_in_process(setup: GripperSetup, controller=None, steps: int | None = None,
-                   stop_when_finished: bool = False, commands: Sequence | None = None):
+                   stop_when_finished: bool = False, commands: Sequence | None = None,
+                   script: Callable[[int, Any], None] | None = None):
     """The in-process gripper (:func:`~piezo_force_control.sim.gripper.run_gripper`) for
     ``setup``: the reference a graph run reproduces (with the same object matcher as the
     controller node, and, for a commanded graph run, its logged ``commands`` (sample,
-    name, value) applied at their samples). Returns (result, sequencer or None)."""
+    name, value) applied at their samples). ``script(k, sequencer)``, called before each
+    sample instead, commands the grasps as an orchestrator would (in-process). Returns
+    (result, sequencer or None)."""
     from ..physics import CantileverPlant
     from ..sim.gripper import Finger, run_gripper
     from ..control.grasp import GraspSequencer
@@ -351,6 +354,8 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
         from ..control.object_matching import matcher_from_params
         matcher = matcher_from_params(sequencer.params, setup.controller_design_params())
     on_step = sequencer.replay(commands) if commands and sequencer is not None else None
+    if script is not None and sequencer is not None:
+        on_step = lambda k: script(k, sequencer)      # noqa: E731
     result = run_gripper(plant, finger, controller, n, sequencer=sequencer,
                          force_reference=fr, finger_reference=pr,
                          stop_when_finished=stop_when_finished, matcher=matcher,

@@ -141,8 +141,10 @@ def grasp_parameter_specs() -> list[ParamSpec]:
                   (non_negative,)),
         ParamSpec(p + 'open_speed', 2e-3, 'm/s', 'finger reference speed back to '
                   'open_position', (positive,)),
-        ParamSpec(p + 'open_settle', 1e-2, 's', 'after the finger is open, before done',
-                  (non_negative,)),
+        ParamSpec(p + 'open_settle', 1e-2, 's', 'after the finger is open, before done: '
+                  'the finger comes to rest (the position loop settles in ~10 ms; a grasp '
+                  'started 2 ms after a 5 mm/s opening touched a ringing finger and '
+                  'overshot by 0.6 %)', (non_negative,)),
         # --- the controller matched to the object (control/object_matching.py) ---------
         ParamSpec(p + 'match.enabled', False, '', 'estimate the object at the squeeze and '
                   'hand over to the H-infinity design matched to it (false: the fixed '

@@ -81,6 +81,24 @@ class ObjectMatchedBank:
         i = int(np.argmin(np.abs(np.log(self.stiffness) - math.log(max(stiffness, 1e-9)))))
         return float(self.stiffness[i]), self.designs[i]
 
+    def select_safe(self, estimate: ObjectEstimate):
+        """The design for the stiffest object ``estimate`` allows: its 2-sigma upper
+        stiffness bound rounded up to the grid (None and the fixed design when that bound
+        reaches ``rigid_above``).
+
+        A design posed for a softer object than the real one has too much loop gain on it:
+        measured on the flexible object (4 000 N/m) squeezed right after the previous
+        release (the tips still moving, the fit's residual 16x the usual), the 3 200 N/m
+        design overshot by 0.62 %, the 6 400 N/m one by 0.11 %, the fixed one by 0.01 %.
+        Rounding toward stiffer costs speed only (slower, never an overshoot)."""
+        upper = estimate.stiffness_bounds[1]
+        if not upper < self.rigid_above:
+            return None, self.fixed
+        i = int(np.searchsorted(self.stiffness, upper * (1 - 1e-9)))
+        if i >= self.stiffness.size:
+            return None, self.fixed
+        return float(self.stiffness[i]), self.designs[i]
+
 
 #: the bank's designs are kept here between runs (``$PIEZO_FORCE_CACHE``, else
 #: ``$XDG_CACHE_HOME/piezo_force_control``, else ``~/.cache/piezo_force_control``)
@@ -257,7 +275,7 @@ class ObjectMatcher:
         reachable = feasible_force(ke, alpha_o, alpha_e, sp, available, self.margin)
         feasible = asked <= reachable
         reason = ''
-        design_ke, design = self.bank.select(ke)
+        design_ke, design = self.bank.select_safe(estimate)
         if not feasible:
             # lowered mid-squeeze, the fast matched design overshoots the new set-point
             # (2.5 % measured at 200 N/m): the fixed, slower design finishes the squeeze

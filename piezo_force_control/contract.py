@@ -18,7 +18,8 @@ __all__ = ['Topic', 'VOLTAGE', 'FORCE', 'DEFLECTION', 'FORCE_REFERENCE', 'FINGER
            'FINGER_POSITION', 'TIP_LOAD', 'GRASP_PHASE', 'GRASP_RESULT', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
            'DATA_TOPICS', 'RECORDED_TOPICS', 'absolute', 'DATA_QOS_DEPTH', 'PHASE_QOS_DEPTH',
            'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV', 'GRASP_SERVICE',
-           'RELEASE_SERVICE', 'ENABLE_SERVICE']
+           'RELEASE_SERVICE', 'ENABLE_SERVICE', 'VOLTAGE_DRIVERS', 'loop_node_name',
+           'driver_node_names']
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,22 @@ PHASE_QOS_DEPTH = 10
 GRASP_SERVICE = '~/grasp'
 RELEASE_SERVICE = '~/release'
 ENABLE_SERVICE = '~/enable'
+
+#: the nodes that may drive the piezo (``cantilever/voltage``): the controller, and the
+#: identifier after the controller handed the topic over (``~/enable`` false)
+VOLTAGE_DRIVERS = ('controller', 'identifier')
+
+
+def loop_node_name(node_name: str) -> str:
+    """The name of the helper node a controller ``node_name`` runs its force loop on
+    (its own executor thread; the voltage publisher lives there)."""
+    return f'_{node_name}_loop'
+
+
+def driver_node_names(node_name: str) -> tuple[str, str]:
+    """The node names a driver ``node_name`` publishes voltages from: itself and its
+    loop helper."""
+    return node_name, loop_node_name(node_name)
 
 #: set by the launcher for its nodes: a node stops when that process is gone, so a killed
 #: launcher leaves no orphan

@@ -111,6 +111,9 @@ def _wiring(*nodes) -> tuple[dict[str, str], dict[str, str]]:
                  for node in nodes for pub in node.publishers}
     subscribed = {sub.topic_name: _type_name(sub.msg_type)
                   for node in nodes for sub in node.subscriptions}
+    # subscriptions of their own (the cantilever's voltage, attributed to its publisher)
+    subscribed.update({w.topic_name: _type_name(w.msg_type) for node in nodes
+                       for w in node.waitables if hasattr(w, 'topic_name')})
     return ({t: m for t, m in published.items() if t not in _ROS_OWN},
             {t: m for t, m in subscribed.items() if t not in _ROS_OWN})
 
@@ -181,5 +184,8 @@ def test_controller_node_is_wired_by_the_contract(ros_context):
     assert published == _expected(contract.FORCE_REFERENCE, contract.FINGER_REFERENCE,
                                   contract.GRASP_PHASE, contract.GRASP_RESULT,
                                   contract.DIAGNOSTICS)
-    # (the deflection and the finger's position only while matching to the object)
+    # (the deflection and the finger's position only while matching to the object; /clock
+    # once a check period passed without a force sample: a slow start gets there)
+    if subscribed.get(contract.CLOCK.name) == contract.CLOCK.type:
+        del subscribed[contract.CLOCK.name]
     assert subscribed == _expected(contract.FORCE)

@@ -129,3 +129,54 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
                 proc.wait(10)
             for pid in _children(proc.pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+_INTRUDER = r'''
+import sys, time, rclpy
+from std_msgs.msg import Float64
+rclpy.init()
+node = rclpy.create_node('intruder')
+pub = node.create_publisher(Float64, 'cantilever/voltage', 100)
+sys.stdout.write('intruding\n'); sys.stdout.flush()
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    pub.publish(Float64(data=50.0))
+    time.sleep(0.002)
+'''
+
+
+@pytest.mark.ros
+def test_an_intruder_on_the_voltage_topic_is_ignored_and_named_by_bringup(ros_env, tmp_path):
+    """Issue 11, one driver: a node publishing 50 V on cantilever/voltage every 2 ms from
+    the start of a bringup run to its end. The cantilever ignores it (the bag's force is
+    the in-process twin's to the bit: the baseline), bringup's error names it (node and
+    GID) and the run exits 1 (ok false) with the bag finalized."""
+    import re
+
+    import numpy as np
+
+    from piezo_force_control.bag import read_bag
+    from piezo_force_control.bringup.graph import run_graph
+    from piezo_force_control.bringup.setup import GripperSetup, run_in_process
+    duration = 0.3
+    setup = GripperSetup.default(object_preset='flexible', grasp=False, duration=duration,
+                                 bag=str(tmp_path / 'bag'))
+    intruder = subprocess.Popen([sys.executable, '-c', _INTRUDER, '120'], env=ros_env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:                        # up before the graph, publishing until the run is over
+        assert 'intruding' in _read_until(intruder.stdout, 'intruding', 60)
+        result = run_graph(setup, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+                           log_dir=str(tmp_path / 'logs'))
+    finally:
+        intruder.kill()
+        intruder.wait(10)
+    assert not result.ok
+    assert re.search(r'/cantilever/voltage: \d+ voltages from another publisher ignored '
+                     r'\(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '
+                     r'controller, identifier may drive the piezo', result.error), \
+        result.error
+    assert result.counters.get('finger_stamp_mismatch', 0) == 0, result.counters
+    force = read_bag(str(tmp_path / 'bag'), strict=True)['cantilever/force'].values
+    twin, _ = run_in_process(setup, steps=force.size)
+    assert force.size == int(round(duration * 1e4))
+    assert np.array_equal(force, twin.force)                # the baseline, to the bit

@@ -14,6 +14,8 @@ from piezo_force_control.physics import CantileverPlant
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                       'config', 'cantilever.yaml')
 RATE = 10_000.0
+#: the test's probe node plays the controller: the one driver the cantilever accepts
+PROBE_DRIVES = {'voltage_drivers': ['test_probe']}
 READY = r'cantilever ready'
 
 
@@ -113,7 +115,7 @@ def test_lockstep_reproduces_simulate_exactly(launcher, ros_node):
     n = 3000
     u = _voltages(n)
     node = launcher.start('cantilever', params_file=CONFIG,
-                          parameters={'clock_mode': 'lockstep', 'seed': 7,
+                          parameters={**PROBE_DRIVES, 'clock_mode': 'lockstep', 'seed': 7,
                                       'object.preset': 'rigid', 'duration': n / RATE,
                                       'use_sim_time': True})   # as a bringup may set
     assert node.argv[0].endswith(os.path.join('lib', 'piezo_force_control', 'cantilever'))
@@ -139,7 +141,7 @@ def test_runtime_change_nan_voltage_and_refused_change(launcher, ros_node):
     n, change_at, nan_at = 2400, 800, 1600
     u = _voltages(n)
     u[nan_at] = math.nan
-    node = launcher.start('cantilever', params_file=CONFIG, parameters={'duration': n / RATE})
+    node = launcher.start('cantilever', params_file=CONFIG, parameters={**PROBE_DRIVES, 'duration': n / RATE})
     driver = LockstepDriver(ros_node, u, pause_at={change_at})
     assert driver.wait_matched(), node.output()
     remote = RemoteParameters(ros_node, ros_node.executor, '/cantilever', timeout=30)
@@ -179,7 +181,8 @@ def test_lockstep_timeout_steps_with_held_voltage(launcher, ros_node):
     """A silent controller (matched, never answers): each step after lockstep_timeout."""
     n = 4
     node = launcher.start('cantilever', params_file=CONFIG,
-                          parameters={'lockstep_timeout': 0.05, 'duration': n / RATE})
+                          parameters={**PROBE_DRIVES, 'lockstep_timeout': 0.05,
+                                      'duration': n / RATE})
     driver = LockstepDriver(ros_node, [])            # listens, never answers
     assert driver.wait_matched(), node.output()
     assert driver.spin(lambda: len(driver.force) >= n, 60), node.output()
@@ -197,7 +200,7 @@ def test_wall_clock_mode_uses_the_latest_voltage(launcher, ros_node):
     from std_msgs.msg import Float64
     n, rate = 1000, 1000.0
     node = launcher.start('cantilever', params_file=CONFIG,
-                          parameters={'clock_mode': 'wall', 'sample_rate': rate,
+                          parameters={**PROBE_DRIVES, 'clock_mode': 'wall', 'sample_rate': rate,
                                       'duration': n / rate, 'start_timeout': 30.0,
                                       'hysteresis.enabled': False, 'creep.enabled': False,
                                       'force_sensor.noise_std': 0.0,
@@ -265,3 +268,62 @@ def test_lockstep_bookkeeping_in_process(ros_env, monkeypatch):
         node.destroy_node()
     finally:
         context.try_shutdown()
+
+
+@pytest.mark.ros
+def test_one_driver_an_intruder_before_and_during_the_run_is_named_and_ignored(
+        launcher, ros_node):
+    """Issue 11, one driver of the piezo: an intruder node publishing 50 V on
+    cantilever/voltage before the driver exists does not start the lockstep; during the run
+    its 50 V are ignored (the samples are exactly ``simulate``'s for the driver's
+    voltages), and it is named (node, GID) in the log and on /diagnostics."""
+    import re
+    import time
+
+    import rclpy
+    from std_msgs.msg import Float64
+    n = 2000
+    u = _voltages(n)
+    intruder = rclpy.create_node('intruder', context=ros_node.context)
+    ros_node.executor.add_node(intruder)
+    bad = intruder.create_publisher(Float64, 'cantilever/voltage', 100)
+    try:
+        node = launcher.start('cantilever', params_file=CONFIG, parameters={
+            **PROBE_DRIVES, 'seed': 3, 'duration': n / RATE, 'start_timeout': 60.0,
+            'start_subscribers': 3})         # the intruder's two force listeners, the driver's
+        assert node.wait_for_output(READY, 60), node.output()
+        from piezo_force_control.nodes._running import spin_until, wait_for_matched
+        assert wait_for_matched(intruder, bad, 1, 30)
+        forces = []
+        from geometry_msgs.msg import WrenchStamped
+        intruder.create_subscription(WrenchStamped, 'cantilever/force',
+                                     lambda m: forces.append(m.wrench.force.x), 100)
+        deadline = time.monotonic() + 1.5      # the intruder alone: no start
+        while time.monotonic() < deadline:
+            bad.publish(Float64(data=50.0))
+            spin_until(ros_node.executor, lambda: False, 0.01)
+        assert forces == [], 'the lockstep started on the intruder'
+        driver = LockstepDriver(ros_node, u)
+        sent = {'n': 0}
+
+        def _intrude(msg) -> None:             # a 50 V for every tenth sample
+            sent['n'] += 1
+            if sent['n'] % 10 == 0:
+                bad.publish(Float64(data=50.0))
+        intruder.create_subscription(WrenchStamped, 'cantilever/force', _intrude, 100)
+        assert driver.wait_matched(), node.output()
+        assert driver.spin(lambda: len(driver.force) >= n, 120), (len(driver.force),
+                                                                 node.output())
+        assert launcher.wait_for_exit(node, 30) == 0, node.output()
+        _assert_same(driver, _reference(u, seed=3), n)     # the intruder changed nothing
+        diag = driver.final_diagnostics(n)
+        assert int(diag['voltage_foreign']) >= n // 10, diag
+        assert diag['voltage_late'] == '0' and diag['voltage_received'] == str(n)
+        assert re.search(r'/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+',
+                         diag['voltage_foreign_publishers']), diag
+        assert diag['_level'] == 1                           # WARN
+        assert re.search(r'ignoring voltages from /intruder \(gid [0-9a-f.]+\): only '
+                         r'test_probe may drive the piezo', node.output()), node.output()
+    finally:
+        ros_node.executor.remove_node(intruder)
+        intruder.destroy_node()

@@ -456,6 +456,21 @@ def envelope_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
     return ('force left the safety envelope: ' + '; '.join(reasons)) if reasons else ''
 
 
+def driver_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
+                 namespace: str = '') -> str:
+    """'' if only the piezo's drivers published voltages, else the one-line reason naming
+    the other publishers (node, GID) whose voltages the cantilever ignored (its final
+    ``/diagnostics`` status, as :func:`lockstep_counters` reads them)."""
+    ns = namespace.rstrip('/')
+    plant = statuses.get(f'{ns}/cantilever', {}).get('cantilever: plant', {})
+    ignored = int(plant.get('voltage_foreign', '0') or 0)
+    if not ignored:
+        return ''
+    return (f'{contract.absolute(contract.VOLTAGE, namespace)}: {ignored} voltages from '
+            f'another publisher ignored ({plant.get("voltage_foreign_publishers", "")}); only '
+            f'{plant.get("voltage_drivers", "the controller")} may drive the piezo: stop it')
+
+
 def _collect(run: _GraphRun, statuses, report) -> GraphResult:
     """Step 6: the result: counters from the final statuses, the phase (the probe's,
     else the controller's final status), the first error (a node's, a broken lockstep
@@ -472,10 +487,13 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
         failed = [r for r in report.results if not r.ok]
         broken = {k: counters[k] for k in BROKEN_LOCKSTEP if counters.get(k)}
         envelope = envelope_error(statuses, setup.ns)
+        intruder = driver_error(statuses, setup.ns)
         if failed:
             error = '; '.join(_one_line(r) for r in failed)
         elif envelope:
             error = envelope
+        elif intruder:
+            error = intruder
         elif broken:
             error = (f'lockstep exchange broken: {broken} (see the logs in '
                      f'{run.log_dir})')

@@ -60,6 +60,8 @@ from ..errors import InputError
 from ..physics import NODE_SPECS, CantileverPlant
 from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
+from ._attributed import AttributedSubscription, attribution_available
+from ._drivers import DriverFilter
 from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
@@ -168,8 +170,18 @@ class CantileverNode(ManagedNode):
                           if self.mode == 'lockstep' else None)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray,
                                                      contract.DIAGNOSTICS.name, 10)
-        self.voltage_sub = self.create_subscription(Float64, contract.VOLTAGE.name,
-                                                    self._on_voltage, DATA_QOS, raw=True)
+        # one driver of the piezo: voltages attributed to their publisher (GID)
+        self.drivers = DriverFilter(self, self.params.node['voltage_drivers'])
+        unattributed = attribution_available()
+        if unattributed:
+            self.get_logger().warning(
+                f'{contract.VOLTAGE.name}: publishers cannot be told apart here '
+                f'({unattributed}): any publisher drives the piezo')
+            self.voltage_sub = self.create_subscription(Float64, contract.VOLTAGE.name,
+                                                        self._on_voltage, DATA_QOS, raw=True)
+        else:
+            self.voltage_sub = AttributedSubscription(self, Float64, contract.VOLTAGE.name,
+                                                      DATA_QOS, self._on_attributed_voltage)
         self.finger_sub = self.create_subscription(Float64, contract.FINGER_POSITION.name,
                                                    self._on_finger, DATA_QOS, raw=True)
         self.tip_load_sub = self.create_subscription(Float64, contract.TIP_LOAD.name,
@@ -211,8 +223,10 @@ class CantileverNode(ManagedNode):
         self._refresh()
 
     def _refresh(self) -> None:
-        """What the hot path reads, from the current parameters: the awaited inputs and
-        the number of steps wanted (``duration``)."""
+        """What the hot path reads, from the current parameters: the awaited inputs, the
+        number of steps wanted (``duration``) and the piezo's drivers."""
+        if hasattr(self, 'drivers'):
+            self.drivers.set_drivers(self.params.node['voltage_drivers'])
         names = self.params.node['lockstep_inputs']
         for item in self.inputs.values():
             item.awaited = item.name in names
@@ -226,7 +240,7 @@ class CantileverNode(ManagedNode):
         listening = max(self.force_pub.get_subscription_count(),
                         self.deflection_pub.get_subscription_count())
         wanted = max(1, int(self.params.node['start_subscribers']))
-        return self.voltage_sub.get_publisher_count() >= 1 and listening >= wanted
+        return self.drivers.driver_present() and listening >= wanted
 
     def _lifecycle_activate(self) -> str:
         """Resume a lockstep paused by a deactivation, if its inputs are all in."""
@@ -292,7 +306,8 @@ class CantileverNode(ManagedNode):
         if self.finished:
             self.extra_voltages += 1
             return
-        sent = info.get('source_timestamp', 0) if isinstance(info, dict) else 0
+        sent = info if isinstance(info, int) else (
+            info.get('source_timestamp', 0) if isinstance(info, dict) else 0)
         if not self.started or (sent and sent < self._sent_ns) or item.ready:
             item.late += 1            # answers an earlier sample (or none)
             return
@@ -306,6 +321,10 @@ class CantileverNode(ManagedNode):
 
     def _on_voltage(self, data: bytes, info=None) -> None:
         self._on_input(self.inputs['voltage'], float64_from_cdr(data), info)
+
+    def _on_attributed_voltage(self, data: bytes, gid: bytes, sent_ns: int) -> None:
+        if self.drivers.accepts(gid):
+            self._on_input(self.inputs['voltage'], float64_from_cdr(data), sent_ns)
 
     def _on_finger(self, data: bytes, info=None) -> None:
         item = self.inputs['finger']
@@ -421,7 +440,10 @@ class CantileverNode(ManagedNode):
                'tip_load_N': self.tip_load, 'tip_loads_received': self.tip_loads_received,
                'tip_loads_rejected': self.tip_loads_rejected,
                'max_force_N': self.params.node['max_force'],
-               'guard_steps': self.guard_steps, 'guard_first': self.guard_first}
+               'guard_steps': self.guard_steps, 'guard_first': self.guard_first,
+               'voltage_foreign': self.drivers.ignored,
+               'voltage_foreign_publishers': self.drivers.describe_foreign(),
+               'voltage_drivers': ', '.join(self.drivers.names)}
         elapsed = time.monotonic() - self._wall_start if self.started else 0.0
         out['real_time_factor'] = self.plant.time / elapsed if elapsed > 0 else 0.0
         for item in self.inputs.values():
@@ -435,7 +457,8 @@ class CantileverNode(ManagedNode):
         self.diagnostics_pub.publish(diagnostics_array(
             f'{self.get_name()}: plant', self.get_fully_qualified_name(), self.counters(),
             ('voltage_rejected', 'voltage_late', 'voltage_missing', 'finger_rejected',
-             'finger_late', 'finger_missing', 'skipped_samples', 'guard_steps'),
+             'finger_late', 'finger_missing', 'skipped_samples', 'guard_steps',
+             'voltage_foreign'),
             'running' if self.started else 'waiting for a controller', stamp_ns))
 
     def on_shutdown(self) -> None:

@@ -220,7 +220,7 @@ class ControllerNode(ManagedNode):
             ('phase', contract.GRASP_PHASE), ('result', contract.GRASP_RESULT),
             ('deflection', contract.DEFLECTION), ('finger_position', contract.FINGER_POSITION))}
         self.loop = ControlLoop(
-            name=f'_{self.get_name()}_loop', namespace=self.get_namespace(),
+            name=contract.loop_node_name(self.get_name()), namespace=self.get_namespace(),
             topics=topics, controller=self.controller, mode=self.mode,
             sensor_timeout=self.node_params['sensor_timeout'],
             reference=self.node_params['reference'], enabled=self.node_params['enabled'],

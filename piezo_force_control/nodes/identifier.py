@@ -296,7 +296,7 @@ class IdentifierNode(Node):
         if controller_disabled:
             ns, name = self.controller_fqn.rsplit('/', 1)
             ns = ns or '/'
-            own |= {(name, ns), (f'_{name}_loop', ns)}
+            own |= {(n, ns) for n in contract.driver_node_names(name)}
         # an endpoint whose node is not resolved yet (_NODE_NAME_UNKNOWN_, seen for the
         # controller's own publisher right after a hand-over) is judged at the next check
         return sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'

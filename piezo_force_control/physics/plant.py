@@ -16,6 +16,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import InputError
+from ..contract import VOLTAGE_DRIVERS
 from ..params import ParamSpec, load_params_file, non_negative, positive, seed_range
 from . import kernel as K
 from .amplifier import VoltageAmplifier
@@ -46,6 +47,18 @@ GENERAL_SPECS = (
               (seed_range,)),
 )
 
+def _node_names(value: Any) -> str | None:
+    """ROS node names (relative or absolute): letters, digits, '_' and '/'."""
+    import re
+    for name in value:
+        if name == '*':
+            continue
+        if not isinstance(name, str) or not re.fullmatch(r'/?([A-Za-z_][A-Za-z0-9_]*/)*'
+                                                         r'[A-Za-z_][A-Za-z0-9_]*', name):
+            return f'must be node names, got {name!r}'
+    return None
+
+
 #: parameters of the cantilever node itself, allowed in the same params-file section
 NODE_SPECS = (
     ParamSpec('clock_mode', 'lockstep', '', 'lockstep (sim time, owns /clock) | wall'),
@@ -64,6 +77,11 @@ NODE_SPECS = (
     ParamSpec('frame_id', 'force_cantilever_tip', '', 'frame_id of the force messages'),
     ParamSpec('lockstep_inputs', ['voltage'], '',
               'topics awaited each step: voltage, and finger when the finger is simulated'),
+    ParamSpec('voltage_drivers', list(VOLTAGE_DRIVERS), '',
+              'nodes that may drive the piezo (names in the cantilever\'s namespace, or '
+              'absolute): voltages from any other publisher are ignored and the publisher '
+              'named (node, GID) on /diagnostics; lockstep starts only on a driver\'s '
+              'publisher; ["*"]: any publisher', (_node_names,)),
     ParamSpec('max_force', 0.05, 'N',
               'the plant\'s own guard: beyond this measured force the amplifier applies '
               '0 V instead of the commanded voltage', (positive,)),

@@ -459,10 +459,20 @@ def to_uniform(channels: dict[str, tuple[np.ndarray, np.ndarray]], source: str =
 
 # ---------------------------------------------------------------- the bag
 
+def _no_messages(bag, names: list[str]) -> str:
+    """The message for topics that are in the bag without a message to use."""
+    topics = ' or '.join(names)
+    if bag.problems:
+        return (f'{bag.path}: no readable messages on {topics} (bag damaged: '
+                f'{bag.problems[0]}; readable: {bag.summary()})')
+    counts = ', '.join(f'{n} {bag.counts.get(n, 0)}' for n in sorted(bag.counts)) or 'none'
+    return f'{bag.path}: no messages on {topics} (messages per topic: {counts})'
+
+
 def load_recording(path, topics: dict[str, str] | None = None, namespace: str | None = None,
                    allow_damaged: bool = False, required: tuple[str, ...] = ('voltage',),
                    signals: tuple[str, ...] = tuple(SIGNAL_TOPICS),
-                   max_gap: int = 5) -> Recording:
+                   max_gap: int = 5, namespace_label: str = 'namespace') -> Recording:
     """Read a bag and put its signals on one uniform grid (rules in the module doc).
 
     Parameters
@@ -481,13 +491,16 @@ def load_recording(path, topics: dict[str, str] | None = None, namespace: str | 
         The signals to look for (names of :data:`SIGNAL_TOPICS`); others are not decoded.
     max_gap : int
         Longest hole (grid points) a measurement is interpolated across.
+    namespace_label : str
+        How messages name the namespace (a command line passes ``--namespace``).
 
     Raises
     ------
     InputError
-        Missing or unreadable file, a damaged bag (unless ``allow_damaged``), a required
-        topic absent (the message lists the topics there are) or without messages, no
-        output at all, a topic of the wrong type.
+        Missing or unreadable file, a damaged bag (unless ``allow_damaged``: the damage and
+        the messages still readable of the topics looked for), a namespace that holds none
+        of them, a required topic absent (the message lists the topics there are) or without
+        messages, no output at all, a topic of the wrong type.
     """
     unknown = set(signals) - set(SIGNAL_TOPICS)
     if unknown:
@@ -495,12 +508,21 @@ def load_recording(path, topics: dict[str, str] | None = None, namespace: str | 
                          f'{", ".join(SIGNAL_TOPICS)})')
     names = {k: SIGNAL_TOPICS[k].name for k in signals}
     names.update({k: v for k, v in (topics or {}).items() if v and k in names})
-    listing = read_bag(path, topics=[], strict=not allow_damaged)   # names only, no decoding
+    listing = read_bag(path, topics=[])        # names and counts only, no decoding
+    if listing.problems and not allow_damaged:
+        # refused: the damage, and what the readable part holds of the topics looked for
+        found = []
+        for topic in names.values():
+            try:
+                found.append(listing.resolve(topic, namespace, namespace_label))
+            except InputError:
+                pass
+        read_bag(path, topics=found, strict=True)      # raises, naming the damage
     full_names: dict[str, str] = {}
     missing: dict[str, str] = {}
     for signal, topic in names.items():
         try:
-            full_names[signal] = listing.resolve(topic, namespace)
+            full_names[signal] = listing.resolve(topic, namespace, namespace_label)
         except InputError as exc:
             if signal in required:
                 raise
@@ -531,14 +553,13 @@ def load_recording(path, topics: dict[str, str] | None = None, namespace: str | 
             raise InputError(f'{bag.path}: topic {full}: type {td.msg_type}, expected {want}')
         if td.count == 0:
             if signal in required:
-                raise InputError(f'{bag.path}: topic {full} has no readable messages '
-                                 f'(readable: {bag.summary()})')
+                raise InputError(_no_messages(bag, [full]))
             missing[signal] = f'{full}: no readable messages'
             continue
         data[signal] = td
     if not any(k in data for k in OUTPUTS):
-        raise InputError(f'{bag.path}: no {FORCE.name} or {DEFLECTION.name} topic with data '
-                         f'(topics in the bag: {", ".join(sorted(bag.types)) or "none"})')
+        outputs = [full_names[k] for k in OUTPUTS if k in full_names]
+        raise InputError(_no_messages(bag, outputs))
     mapping = _log_to_stamp(data.get('force'), bag.get(CLOCK.name) if has_clock else None,
                             notes)
     channels = {}

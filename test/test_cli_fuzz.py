@@ -81,6 +81,20 @@ def _write(path: str, data: bytes | str) -> str:
     return path
 
 
+def _rosbags_empty_bag(path: str) -> str:
+    """A valid bag with the contract's topics and no message, from rosbags' writer (what
+    ``ros2 bag record`` leaves when nothing was published)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic, msgtype in (('/cantilever/voltage', 'std_msgs/msg/Float64'),
+                               ('/cantilever/force', 'geometry_msgs/msg/WrenchStamped'),
+                               ('/cantilever/deflection', 'std_msgs/msg/Float64')):
+            writer.add_connection(topic, msgtype, typestore=store)
+    return path
+
+
 @pytest.fixture(scope='module')
 def fx(tmp_path_factory):
     """The fixture folder: every input of the table (read-only for the cases)."""
@@ -109,6 +123,19 @@ def fx(tmp_path_factory):
     size = os.path.getsize(mcap)
     with open(mcap, 'r+b') as stream:
         stream.truncate(size // 3)
+    # a bag whose chunks are mostly intact: the tail (summary, last chunk) cut off
+    f['long_voltage'] = _write(os.path.join(d, 'long_voltage.csv'),
+                               't,voltage\n' + ''.join(f'{k * 1e-3:g},{10.0 * (k > 50)}\n'
+                                                       for k in range(301)))
+    f['tail_cut'] = os.path.join(d, 'tail_cut')
+    code, err = run_cli(['simulate', '--model', f['model'], '--voltage', f['long_voltage'],
+                         '--out', f['tail_cut']])
+    assert code == 0, err
+    mcap = os.path.join(f['tail_cut'], sorted(n for n in os.listdir(f['tail_cut'])
+                                              if n.endswith('.mcap'))[0])
+    with open(mcap, 'r+b') as stream:
+        stream.truncate(os.path.getsize(mcap) * 3 // 4)
+    f['rosbags_empty'] = _rosbags_empty_bag(os.path.join(d, 'rosbags_empty'))
     f['empty_bag'] = os.path.join(d, 'empty_bag')
     os.makedirs(f['empty_bag'])
     f['badmeta'] = os.path.join(d, 'badmeta')
@@ -150,7 +177,9 @@ def fx(tmp_path_factory):
                        ('csv_missing_cell', 't,voltage\n0,1\n0.001\n'),
                        ('csv_inf', 't,voltage\n0,1\ninf,2\n'),
                        ('csv_header_only', 't,voltage\n'),
-                       ('csv_bom_bad', '\ufefft,voltage\n0,1\n0.001,x\n')):
+                       ('csv_bom_bad', '\ufefft,voltage\n0,1\n0.001,x\n'),
+                       ('csv_negative_time', 't,voltage\n-0.002,0\n-0.001,1\n0,2\n'),
+                       ('ref_negative_time', 't,force\n# a comment\n-0.01,0\n0,0.001\n')):
         f[name] = _write(os.path.join(d, f'{name}.csv'), body)
     f['csv_nonutf8'] = _write(os.path.join(d, 'csv_nonutf8.csv'), b't,voltage\n0,\xff\xfe\n')
     for name, body in (('table_nan_time', 't,voltage,deflection\n0,1,0\nnan,2,0\n0.002,3,0\n'),
@@ -337,8 +366,14 @@ def _value_cases():
                          ('csv_missing_cell', 'csv_missing_cell'), ('csv_inf', 'csv_inf.csv'),
                          ('csv_header_only', 'csv_header_only'), ('csv_bom_bad', 'csv_bom_bad'),
                          ('csv_nonutf8', 'csv_nonutf8'), ('binary', 'binary.bin'),
-                         ('missing', 'no_such_file'), ('empty_bag', 'empty_bag')):
+                         ('missing', 'no_such_file'), ('empty_bag', 'empty_bag'),
+                         ('csv_negative_time', 'csv_negative_time.csv: line 2: t: time must '
+                                               'be >= 0 s')):
         cases.append((f'simulate --voltage {key}', sim_csv(key), culprit))
+    cases.append(('simulate --reference ref_negative_time', lambda f, w: [
+        'simulate', '--model', f['model'], '--reference', f['ref_negative_time'],
+        '--controller', f['controller'], '--out', os.path.join(w, 'b')],
+        'ref_negative_time.csv: line 3: t: time must be >= 0 s'))
     for item, culprit in (('loop_rate=10', 'loop_rate'), ('loop_rate=1', 'loop_rate'),
                           ('loop_rate=20', 'loop_rate'), ('loop_rate=1e12', 'loop_rate'),
                           ('loop_rate=-1', 'loop_rate'), ('loop_rate=abc', 'loop_rate'),
@@ -388,7 +423,12 @@ def _value_cases():
             ('--max-relative-uncertainty x', ident(['--max-relative-uncertainty', 'x']),
              '--max-relative-uncertainty'),
             ('--voltage-topic missing', ident(['--voltage-topic', '/nothing/here']),
-             '/nothing/here')):
+             '/nothing/here'),
+            ('--namespace missing', ident(['--namespace', '/nobody']), '--namespace /nobody'),
+            ('--namespace not a name', ident(['--namespace', 'bad ns!']), '--namespace'),
+            ('tail cut off', ident([], 'tail_cut'), '(9003 msgs in 3 chunks, of the 12004'),
+            ('empty rosbags bag', ident([], 'rosbags_empty'),
+             'rosbags_empty: no messages on /cantilever/voltage')):
         cases.append((f'identify {label}', line, culprit))
     for label, line, culprit in (
             ('missing bag', diag([], 'missing'), 'no_such_file'),
@@ -403,7 +443,12 @@ def _value_cases():
             ('--blocks 1', diag(['--blocks', '1']), '--blocks'),
             ('--workers 0', diag(['--workers', '0']), '--workers'),
             ('--report exists', diag(['--report', 'REPORT_NOT_EMPTY']), 'fuzz_inputs'),
-            ('--namespace missing', diag(['--namespace', '/nobody']), 'cantilever/voltage')):
+            ('--namespace missing', diag(['--namespace', '/nobody']), '--namespace /nobody'),
+            ('--namespace not a name', diag(['--namespace', 'bad ns!']), '--namespace'),
+            ('--namespace with a digit', diag(['--namespace', '/1st']), '--namespace'),
+            ('tail cut off', diag([], 'tail_cut'), '(9003 msgs in 3 chunks, of the 12004'),
+            ('empty rosbags bag', diag([], 'rosbags_empty'),
+             'rosbags_empty: no messages on /cantilever/voltage')):
         cases.append((f'diagnose {label}', line, culprit))
     for label, line, culprit in (
             ('missing table', imp('missing'), 'no_such_file'),
@@ -597,3 +642,35 @@ def test_sigterm_during_a_write_leaves_no_partial_output(fx, tmp_path):
     assert proc.returncode == 143, err
     assert 'Traceback' not in err, err
     assert sorted(os.listdir(tmp_path)) == ['long.csv'], os.listdir(tmp_path)
+
+
+def test_a_bag_with_its_tail_cut_is_used_where_allowed(fx, tmp_path):
+    """The chunks before the cut are read: diagnose --allow-damaged runs on them (the lost
+    last chunk held the deflection: the force is compared alone); identify, which needs the
+    deflection, says it has none readable, naming the damage."""
+    code, err = run_cli(['diagnose', fx['tail_cut'], '--model', fx['model'], '--quiet',
+                         '--allow-damaged', '--json', str(tmp_path / 'd.json')])
+    assert code == 0, err
+    import json
+    with open(tmp_path / 'd.json') as stream:
+        result = json.load(stream)
+    assert set(result['fit_before']) == {'force'}, result['fit_before']
+    code, err = run_cli(['identify', fx['tail_cut'], '--allow-damaged', '--out',
+                         str(tmp_path / 'p.yaml')])
+    assert code == 2 and 'Traceback' not in err
+    assert 'tail_cut: no readable messages on /cantilever/deflection (bag damaged: ' in err, err
+    assert 'readable: cantilever/voltage 3001 msgs' in err, err
+    assert sorted(os.listdir(tmp_path)) == ['d.json']
+
+
+def test_an_empty_bag_from_rosbags_is_valid(fx, tmp_path):
+    """rosbags writes a chunk with only the schemas and channels (message times: its
+    "none yet" values): an intact bag of zero messages, not a corrupt one."""
+    from piezo_force_control.bag import read_bag, repair_bag
+    rec = read_bag(fx['rosbags_empty'], strict=True)
+    assert rec.problems == [] and rec.counts == {
+        '/cantilever/voltage': 0, '/cantilever/force': 0, '/cantilever/deflection': 0}
+    assert rec['cantilever/force'].count == 0
+    bag = shutil.copytree(fx['rosbags_empty'], tmp_path / 'copy')
+    before = tree_state(str(bag))
+    assert repair_bag(bag).repaired is False and tree_state(str(bag)) == before

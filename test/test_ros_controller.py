@@ -141,7 +141,8 @@ def test_lockstep_graph_reproduces_run_closed_loop(launcher, ros_node, tmp_path)
 def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     """Retune (model.alpha_o) during an 8 mN hold: accepted, swapped bumplessly at a
     sample the node reports, the run equal to the in-process loop swapped at that sample;
-    an invalid, a non-converging and an unstable change: refused, loop untouched."""
+    an invalid, a non-converging, an unstable and a wrong-typed change (refused by rclpy
+    before the node's check, counted all the same): refused, loop untouched."""
     from piezo_force_control.nodes._params import RemoteParameters
     from piezo_force_control.physics import CantileverPlant
     from piezo_force_control.sim.closed_loop import run_closed_loop
@@ -159,6 +160,8 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     assert hang.reason.startswith('controller: synthesis.time_limit, weights.effort: ')
     (slow,) = remote.set({'loop_rate': 300.0})
     assert not slow.successful and 'unstable' in slow.reason, slow.reason
+    (typed,) = remote.set({'model.sp': 'abc'})      # a string for a float: rclpy refuses it
+    assert not typed.successful and typed.reason.startswith('Wrong parameter type')
     assert remote.get(['model.alpha_o', 'model.sp', 'weights.effort', 'loop_rate',
                        'synthesis.time_limit']) == {
         'model.alpha_o': 502e-9, 'model.sp': 1.931e-3, 'weights.effort': 1e-4,
@@ -172,7 +175,7 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     swap_at = int(final['last_swap_sample'])
     assert 1000 <= swap_at < n - 1000
     design = probe.log.find('controller: design')
-    assert (design['retunes_accepted'], design['retunes_refused']) == ('1', '3')
+    assert (design['retunes_accepted'], design['retunes_refused']) == ('1', '4')
     assert design['last_retune'].startswith('accepted (model.alpha_o): re-designed')
 
     controller = _controller()

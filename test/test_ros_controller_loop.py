@@ -171,6 +171,22 @@ def test_node_parameters_limits_redesign_and_refusals(context):
         assert results[2].reason.startswith('controller: model.alpha_e: must be < '
                                             'model.alpha_o')
         assert node.retunes_refused == 3 and node.get_parameter('model.alpha_e').value == 64e-9
+        # a wrong type (ros2 param set max_force abc): rclpy refuses it against the declared
+        # type before the node's check runs; the node's pre-set callback counts it, once
+        # per request, and an integer for a float is no wrong type (widened)
+        (typed,) = node.set_parameters([Parameter('max_force', value='abc')])
+        assert not typed.successful and typed.reason.startswith('Wrong parameter type')
+        assert node.retunes_refused == 4 and node.get_parameter('max_force').value == 5e-3
+        assert node.last_retune == ('refused: controller: max_force: wrong type string, '
+                                    'expected double')
+        typed = node.set_parameters_atomically([Parameter('reduction.order', value=2.5),
+                                                Parameter('loop_rate', value='fast')])
+        assert not typed.successful and node.retunes_refused == 5
+        assert node.last_retune == ('refused: controller: reduction.order: wrong type '
+                                    'double, expected integer (and 1 more)')
+        (whole,) = node.set_parameters([Parameter('max_force', value=0)])
+        assert not whole.successful and whole.reason.startswith('controller: max_force:')
+        assert node.retunes_refused == 6
         # a batch (a params file): re-designed in the worker, applied together
         batch = node.set_parameters_atomically([Parameter('design', value='paper'),
                                                 Parameter('sensor_timeout', value=1e-3)])

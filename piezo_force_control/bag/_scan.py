@@ -74,11 +74,20 @@ def _chunk_from_record(mm, pos: int, length: int, base: int = 0) -> ChunkInfo | 
         return None
     (csize,) = M.U64.unpack_from(mm, content + 32 + clen)
     data_start = content + 32 + clen + 8
-    if data_start + csize != content + length or start_ns > end_ns or usize > 2**34:
+    if data_start + csize != content + length or usize > 2**34:
+        return None
+    if start_ns > end_ns and not _empty_chunk_times(start_ns, end_ns):
         return None
     end = base + content + length
     return ChunkInfo(base + pos, end, start_ns, end_ns, usize, crc, compression,
                      base + data_start, csize, index_end=end)
+
+
+def _empty_chunk_times(start_ns: int, end_ns: int) -> bool:
+    """The message time range a writer gives a chunk without messages: its "none seen
+    yet" values (rosbags' writer: start 2^63-1, end 0; a chunk that holds only the
+    schemas and channels of a bag recorded with no message)."""
+    return end_ns == 0 or start_ns >= 2**63 - 1
 
 
 def _reader(mm, fd: int | None):

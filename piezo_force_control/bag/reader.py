@@ -127,12 +127,13 @@ class Recording:
     problems: list[str] = field(default_factory=list)
     namespace: str | None = None
 
-    def resolve(self, topic: str, namespace: str | None = None) -> str:
+    def resolve(self, topic: str, namespace: str | None = None,
+                namespace_label: str = 'namespace') -> str:
         """Full name of ``topic`` (relative names match as suffix, under ``namespace`` or
         the recording's own); InputError if absent or ambiguous."""
         return resolve_topic(topic, list(self.types), self.path,
                              namespace if namespace is not None else self.namespace,
-                             self.problems)
+                             self.problems, namespace_label=namespace_label)
 
     def __getitem__(self, topic: str) -> TopicData:
         name = self.resolve(topic)
@@ -167,7 +168,8 @@ class Recording:
         return max(ends) if ends else 0
 
     def summary(self) -> str:
-        """One line: each decoded topic with its count and time span (s from the start)."""
+        """One line: each decoded topic with its count and time span (s from the start),
+        then the messages counted (from the message indexes) on the topics not decoded."""
         t0 = self.start_ns
         parts = []
         for name, data in self.topics.items():
@@ -177,6 +179,9 @@ class Recording:
                              f'{(data.log_time_ns[-1] - t0) * 1e-9:.3g} s')
             else:
                 parts.append(f'{_short(name)} 0 msgs')
+        for name, count in self.counts.items():
+            if name not in self.topics and count:
+                parts.append(f'{_short(name)} {count} msgs')
         return '; '.join(parts) if parts else 'nothing'
 
 
@@ -184,22 +189,49 @@ def _short(name: str) -> str:
     return name[1:] if name.startswith('/') and name.count('/') > 1 else name
 
 
+#: what a ROS namespace may hold besides its / separators: letters, digits and _
+_NAMESPACE_CHARS = frozenset('abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ'
+                             '0123456789_/')
+
+
+def _check_namespace(namespace: str, where: str, label: str) -> None:
+    """InputError unless ``namespace`` is a ROS namespace (``/gripper1``, ``robot/arm``)."""
+    bad = ''.join(sorted(set(namespace) - _NAMESPACE_CHARS))
+    parts = namespace.strip('/').split('/')
+    if bad:
+        why = f'{bad!r} not allowed'
+    elif namespace.strip('/') and not all(parts):
+        why = 'an empty part'
+    elif any(p[:1].isdigit() for p in parts):
+        why = 'a part starts with a digit'
+    else:
+        return
+    raise InputError(f'{where}: {label} {namespace!r} is not a ROS namespace ({why}; '
+                     f'letters, digits and _ separated by /, e.g. /gripper1)')
+
+
 def resolve_topic(topic: str, names: list[str], where: str = 'bag',
-                  namespace: str | None = None, problems: list[str] | None = None) -> str:
+                  namespace: str | None = None, problems: list[str] | None = None, *,
+                  namespace_label: str = 'namespace') -> str:
     """Match ``topic`` against the bag's topic ``names``.
 
     An absolute name (``/clock``) must match exactly; a relative one (``cantilever/force``)
     matches every name ending in ``/cantilever/force``, so namespaced bags are found. With
     ``namespace`` (``/gripper1``) only ``<namespace>/<topic>`` matches.
 
+    ``namespace_label`` is how the messages name the namespace (a command line passes its
+    option, ``--namespace``).
+
     Raises
     ------
     InputError
-        No match (the message lists the topics there are) or several (lists candidates).
+        No match (the message lists the topics there are; under a namespace, where the
+        topic is instead), several (lists candidates), a namespace that is not one.
     """
     query = topic.strip()
     canon = {('/' + n.lstrip('/')): n for n in names}
     if namespace:
+        _check_namespace(namespace, where, namespace_label)
         ns = '/' + namespace.strip('/')
         if query.startswith('/') or ('/' + query).startswith(ns + '/'):
             wanted = '/' + query.lstrip('/')        # absolute, or already under ns
@@ -216,6 +248,17 @@ def resolve_topic(topic: str, names: list[str], where: str = 'bag',
     if not candidates:
         listing = ', '.join(sorted(names)) or 'none'
         damage = f' (file damaged: {problems[0]})' if problems else ''
+        if namespace and not query.startswith('/') and ns != '/':
+            relative = query.strip('/')
+            if relative.startswith(ns.lstrip('/') + '/'):
+                relative = relative[len(ns):]
+            suffix = '/' + relative
+            elsewhere = sorted({c[:-len(suffix)] or '/' for c in canon
+                                if c == suffix or c.endswith(suffix)})
+            where_else = (f'{relative} is under {", ".join(elsewhere)}' if elsewhere else
+                          f'no namespace holds {relative}')
+            raise InputError(f'{where}: {namespace_label} {namespace}: no topic {wanted} in '
+                             f'the bag ({where_else}; topics in the bag: {listing}){damage}')
         raise InputError(f'{where}: no topic {query!r}; topics in the bag: {listing}{damage}')
     raise InputError(f'{where}: topic {query!r} is ambiguous: {", ".join(sorted(candidates))}'
                      f' (give the namespace or the full name)')
@@ -633,6 +676,19 @@ def _estimated_chunks(scan) -> int | None:
     return estimate if estimate > good else None
 
 
+def _read_share(scan, good: int) -> str:
+    """`` (N msgs in K chunks, of the L metadata.yaml lists)`` (or ``: all L ...``): what
+    of the file was read."""
+    read = getattr(scan, 'read_count', 0)
+    expected = getattr(scan, 'expected', None)
+    out = f' ({read} msgs in {good} chunk{"s" if good != 1 else ""}'
+    if expected:
+        listed = sum(expected.values())
+        out += (f': all {listed} metadata.yaml lists' if read >= listed else
+                f', of the {listed} metadata.yaml lists')
+    return out + ')'
+
+
 def _strict_message(rec: Recording, scans) -> str:
     """One line: the first damaged file, the damage, and what is still readable."""
     for fpath, shown, mm, scan in scans:
@@ -644,5 +700,5 @@ def _strict_message(rec: Recording, scans) -> str:
             estimate = _estimated_chunks(scan)
             total = f' of ~{estimate}' if estimate else ''
             damage = f'truncated after {good}{total} chunks ({scan.problems[0]})'
-        return f'{shown}: {damage}; readable: {rec.summary()}'
+        return f'{shown}: {damage}; readable: {rec.summary()}{_read_share(scan, good)}'
     return f'{rec.problems[0]}; readable: {rec.summary()}'      # names its file already

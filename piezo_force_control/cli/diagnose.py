@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='processes for the candidate fits (default: up to 2)')
     parser.add_argument('--namespace', metavar='NS',
                         help='read the topics under this namespace (e.g. /gripper1)')
+    parser.add_argument('--allow-damaged', action='store_true',
+                        help='use the readable part of a truncated/corrupt bag (else it is '
+                             'refused, naming the damage and what is readable)')
     parser.add_argument('--preroll', type=float, default=None, metavar='S',
                         help='hold the first voltage S seconds before the recording '
                              '(default: 0 if it starts near 0 V, else 2)')
@@ -96,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
                              f'remove it)')
     if args.out and os.path.abspath(args.out) == os.path.abspath(args.model):
         raise InputError(f'{args.out}: --out must not overwrite the model file')
-    recording = load_recording(args.bag, namespace=args.namespace, signals=DIAGNOSE_SIGNALS)
+    recording = load_recording(args.bag, namespace=args.namespace, signals=DIAGNOSE_SIGNALS,
+                               allow_damaged=args.allow_damaged, namespace_label='--namespace')
     progress = None if args.quiet else Progress('diagnose')
     result = diagnose(recording, model, candidates=candidates, max_effects=args.max_effects,
                       min_gain=min_gain, workers=args.workers, preroll_s=args.preroll,

@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
                for kind in ('sine', 'step', 'weight') if getattr(args, kind)}
     topics = {signal: getattr(args, f'{signal}_topic') for signal in IDENTIFY_SIGNALS}
     rec = load_recording(args.bag, topics, args.namespace, args.allow_damaged,
-                         required=('voltage', 'deflection'), signals=IDENTIFY_SIGNALS)
+                         required=('voltage', 'deflection'), signals=IDENTIFY_SIGNALS,
+                         namespace_label='--namespace')
     result = identify_recording(rec, windows, args.weight_force,
                                 fit_simulator_blocks=not args.no_simulator_fit,
                                 max_relative_uncertainty=args.max_relative_uncertainty)

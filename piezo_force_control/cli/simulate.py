@@ -17,6 +17,10 @@ HELP = ('simulate the cantilever into a bag: open loop for a voltage CSV (t,volt
         'or closed loop for a force reference CSV (t,force in s,N) with a controller')
 
 
+#: why simulate refuses a CSV time before 0
+CSV_TIME_REASON = 'they become the bag\'s log times, which cannot be negative'
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--model', required=True, metavar='MODEL.yaml',
                         help='simulator params file (its "cantilever" section)')
@@ -76,13 +80,15 @@ def run(args: argparse.Namespace) -> int:
     check_output_free(args.out)
     extra = {}
     if args.voltage:
-        signal = read_signal_csv(args.voltage, 'voltage')
+        signal = read_signal_csv(args.voltage, 'voltage', min_time=0.0,
+                                 min_time_reason=CSV_TIME_REASON)
         t, voltage = signal.zoh(plant.sample_period)
         result = plant.simulate(voltage)
     else:
         from ..sim.closed_loop import run_closed_loop
+        signal = read_signal_csv(args.reference, 'force', min_time=0.0,   # before the
+                                 min_time_reason=CSV_TIME_REASON)         # seconds of design
         design = load_controller(args.controller, plant.sample_period)
-        signal = read_signal_csv(args.reference, 'force')
         t, reference = signal.zoh(plant.sample_period)
         loop = run_closed_loop(plant, design.controller(), reference)
         result, voltage = loop.sim, loop.voltage_command

@@ -140,7 +140,8 @@ def declare_params(node: Node, specs: Sequence[ParamSpec], *, where: str | None 
 
 def add_param_validator(node: Node, specs: Sequence[ParamSpec],
                         apply: Callable[[dict[str, Any]], None], *,
-                        where: str | None = None) -> Callable:
+                        where: str | None = None,
+                        refused: Callable[[str], None] | None = None) -> Callable:
     """Route runtime changes of ``specs``' parameters through ``apply``.
 
     ``apply(changes)`` receives the whole batch of one set-parameters request as
@@ -149,6 +150,13 @@ def add_param_validator(node: Node, specs: Sequence[ParamSpec],
     with ``SetParametersResult(successful=False, reason=<the one-line message>)`` and the
     node's parameters keep their old values. A bug in ``apply`` (any other exception) is
     logged with its traceback and refused the same way: the node keeps running.
+
+    A value of the wrong type (a string for a float parameter: ``ros2 param set``, the
+    SetParameters services) never reaches ``apply``: rclpy refuses it against the declared
+    type (``Wrong parameter type ...``) after the pre-set callbacks and before the on-set
+    ones. The pre-set callback registered here sees the request first and, for such a
+    change, logs it and calls ``refused(one-line reason)`` (once per request), so that a
+    node counts those refusals too.
 
     Register this after :func:`declare_params` (rclpy calls on-set callbacks on declare).
     Returns the registered callback (for ``node.remove_on_set_parameters_callback``).
@@ -162,6 +170,30 @@ def add_param_validator(node: Node, specs: Sequence[ParamSpec],
     def widen_integers(params: list[Parameter]) -> list[Parameter]:
         # ``ros2 param set /n stiffness 4000`` sends an INTEGER for a double parameter.
         return [_as_double(p) if p.name in double_names else p for p in params]
+
+    def wrong_types(params: list[Parameter]) -> list[str]:
+        """The changes rclpy will refuse for their type (its own check, replicated)."""
+        out = []
+        for param in params:
+            if param.name not in by_name or param.type_ == Parameter.Type.NOT_SET \
+                    or not node.has_parameter(param.name):
+                continue
+            descriptor = node.describe_parameter(param.name)
+            if not descriptor.dynamic_typing and param.type_.value != descriptor.type:
+                out.append(f'{where}: {param.name}: wrong type '
+                           f'{param.type_.name.lower()}, expected '
+                           f'{Parameter.Type(descriptor.type).name.lower()}')
+        return out
+
+    def before_set(params: list[Parameter]) -> list[Parameter]:
+        params = widen_integers(params)
+        wrong = wrong_types(params)
+        if wrong:
+            reason = wrong[0] + (f' (and {len(wrong) - 1} more)' if len(wrong) > 1 else '')
+            node.get_logger().warning(f'refused parameter change: {reason}')
+            if refused is not None:
+                refused(reason)
+        return params
 
     def on_set(params: list[Parameter]) -> SetParametersResult:
         changes: dict[str, Any] = {}
@@ -187,7 +219,7 @@ def add_param_validator(node: Node, specs: Sequence[ParamSpec],
                                        reason=f'{where}: internal error: {one_line(exc)}')
         return SetParametersResult(successful=True)
 
-    node.add_pre_set_parameters_callback(widen_integers)
+    node.add_pre_set_parameters_callback(before_set)
     node.add_on_set_parameters_callback(on_set)
     return on_set
 

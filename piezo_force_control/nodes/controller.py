@@ -229,7 +229,8 @@ class ControllerNode(ManagedNode):
             sequencer=self.sequencer, notify=self._diag_event.set, context=self.context,
             matcher=self.matcher)
         self.loop.reference_table = reference_table
-        inner = add_param_validator(self, self.specs, self._apply_changes)
+        inner = add_param_validator(self, self.specs, self._apply_changes,
+                                    refused=self._count_refusal)
         self.remove_on_set_parameters_callback(inner)
         self.add_on_set_parameters_callback(lambda params: self._count_result(inner(params)))
         self.enable_srv = self.create_service(SetBool, contract.ENABLE_SERVICE,
@@ -415,10 +416,15 @@ class ControllerNode(ManagedNode):
     def _count_result(self, result: SetParametersResult) -> SetParametersResult:
         """Every refusal (a bad value included) counts and shows on /diagnostics."""
         if not result.successful:
-            self.retunes_refused += 1
-            self.last_retune = f'refused: {result.reason}'
-            self._diag_event.set()
+            self._count_refusal(result.reason)
         return result
+
+    def _count_refusal(self, reason: str) -> None:
+        """A refused change: by the node's check (:meth:`_count_result`) or by rclpy's type
+        check before it (a string for a float: seen in the pre-set callback)."""
+        self.retunes_refused += 1
+        self.last_retune = f'refused: {reason}'
+        self._diag_event.set()
 
     def _redesign(self, ctrl_changes: dict, where: str):
         """The new design and controller for ``ctrl_changes`` (or InputError: refused)."""

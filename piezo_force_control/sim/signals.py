@@ -72,15 +72,37 @@ def _bad_row(path: str, columns: tuple[str, ...], indices: list[int]) -> InputEr
     return InputError(f'{path}: cannot parse the columns {", ".join(columns)}')
 
 
+def _line_of_row(path: str, row: int) -> int:
+    """The file line (1-based) of data row ``row`` (0-based, after the header), skipping
+    the blank and ``#`` comment lines that ``np.loadtxt`` skips."""
+    with open(path, newline='', encoding='utf-8-sig') as stream:
+        reader = csv.reader(stream)
+        next(reader, None)
+        k = -1
+        for cells in reader:
+            cells = [c.strip() for c in cells]
+            if not any(cells) or cells[0].startswith('#'):
+                continue
+            k += 1
+            if k == row:
+                return reader.line_num
+    return row + 2
+
+
 def read_signal_csv(path: str | os.PathLike, value_column: str,
-                    time_column: str = 't') -> Signal:
+                    time_column: str = 't', min_time: float | None = None,
+                    min_time_reason: str = '') -> Signal:
     """Read ``t,<value_column>`` from a CSV with a header row (other columns ignored).
+
+    ``min_time`` (s): the earliest time the caller can use (``simulate`` writes the times
+    as bag log times, which cannot be negative); ``min_time_reason`` says why.
 
     Raises
     ------
     InputError
         One line naming the file, the line and the field: a missing column, a value that
-        is not a finite number, a time that does not increase, fewer than two rows.
+        is not a finite number, a time that does not increase or lies before ``min_time``,
+        fewer than two rows.
     """
     path = os.fspath(path)
     try:
@@ -113,9 +135,13 @@ def read_signal_csv(path: str | os.PathLike, value_column: str,
     if data.shape[0] < 2:
         raise InputError(f'{path}: needs at least two rows of {time_column},{value_column}')
     t, values = data[:, 0], data[:, 1]
+    if min_time is not None and t[0] < min_time:
+        why = f' ({min_time_reason})' if min_time_reason else ''
+        raise InputError(f'{path}: line {_line_of_row(path, 0)}: {time_column}: time must '
+                         f'be >= {min_time:g} s{why}, got {t[0]:g}')
     steps = np.diff(t)
     if np.any(steps <= 0):
         k = int(np.argmax(steps <= 0)) + 1
-        raise InputError(f'{path}: line {k + 2}: {time_column}: time must increase '
-                         f'({t[k]:g} after {t[k - 1]:g})')
+        raise InputError(f'{path}: line {_line_of_row(path, k)}: {time_column}: time must '
+                         f'increase ({t[k]:g} after {t[k - 1]:g})')
     return Signal(t=t, values=values, name=value_column, source=path)

@@ -116,9 +116,9 @@ def test_managed_graph_controller_deactivated_mid_hold(ros_env, ros_node, tmp_pa
     voltage = rec['cantilever/voltage'].values
     k_off = aborted['sample']
     k_on = reached['commands'][0][0]          # the first command once re-activated
-    np.save('/tmp/comp2_force.npy', np.vstack([force, voltage]))
-    print('K', k_off, k_on, aborted, reached)
-    assert k_on - k_off > 500, (k_off, k_on)        # the plant stepped on meanwhile
+    # the plant stepped on meanwhile (how far depends on the machine: 336 samples seen on
+    # a loaded one, 1 000+ on a quiet one)
+    assert k_on - k_off > 100, (k_off, k_on)
     safe = float(setup.params('controller').get('safe_voltage', 0.0))
     assert np.all(voltage[k_off + 1:k_on] == safe), np.unique(voltage[k_off + 1:k_on])
     assert np.max(force[k_off:k_on]) <= force[k_off] + 1e-6, (force[k_off],

@@ -10,18 +10,11 @@ process) in one ``ROS_DOMAIN_ID``, with logs in a folder, in these steps:
    files; the graph probe (:class:`~piezo_force_control.bringup.composed.GraphProbe`, a
    node of this process) is made before any node, so it hears every node's
    ``/diagnostics`` and ``grasp/phase`` from the start;
-2. :func:`_start_nodes`: recorder, finger and cantilever first: the cantilever (it owns
-   /clock) waits in lockstep for a voltage; the bringup waits (bounded) until the
-   finger's and the recorder's subscriptions to the cantilever are in the graph, and a
-   moment more for the cantilever's writers to match them; then the controller: it
-   advertises ``cantilever/voltage``, on which the cantilever's lockstep waits, only
-   once the cantilever's force publisher is matched and ``start_force_subscribers``
-   force subscribers (controller, finger, recorder) are in the graph, and the
-   controller and finger send their first answers only once their publishers are
-   matched (``start_subscribers``): nothing is published before its readers are there
-   (the cantilever's own first sample relies on the order and on the settle time: it
-   has no such wait of its own). :func:`_start_composed` instead starts the one
-   process;
+2. :func:`_start_nodes`: every node at once; each first message waits for its readers
+   (the cantilever's first sample for a driver's voltage publisher and its listeners,
+   the controller's and the finger's answers for their publishers' matches), so the
+   start-ups overlap and no order is needed. :func:`_start_composed` instead starts the
+   one process;
 3. :func:`_wait_for_connections`: every connection (publisher and subscriber counts per
    topic); then the orchestrator if the setup has one (it configures and activates
    managed nodes itself), else, managed nodes, :func:`_activate_managed` (the probe
@@ -64,12 +57,7 @@ __all__ = ['GraphError', 'GraphResult', 'run_graph', 'lockstep_counters', 'envel
 #: s, after the controller stopped (the lockstep stalls), for the recorder to take what
 #: the cantilever and finger already sent
 RECORDER_CATCH_UP = 0.3
-#: s, after the graph shows the cantilever's readers (finger, recorder), before the
-#: controller is started: the cantilever's own writers match them in that time (the
-#: controller then needs seconds to come up: its voltage starts the lockstep)
-DISCOVERY_SETTLE = 0.5
-#: s (wall), the longest waits for the first nodes' readers and for every connection
-EARLY_TIMEOUT = 60.0
+#: s (wall), the longest wait for every connection
 CONNECT_TIMEOUT = 90.0
 #: ``counter: (node, status, key)``: what :func:`lockstep_counters` reads from the
 #: nodes' final ``/diagnostics`` (status ``<node>: <status>``, a key of its values)
@@ -287,30 +275,21 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
 
 
 def _start_nodes(run: _GraphRun, say: Callable[[str], None]) -> None:
-    """Step 2, processes: recorder, finger and cantilever; once the cantilever's readers
-    are in the graph (and a settle time), the controller, whose voltage starts the
-    lockstep."""
+    """Step 2, processes: every node at once (their start-ups overlap: the controller's
+    imports and design no longer wait for the others'). Nothing is published before its
+    readers are there, whatever order the nodes come up in: the cantilever's first sample
+    waits for a driver's voltage publisher and for its force, deflection and /clock
+    listeners (``start_subscribers``, ``start_deflection_subscribers``,
+    ``start_clock_subscribers``); the controller advertises the voltage only once the
+    force publisher is matched, and it and the finger answer only once their publishers
+    are matched."""
     setup, launcher = run.setup, run.launcher
-    rec = 1 if setup.bag is not None else 0
-    first = [n for n in setup.nodes() if n != 'controller']
-    say(f'starting {", ".join(first)} (domain {run.domain_id}'
+    nodes = list(setup.nodes())
+    say(f'starting {", ".join(nodes)} (domain {run.domain_id}'
         f'{", namespace " + setup.ns if setup.ns else ""})')
-    for node in first:
+    for node in nodes:
         run.processes[node] = launcher.start(node, env=run.child_env,
                                              **setup.start_kwargs(node))
-    # the cantilever waits for the controller's voltage: let it first discover the
-    # finger and the recorder (their readers are matched by its writers)
-    early = {contract.FORCE.name: (1, 1 + rec), contract.DEFLECTION.name: (1, 1 + rec),
-             setup.clock_topic(): (1, rec), contract.FINGER_POSITION.name: (1, 1 + rec)}
-    ok, seen = run.probe.wait_for(early, EARLY_TIMEOUT,
-                                  alive=lambda: not launcher.exited())
-    _raise_if_exited(launcher)
-    if not ok:
-        raise GraphError(f'nodes not in the graph within {EARLY_TIMEOUT:.0f} s: {seen}')
-    time.sleep(DISCOVERY_SETTLE)
-    say('starting controller (the cantilever\'s lockstep starts with its voltage)')
-    run.processes['controller'] = launcher.start('controller', env=run.child_env,
-                                                 **setup.start_kwargs('controller'))
 
 
 def _wait_for_connections(run: _GraphRun, say: Callable[[str], None]) -> None:

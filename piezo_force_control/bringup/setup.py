@@ -244,9 +244,15 @@ class GripperSetup:
         rec = self.bag is not None
         over: dict[str, Any] = {}
         if node == 'cantilever':
+            # the first sample waits for its listeners: force (controller, finger,
+            # recorder), deflection (finger, recorder, the controller's object matching),
+            # /clock (the recorder): the nodes may start in any order
             over = {'clock_mode': 'lockstep', 'lockstep_inputs': ['voltage', 'finger'],
                     'start_timeout': 120.0, 'duration': self.sim_duration(),
-                    'lockstep_timeout': LOCKSTEP_TIMEOUT}
+                    'lockstep_timeout': LOCKSTEP_TIMEOUT,
+                    'start_subscribers': 2 + rec,
+                    'start_deflection_subscribers': 1 + rec + self.matching,
+                    'start_clock_subscribers': int(rec)}
         elif node == 'finger':
             over = dict(contact_from_cantilever(self.params('cantilever')))
             over.update({'clock_mode': 'lockstep',

@@ -31,7 +31,10 @@ SUBCOMMANDS = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser, or with ``only`` (a subcommand) just that one's: a command
+    imports its own module alone (``bringup`` then starts without the identification's
+    and the plots' imports: 3.4 s of them measured)."""
     parser = argparse.ArgumentParser(
         prog='piezo-force',
         description='Simulate, identify, control and diagnose a piezoelectric '
@@ -39,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
     for name, module_name in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
         module = importlib.import_module(f'{__name__}.{module_name}')
         child = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.add_arguments(child)
@@ -48,8 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(args=None) -> int:
     """Entry point of ``piezo-force``; returns the exit code."""
-    parser = build_parser()
-    ns = parser.parse_args(args)
+    argv = sys.argv[1:] if args is None else list(args)
+    chosen = argv[0] if argv and argv[0] in SUBCOMMANDS else None
+    parser = build_parser(chosen)
+    ns = parser.parse_args(argv)
     in_main = threading.current_thread() is threading.main_thread()
     previous = terminate_as_interrupt() if in_main else None
     try:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import control as ct
 import numpy as np
 
 __all__ = ['step_figures', 'closed_loop_step']
@@ -53,10 +52,11 @@ def step_figures(t: np.ndarray, y: np.ndarray, reference: float = 1.0,
             'final': final, 'peak': peak, 'settled': bool(math.isfinite(settling))}
 
 
-def closed_loop_step(T: ct.LTI, duration: float = 0.2, points: int = 4001
+def closed_loop_step(T: 'ct.LTI', duration: float = 0.2, points: int = 4001
                      ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """Unit-step response of the closed loop ``T`` (continuous or discrete) and its
     figures, with y_inf the exact DC gain. Unstable loops give infinite figures."""
+    import control as ct           # (python-control: 1.5 s of imports, here only)
     poles = T.poles()
     stable = bool(np.all(np.abs(poles) < 1.0)) if T.isdtime(strict=True) \
         else bool(np.all(poles.real < 0))

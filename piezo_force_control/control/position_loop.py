@@ -116,14 +116,21 @@ def position_loop_parameter_specs() -> list[ParamSpec]:
 
 
 def _zoh_biquad(a: float, b: float, dt: float):
-    """Exact ZOH discretization of 1/(a s^2 + b s + 1) as (0, b1, b2, a1, a2)."""
-    import scipy.signal
-    num, den, _ = scipy.signal.cont2discrete(([1.0], [a, b, 1.0]), dt, method='zoh')
-    num = np.ravel(num)
-    den = np.ravel(den)
-    num = num / den[0]
-    den = den / den[0]
-    return 0.0, float(num[1]), float(num[2]), float(den[1]), float(den[2])
+    """Exact ZOH discretization of 1/(a s^2 + b s + 1) as (0, b1, b2, a1, a2).
+
+    The matrix exponential of the companion realization (what
+    ``scipy.signal.cont2discrete(..., method='zoh')`` does, without importing
+    scipy.signal: 1.5 s of every finger start measured), then its transfer function:
+    ``H(z) = (b_d1 z + d12 b_d2 - d22 b_d1) / (z^2 - tr(A_d) z + det(A_d))``."""
+    import scipy.linalg
+    M = np.zeros((3, 3))
+    M[0, 1] = 1.0
+    M[1, 0], M[1, 1], M[1, 2] = -1.0 / a, -b / a, 1.0 / a
+    E = scipy.linalg.expm(M * dt)
+    (d11, d12), (d21, d22) = E[:2, :2]
+    bd1, bd2 = E[0, 2], E[1, 2]
+    return (0.0, float(bd1), float(d12 * bd2 - d22 * bd1), float(-(d11 + d22)),
+            float(d11 * d22 - d12 * d21))
 
 
 def _bilinear_biquad(num, den, dt: float, prewarp: float):

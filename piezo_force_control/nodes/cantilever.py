@@ -237,10 +237,21 @@ class CantileverNode(ManagedNode):
 
     # --- start ------------------------------------------------------------------------
     def _matched(self) -> bool:
-        listening = max(self.force_pub.get_subscription_count(),
-                        self.deflection_pub.get_subscription_count())
-        wanted = max(1, int(self.params.node['start_subscribers']))
-        return self.drivers.driver_present() and listening >= wanted
+        """A driver's voltage publisher is in the graph and the sample's publishers see
+        their listeners (``start_subscribers`` of the force or the deflection, and the
+        ``start_deflection_subscribers`` and ``start_clock_subscribers`` of each): the
+        first sample reaches everyone, whatever order the nodes started in."""
+        node = self.params.node
+        force = self.force_pub.get_subscription_count()
+        deflection = self.deflection_pub.get_subscription_count()
+        if max(force, deflection) < max(1, int(node['start_subscribers'])):
+            return False
+        if deflection < int(node['start_deflection_subscribers']):
+            return False
+        if self.clock_pub is not None and \
+                self.clock_pub.get_subscription_count() < int(node['start_clock_subscribers']):
+            return False
+        return self.drivers.driver_present()
 
     def _lifecycle_activate(self) -> str:
         """Resume a lockstep paused by a deactivation, if its inputs are all in."""

@@ -72,6 +72,12 @@ NODE_SPECS = (
               'lockstep: subscribers the force publisher must see before the first sample '
               '(a listener the publisher has not yet discovered misses the first samples)',
               (non_negative,)),
+    ParamSpec('start_deflection_subscribers', 0, '',
+              'lockstep: subscribers the deflection publisher must see before the first '
+              'sample', (non_negative,)),
+    ParamSpec('start_clock_subscribers', 0, '',
+              'lockstep: subscribers the /clock publisher must see before the first sample '
+              '(a recorder logging at sim time)', (non_negative,)),
     ParamSpec('duration', 0.0, 's', 'simulated time after which the node stops (0: never)',
               (non_negative,)),
     ParamSpec('frame_id', 'force_cantilever_tip', '', 'frame_id of the force messages'),

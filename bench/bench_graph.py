@@ -87,6 +87,28 @@ def graph_rate(work: str, composed: bool, record: bool, name: str) -> dict:
     return out
 
 
+def bringup_command(work: str, name: str) -> dict:
+    """``piezo-force bringup --no-record`` (the 0.79 s grasp) as a user runs it, wall s
+    from the command's start: to the "all connections matched" line (the lockstep's first
+    sample follows at once), and to its exit."""
+    import subprocess
+    exe = os.path.join(os.path.dirname(sys.executable), 'piezo-force')
+    argv = ([exe] if os.path.exists(exe) else
+            [sys.executable, '-m', 'piezo_force_control.cli']) + [
+        'bringup', '--no-record', '--log-dir', os.path.join(work, name)]
+    t0 = time.monotonic()
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    matched = None
+    for line in proc.stdout:
+        if matched is None and 'all connections matched' in line:
+            matched = time.monotonic() - t0
+    code = proc.wait()
+    total = time.monotonic() - t0
+    if code != 0:
+        raise RuntimeError(f'{name}: bringup exit {code}')
+    return {'to_first_sample_s': matched, 'total_s': total}
+
+
 def run(quick: bool = False) -> dict:
     """Ceilings and graph rates, alternated ``repeats`` times; medians compared."""
     from bench.bench_ros import one_process, two_process
@@ -95,8 +117,10 @@ def run(quick: bool = False) -> dict:
     work = tempfile.mkdtemp(prefix='bench_graph_')
     runs: dict[str, list] = {k: [] for k in ('ceiling_two_process', 'ceiling_one_process',
                                              'processes', 'processes_recorder',
-                                             'composed', 'composed_recorder')}
+                                             'composed', 'composed_recorder',
+                                             'bringup_command')}
     for i in range(repeats):
+        runs['bringup_command'].append(bringup_command(work, f'cmd_{i}'))
         runs['ceiling_two_process'].append(two_process('events', round_trips, work))
         runs['processes'].append(graph_rate(work, False, False, f'proc_{i}'))
         runs['processes_recorder'].append(graph_rate(work, False, True, f'proc_rec_{i}'))
@@ -120,6 +144,9 @@ def run(quick: bool = False) -> dict:
         results[f'{name}_ratio_to_ceiling'] = rate / ceiling
         results[f'{name}_real_time_factor_10khz'] = rate / 10_000.0
     results['composed_ratio_to_two_process_ceiling'] = median('composed', 'steps_per_s') / two
+    results['bringup_to_first_sample_s'] = median('bringup_command', 'to_first_sample_s')
+    results['bringup_total_s'] = median('bringup_command', 'total_s')
+    results['processes_startup_s'] = median('processes', 'startup_s')
     results['recorder_msgs_per_s'] = median('processes_recorder', 'recorder_msgs_per_s')
     results['recorder_cpu_share'] = median('processes_recorder', 'recorder_cpu_share')
     results['goal'] = ('lockstep rate / ping-pong ceiling >= 0.8; composed real-time factor '

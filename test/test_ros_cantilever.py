@@ -200,7 +200,8 @@ def test_wall_clock_mode_uses_the_latest_voltage(launcher, ros_node):
     from std_msgs.msg import Float64
     n, rate = 1000, 1000.0
     node = launcher.start('cantilever', params_file=CONFIG,
-                          parameters={**PROBE_DRIVES, 'clock_mode': 'wall', 'sample_rate': rate,
+                          parameters={'voltage_drivers': ['*'],   # the plain subscription
+                                      'clock_mode': 'wall', 'sample_rate': rate,
                                       'duration': n / rate, 'start_timeout': 30.0,
                                       'hysteresis.enabled': False, 'creep.enabled': False,
                                       'force_sensor.noise_std': 0.0,

@@ -108,6 +108,21 @@ def gid_text(gid: bytes) -> str:
     return '.'.join(format(x, '02x') for x in bytes(gid))
 
 
+class _Done:
+    """Already finished: ``await`` gives None at once, and so does a call."""
+
+    __slots__ = ()
+
+    def __await__(self):
+        return iter(())
+
+    def __call__(self) -> None:
+        return None
+
+
+_DONE = _Done()
+
+
 class AttributedSubscription(Waitable):
     """``callback(data, gid, source_timestamp_ns)`` for every message on ``topic``.
 
@@ -142,6 +157,10 @@ class AttributedSubscription(Waitable):
                                                   ctypes.byref(allocator)) != 0:
             raise MemoryError('rcutils_uint8_array_init failed')
         self._info = _MessageInfo()
+        # the take's arguments, made once: ctypes.byref and the GID's address per
+        # message cost as much as the take itself
+        self._take_args = (None, ctypes.byref(self._buffer), ctypes.byref(self._info), None)
+        self._gid_address = ctypes.addressof(self._info.publisher_gid.data)
         self._index = None
         self._node = node
         self.taken = 0
@@ -173,17 +192,22 @@ class AttributedSubscription(Waitable):
         if handle is None:
             return None
         take = self._rcl.rcl_take_serialized_message
-        buffer, info = self._buffer, self._info
+        buffer, info, callback = self._buffer, self._info, self.callback
+        string_at, gid_address = ctypes.string_at, self._gid_address
         with handle:
-            pointer = handle.pointer
-            while take(pointer, ctypes.byref(buffer), ctypes.byref(info), None) == 0:
+            args = (handle.pointer,) + self._take_args[1:]
+            while take(*args) == 0:
                 self.taken += 1
-                self.callback(ctypes.string_at(buffer.buffer, buffer.buffer_length),
-                              bytes(info.publisher_gid.data), info.source_timestamp)
+                callback(string_at(buffer.buffer, buffer.buffer_length),
+                         string_at(gid_address, GID_SIZE), info.source_timestamp)
         return None
 
-    async def execute(self, taken_data) -> None:
-        return None
+    def execute(self, taken_data) -> '_Done':
+        """Nothing left to do (:meth:`take_data` ran the callback): a done awaitable that
+        is also a callable, so neither executor builds a coroutine per message (the
+        EventsExecutor wraps what this returns in a Task and calls it; the
+        SingleThreadedExecutor awaits it)."""
+        return _DONE
 
     def destroy(self) -> None:
         """Leave the node's waitables, then free the subscription and the buffer."""

@@ -354,7 +354,7 @@ def _stop_in_order(launcher: Launcher, processes: dict) -> None:
     """Controller first: the lockstep stalls (the cantilever waits for its voltage, well
     within its lockstep_timeout), so the recorder catches up with what the cantilever
     and finger have published (a writer's history is lost with its process); then
-    cantilever and finger; the recorder last (it drains and finalizes the bag)."""
+    cantilever and finger together; the recorder last (it drains and finalizes the bag)."""
     controller = processes.get('controller')
     if controller is not None and controller.poll() is None:
         try:
@@ -363,14 +363,14 @@ def _stop_in_order(launcher: Launcher, processes: dict) -> None:
             pass
         if processes.get('recorder') is not None:
             time.sleep(RECORDER_CATCH_UP)
-    for group in (('cantilever', 'composed'), ('finger',), ('recorder',)):
-        for name in group:
-            process = processes.get(name)
-            if process is not None and process.poll() is None:
-                try:
-                    launcher.stop_process(process, timeout=10.0)
-                except LaunchError:
-                    pass
+    for group in (('cantilever', 'composed', 'finger'), ('recorder',)):
+        running = [processes[name] for name in group
+                   if processes.get(name) is not None and processes[name].poll() is None]
+        if running:
+            try:                       # cantilever and finger together: ~1 s less
+                launcher.stop_processes(running, timeout=10.0)
+            except LaunchError:
+                pass
 
 
 def _last_words(run: _GraphRun) -> dict[str, dict[str, dict[str, str]]]:

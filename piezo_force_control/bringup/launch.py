@@ -605,12 +605,19 @@ class Launcher:
     def stop_process(self, process: ManagedProcess, timeout: float | None = None) -> ProcessResult:
         """Stop one process (SIGINT, wait, SIGTERM, wait, SIGKILL) and its group, and
         remove the shared-memory files it leaked."""
+        return self.stop_processes([process], timeout)[0]
+
+    def stop_processes(self, processes: list[ManagedProcess],
+                       timeout: float | None = None) -> list[ProcessResult]:
+        """:meth:`stop_process` for several at once: each signal goes to all of them
+        before any wait (their shut-downs overlap)."""
         with self._lock:
             try:
-                self._stop([process], self.stop_timeout if timeout is None else timeout)
+                self._stop(list(processes), self.stop_timeout if timeout is None else timeout)
             finally:
-                self.shm_removed += clean_shm(None, process.shm_files, min_age=0.0)
-        return process.result()
+                for process in processes:
+                    self.shm_removed += clean_shm(None, process.shm_files, min_age=0.0)
+        return [process.result() for process in processes]
 
     def _stop(self, processes: list[ManagedProcess], timeout: float) -> None:
         for process in processes:

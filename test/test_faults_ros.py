@@ -170,6 +170,7 @@ def test_an_intruder_on_the_voltage_topic_is_ignored_and_named_by_bringup(ros_en
     finally:
         intruder.kill()
         intruder.wait(10)
+    print('bringup error:', result.error)
     assert not result.ok
     assert re.search(r'/cantilever/voltage: \d+ voltages from another publisher ignored '
                      r'\(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '

@@ -1,6 +1,7 @@
 """The gripper as a component of a larger graph (issue 12): commanded grasps through the
 controller's services and parameters, refusals with reasons, the bag and the in-process
 twin replayed with the logged (sample, command) pairs; the managed nodes' lifecycle."""
+import contextlib
 import json
 import os
 import signal
@@ -19,6 +20,41 @@ COMMANDED = {'grasp.enabled': True, 'grasp.commanded': True, 'grasp.settle_time'
              'grasp.release_time': 0.005, 'grasp.open_settle': 0.01,
              'grasp.open_speed': 2e-3, 'grasp.approach_speed': 5e-4}
 WAIT = 30.0
+
+
+def assert_within_specs(reached: dict) -> None:
+    """A 'reached' grasp result within the controller specs: 5 % settling <= 10 ms,
+    overshoot <= 0.5 %, static error <= 0.1 %."""
+    assert reached['outcome'] == 'reached', reached
+    assert reached['response_time_s'] <= 10e-3, reached
+    assert reached['overshoot'] <= 5e-3, reached
+    assert abs(reached['static_error']) <= 1e-3, reached
+
+
+@contextlib.contextmanager
+def graph_in_background(setup, ros_env, log_dir, progress=None):
+    """``run_graph(setup)`` in a thread of the test; yields ``(procs, out)`` once the graph
+    runs (``procs``: its processes; ``out['result']``: the GraphResult after the block).
+    At the end the cantilever is stopped (SIGINT: the run ends with it) and the thread
+    joined."""
+    from piezo_force_control.bringup.graph import run_graph
+    procs, out = {}, {}
+    started = threading.Event()
+
+    def fault(launcher, processes):          # called once the graph runs
+        procs.update(processes)
+        started.set()
+    runner = threading.Thread(target=lambda: out.setdefault('result', run_graph(
+        setup, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=str(log_dir),
+        fault=fault, progress=progress)), daemon=True)
+    runner.start()
+    try:
+        assert started.wait(90), 'the graph did not start'
+        yield procs, out
+    finally:
+        if 'cantilever' in procs:
+            os.kill(procs['cantilever'].pid, signal.SIGINT)
+        runner.join(120)
 
 
 class _Client:
@@ -73,23 +109,11 @@ class _Client:
 
 def test_three_commanded_grasps_on_one_graph(ros_env, ros_node, tmp_path):
     from piezo_force_control.bag import read_bag
-    from piezo_force_control.bringup.graph import run_graph
     from piezo_force_control.bringup.setup import GripperSetup
     setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
                                  overrides={'controller': COMMANDED},
                                  bag=str(tmp_path / 'bag'))
-    procs, out = {}, {}
-    started = threading.Event()
-
-    def fault(launcher, processes):
-        procs.update(processes)
-        started.set()
-    runner = threading.Thread(target=lambda: out.setdefault('result', run_graph(
-        setup, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=str(tmp_path / 'logs'),
-        fault=fault)), daemon=True)
-    runner.start()
-    try:
-        assert started.wait(90), 'the graph did not start'
+    with graph_in_background(setup, ros_env, tmp_path / 'logs') as (procs, out):
         gripper = _Client(ros_node)
         # out of order and unsafe, refused with the reason; the loop runs on
         reply = gripper.trigger(gripper.release)
@@ -105,11 +129,8 @@ def test_three_commanded_grasps_on_one_graph(ros_env, ros_node, tmp_path):
             again = gripper.trigger(gripper.grasp)
             assert not again.success and 'under way' in again.message, again.message
             reached = gripper.result(i, 'reached')
-            assert reached['outcome'] == 'reached', reached
+            assert_within_specs(reached)
             assert reached['setpoint_n'] == pytest.approx(force)
-            assert reached['response_time_s'] <= 10e-3, reached
-            assert reached['overshoot'] <= 5e-3, reached
-            assert abs(reached['static_error']) <= 1e-3, reached
             reply = gripper.trigger(gripper.release)
             assert reply.success, reply.message
             released = gripper.result(i, 'released')
@@ -118,10 +139,6 @@ def test_three_commanded_grasps_on_one_graph(ros_env, ros_node, tmp_path):
         for phase in ('idle', 'approach', 'settle', 'regulate', 'hold', 'release', 'open',
                       'done'):
             assert phase in gripper.phases
-    finally:
-        if 'cantilever' in procs:
-            os.kill(procs['cantilever'].pid, signal.SIGINT)   # the run ends with it
-        runner.join(120)
     result = out['result']
     assert result.ok, result.error
     commands = [tuple(c) for r in gripper.results for c in r['commands']]

@@ -3,15 +3,13 @@ configures and activates them through lifecycle_msgs services; activate before c
 is refused with the reason while the loop runs on; the controller deactivated mid-hold
 holds the safe voltage and the force does not rise (read back from the bag with the
 package's reader and with rosbags); re-activated, a new grasp works."""
-import os
-import signal
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from test_ros_commanded import COMMANDED, _Client
+from test_ros_commanded import (COMMANDED, _Client, assert_within_specs,
+                                graph_in_background)
 
 pytestmark = pytest.mark.ros
 
@@ -46,24 +44,14 @@ def test_managed_graph_controller_deactivated_mid_hold(ros_env, ros_node, tmp_pa
     from lifecycle_msgs.msg import Transition
 
     from piezo_force_control.bag import read_bag
-    from piezo_force_control.bringup.graph import run_graph
     from piezo_force_control.bringup.setup import GripperSetup
     setup = GripperSetup.default(object_preset='flexible', gap=4e-6, managed=True,
                                  overrides={'controller': COMMANDED},
                                  bag=str(tmp_path / 'bag'))
     log_dir = tmp_path / 'logs'
-    procs, out, said = {}, {}, []
-    started = threading.Event()
-
-    def fault(launcher, processes):          # called once bringup activated the nodes
-        procs.update(processes)
-        started.set()
-    runner = threading.Thread(target=lambda: out.setdefault('result', run_graph(
-        setup, domain_id=int(ros_env['ROS_DOMAIN_ID']), log_dir=str(log_dir),
-        fault=fault, progress=said.append)), daemon=True)
-    runner.start()
-    try:
-        assert started.wait(90), 'the graph did not start'
+    said = []
+    # (the graph runs once bringup configured and activated the nodes)
+    with graph_in_background(setup, ros_env, log_dir, progress=said.append) as (procs, out):
         assert any('configured and activated controller, finger, cantilever' in s
                    for s in said), said
         gripper = _Client(ros_node)
@@ -93,17 +81,10 @@ def test_managed_graph_controller_deactivated_mid_hold(ros_env, ros_node, tmp_pa
         reply = gripper.trigger(gripper.grasp)
         assert reply.success and 'grasp 2 started' in reply.message, reply.message
         reached = gripper.result(2, 'reached')
-        assert reached['outcome'] == 'reached', reached
-        assert reached['response_time_s'] <= 10e-3, reached
-        assert reached['overshoot'] <= 5e-3, reached
-        assert abs(reached['static_error']) <= 1e-3, reached
+        assert_within_specs(reached)
         assert gripper.trigger(gripper.release).success
         assert gripper.result(2, 'released')['outcome'] == 'released'
         assert len(gripper.phases) > n_inactive
-    finally:
-        if 'cantilever' in procs:
-            os.kill(procs['cantilever'].pid, signal.SIGINT)   # the run ends with it
-        runner.join(120)
     result = out['result']
     assert result.ok, result.error
     log = (log_dir / 'controller.stderr.log').read_text() + \

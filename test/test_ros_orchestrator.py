@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_ros_commanded import COMMANDED
+from test_ros_commanded import COMMANDED, assert_within_specs
 
 pytestmark = pytest.mark.ros
 
@@ -51,9 +51,7 @@ def test_bringup_orchestrator_pick_and_place(ros_env, tmp_path, mode):
         (i, outcome) for i in (1, 2, 3) for outcome in ('reached', 'released')]
     for reached, force in zip(results[::2], FORCES):
         assert reached['setpoint_n'] == pytest.approx(force)
-        assert reached['response_time_s'] <= 10e-3, reached          # 5 % settling
-        assert reached['overshoot'] <= 5e-3, reached
-        assert abs(reached['static_error']) <= 1e-3, reached
+        assert_within_specs(reached)
     if mode:
         log = (tmp_path / 'logs' / 'orchestrator.stderr.log').read_text() + \
             (tmp_path / 'logs' / 'orchestrator.stdout.log').read_text()

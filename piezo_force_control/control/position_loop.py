@@ -280,13 +280,10 @@ class PositionLoop:
         """Open-loop L(e^{jwT}) = K(z) P(z) at ``frequencies_hz`` (P: the nominal model's
         exact ZOH discretization, its gain times ``gain_scale``, its resonance frequency
         times ``resonance_scale``)."""
-        import scipy.signal
-        a = self.a / resonance_scale ** 2
-        b = self.b / resonance_scale
-        num, den, _ = scipy.signal.cont2discrete(([self.alpha_o * gain_scale], [a, b, 1.0]),
-                                                 self.dt, method='zoh')
+        _, p1, p2, q1, q2 = _zoh_biquad(self.a / resonance_scale ** 2,
+                                        self.b / resonance_scale, self.dt)
         z = np.exp(1j * 2 * np.pi * np.asarray(frequencies_hz, float) * self.dt)
-        P = np.polyval(np.ravel(num), z) / np.polyval(den, z)
+        P = self.alpha_o * gain_scale * (p1 / z + p2 / z ** 2) / (1.0 + q1 / z + q2 / z ** 2)
         b0, b1, b2, a1, a2 = self._bq
         N = (b0 + b1 / z + b2 / z ** 2) / (1.0 + a1 / z + a2 / z ** 2)
         I = self._kit / (1.0 - 1.0 / z)          # backward-Euler integrator (+ e term)

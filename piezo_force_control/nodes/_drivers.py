@@ -17,11 +17,23 @@ import time
 from .. import contract
 from ._attributed import GID_SIZE, gid_text
 
-__all__ = ['DriverFilter', 'RESOLVE_INTERVAL']
+__all__ = ['DriverFilter', 'RESOLVE_INTERVAL', 'publishers_of']
 
 #: s between two graph look-ups for the same unknown GID
 RESOLVE_INTERVAL = 0.05
 _UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+
+
+def publishers_of(node, topic: str) -> list[tuple[bytes, str | None]]:
+    """``(GID, node fqn)`` of every publisher on ``topic`` the graph shows; the fqn is None
+    while the graph has not resolved the endpoint's node yet (``_NODE_NAME_UNKNOWN_``,
+    seen right after a publisher appears): judge it at the next look."""
+    out = []
+    for info in node.get_publishers_info_by_topic(topic):
+        fqn = (None if info.node_name == _UNKNOWN_NODE else
+               f'{info.node_namespace.rstrip("/")}/{info.node_name}')
+        out.append((bytes(info.endpoint_gid)[:GID_SIZE], fqn))
+    return out
 
 
 class DriverFilter:
@@ -66,12 +78,10 @@ class DriverFilter:
     def _lookup(self) -> set[bytes]:
         """Resolve the topic's publishers from the graph; returns their GIDs."""
         present = set()
-        for info in self.node.get_publishers_info_by_topic(self.topic):
-            gid = bytes(info.endpoint_gid)[:GID_SIZE]
+        for gid, fqn in publishers_of(self.node, self.topic):
             present.add(gid)
-            if info.node_name == _UNKNOWN_NODE:
+            if fqn is None:
                 continue
-            fqn = f'{info.node_namespace.rstrip("/")}/{info.node_name}'
             self._node_of[gid] = fqn
             if fqn in self._allowed:
                 self._driver_gids.add(gid)

@@ -172,14 +172,12 @@ class CantileverNode(ManagedNode):
                                                      contract.DIAGNOSTICS.name, 10)
         # one driver of the piezo: voltages attributed to their publisher (GID)
         self.drivers = DriverFilter(self, self.params.node['voltage_drivers'])
-        unattributed = attribution_available()
-        if self.drivers.any:           # ['*']: any publisher, the plain (faster) subscription
-            self.voltage_sub = self.create_subscription(Float64, contract.VOLTAGE.name,
-                                                        self._on_voltage, DATA_QOS, raw=True)
-        elif unattributed:
+        unattributed = '' if self.drivers.any else attribution_available()
+        if unattributed:
             self.get_logger().warning(
                 f'{contract.VOLTAGE.name}: publishers cannot be told apart here '
                 f'({unattributed}): any publisher drives the piezo')
+        if self.drivers.any or unattributed:   # ['*']: the plain (faster) subscription
             self.voltage_sub = self.create_subscription(Float64, contract.VOLTAGE.name,
                                                         self._on_voltage, DATA_QOS, raw=True)
         else:

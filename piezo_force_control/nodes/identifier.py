@@ -59,6 +59,7 @@ from ..ident.experiments import IdentificationExperiment
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
 from ..params import ParamSpec, non_negative, positive
 from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr, wrench_stamped_from_cdr
+from ._drivers import publishers_of
 from ._params import RemoteParameters
 from ._running import close_executor, make_executor, request_shutdown, run_node, spin_until
 from ._params import declare_params
@@ -292,17 +293,14 @@ class IdentifierNode(Node):
     def _foreign_publishers(self, controller_disabled: bool) -> list[str]:
         """Publishers of cantilever/voltage other than this node and, once it has handed
         the topic over, the controller (its disabled loop keeps a silent publisher)."""
-        own = {(self.get_name(), self.get_namespace())}
+        own = {self.get_fully_qualified_name()}
         if controller_disabled:
             ns, name = self.controller_fqn.rsplit('/', 1)
-            ns = ns or '/'
-            own |= {(n, ns) for n in contract.driver_node_names(name)}
-        # an endpoint whose node is not resolved yet (_NODE_NAME_UNKNOWN_, seen for the
-        # controller's own publisher right after a hand-over) is judged at the next check
-        return sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                      for i in self.get_publishers_info_by_topic(self.voltage_topic)
-                      if (i.node_name, i.node_namespace) not in own
-                      and i.node_name != '_NODE_NAME_UNKNOWN_')
+            own |= {f'{ns}/{n}' for n in contract.driver_node_names(name)}
+        # an endpoint whose node is not resolved yet (seen for the controller's own
+        # publisher right after a hand-over) is judged at the next check
+        return sorted(fqn for _, fqn in publishers_of(self, self.voltage_topic)
+                      if fqn is not None and fqn not in own)
 
     def _check_publishers(self, controller_disabled: bool) -> None:
         others = self._foreign_publishers(controller_disabled)

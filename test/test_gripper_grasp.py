@@ -217,3 +217,39 @@ def test_coupling_converges_to_the_fine_step_solution():
         # the touch itself (sub-stepped sample): 0.35 vs 0.38 mN on the rigid object
         # (2.2 mN with the touch resolved to whole samples; 0.40 mN at 1 MHz)
         assert touches[preset, 1e4] == pytest.approx(touches[preset, 1e5], rel=0.15), touches
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason='issue 14, open: the finger/force-cantilever exchange '
+                   'once per sample diverges on lightly damped objects at 10 kHz (a '
+                   'simulator defect, not the controller: the same press is stable at '
+                   '100 kHz, and the force loop alone against a fixed finger is not '
+                   'affected); the fix needs the two tips\' contact mechanics integrated '
+                   'in one place')
+@pytest.mark.parametrize('stiffness, damping, mass', [(1e4, 0.1, 1e-8), (4e3, 0.05, 1e-8)])
+def test_coupling_stays_stable_on_a_lightly_damped_object(stiffness, damping, mass):
+    """A finger pressing a lightly damped object (between the presets: the sweep's damping
+    is 3.5x higher at 10 kN/m) against the force cantilever at rest, no force loop: the
+    10 kHz coupling must settle where the 100 kHz one does (measured today: 10 kN/m
+    diverges to 1e15 N at 10 kHz, 0.49 mN at 100 kHz; 4 kN/m rings at 1.2 +- 2.6 mN
+    against 0.46 mN)."""
+    finals, spread = {}, {}
+    for rate in (1e4, 1e5):
+        setup = GripperSetup.default(object_preset='custom', overrides={
+            'cantilever': {'sample_rate': rate, 'object.stiffness': stiffness,
+                           'object.damping': damping, 'object.mass': mass},
+            'finger': {'sample_rate': rate}})
+        plant = CantileverPlant(setup.cantilever_plant_params())
+
+        class Hold:
+            def step(self, force, reference):
+                return 0.0
+        n = int(0.1 * rate)
+        p = np.minimum(11e-6, 2.5e-4 * np.arange(n) / rate)
+        with np.errstate(all='ignore'):
+            res = run_gripper(plant, Finger(setup.finger_params()), Hold(), n,
+                              finger_reference=p)
+        tail = res.sim.force_true[-int(0.01 * rate):]
+        finals[rate], spread[rate] = float(np.mean(tail)), float(np.std(tail))
+    assert finals[1e5] > 1e-4 and spread[1e5] < 0.01 * finals[1e5], (finals, spread)
+    assert finals[1e4] == pytest.approx(finals[1e5], rel=0.01), finals
+    assert spread[1e4] < 0.01 * finals[1e5], spread

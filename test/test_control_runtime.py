@@ -172,3 +172,67 @@ def test_rejects_bad_controllers():
         ForceController([[0.5]], [np.nan], [1.0], 0.0, 1e-4)
     with pytest.raises(ValueError, match='dt'):
         ForceController([[0.5]], [1.0], [1.0], 0.0, 0.0)
+
+
+@pytest.mark.parametrize('bandwidth', [5.0, 30.0, 100.0, 400.0])
+def test_antiwindup_gain_matches_scipy_place_poles(designs, bandwidth):
+    """The numpy-only Ackermann placement the controller node starts with equals scipy's
+    ``place_poles`` (an independent, robust algorithm) on every design kind, and on
+    random stable one-output systems up to order 6."""
+    import math
+
+    from scipy.signal import place_poles
+
+    from piezo_force_control.control.runtime import antiwindup_gain
+
+    def reference(A, C, dt):
+        eig = np.linalg.eigvals(A)
+        slow = np.abs(eig) > math.exp(-2 * math.pi * bandwidth * dt)
+        if not slow.any():
+            return np.zeros(A.shape[0])
+        target = eig.astype(complex)
+        target[slow] = np.exp(-2 * math.pi * bandwidth * 1.5 ** np.arange(slow.sum()) * dt)
+        return np.asarray(place_poles(A.T, C.reshape(-1, 1), target).gain_matrix).ravel()
+
+    systems = [(np.asarray(d.K_discrete.A, float), np.asarray(d.K_discrete.C, float).ravel(),
+                float(d.K_discrete.dt)) for d in designs.values()]
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 4, 6):
+        poles = rng.uniform(0.2, 0.999, n)
+        V = rng.normal(size=(n, n))
+        systems.append((V @ np.diag(poles) @ np.linalg.inv(V), rng.normal(size=n), 1e-4))
+    checked = 0
+    for A, C, dt in systems:
+        if A.shape[0] < 2:
+            continue
+        ours, theirs = antiwindup_gain(A, C, dt, bandwidth), reference(A, C, dt)
+        assert np.allclose(ours, theirs, rtol=1e-7, atol=1e-12 * max(1, np.abs(theirs).max())), (
+            A.shape, ours, theirs)
+        checked += 1
+    assert checked >= 6
+
+
+def test_cached_design_is_the_same_design_without_python_control(tmp_path):
+    """A design found in the cache has the matrices the first run designed, and loading it
+    imports neither python-control nor scipy.signal (a fresh interpreter); a changed
+    parameter is a miss."""
+    import subprocess
+    import sys
+
+    from piezo_force_control.control.design_cache import cached_design
+    first = cached_design({}, cache_dir=str(tmp_path))
+    again = cached_design({}, cache_dir=str(tmp_path))
+    assert not first.from_cache and again.from_cache
+    assert np.array_equal(first.A, again.A) and first.D == again.D
+    other = cached_design({'specs.response_time': 0.02}, cache_dir=str(tmp_path))
+    assert not other.from_cache and not np.array_equal(other.A, first.A)
+    probe = ('import sys\n'
+             'from piezo_force_control.control.design_cache import cached_design\n'
+             f'd = cached_design({{}}, cache_dir={str(tmp_path)!r})\n'
+             'c = d.controller()\n'
+             'print(d.from_cache, "control" in sys.modules, "scipy.signal" in sys.modules,'
+             ' repr(float(c.step(0.0, 0.008))))\n')
+    out = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out[:3] == ['True', 'False', 'False'], out
+    assert float(out[3]) == float(first.controller().step(0.0, 0.008))

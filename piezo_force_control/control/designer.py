@@ -56,6 +56,7 @@ class DesignResult:
     summary: dict[str, Any]
     warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0            # wall time of the design, s (worker side)
+    from_cache: bool = False        # loaded from :mod:`.design_cache`, not designed here
 
     @property
     def loop_rate(self) -> float:

@@ -27,6 +27,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import InputError
+from . import design_cache
 from .object_estimate import ObjectEstimate, estimate_object, feasible_force, required_voltage
 
 __all__ = ['ObjectMatchedBank', 'ObjectMatcher', 'MatchDecision', 'matcher_from_params']
@@ -57,22 +58,26 @@ class ObjectMatchedBank:
         self.rigid_above = float(rigid_above)
         count = int(math.floor(math.log(rigid_above / stiffness_min) / math.log(ratio))) + 1
         self.stiffness = stiffness_min * ratio ** np.arange(count)
-        self.cache_path = _cache_path(self.params, self.stiffness, cache_dir)
+        self.cache_dir = cache_dir
+        self.cache_path = design_cache.cache_path(
+            'object_bank', self.params, [repr(float(k)) for k in self.stiffness], cache_dir)
         self.from_cache = False
-        designs = _load(self.cache_path)
+        designs = design_cache.load(self.cache_path)
         if designs is None:
             designs = self._design()
-            _store(self.cache_path, designs)
+            design_cache.store(self.cache_path, designs)
         else:
             self.from_cache = True
         self.fixed, *self.designs = designs
 
     def _design(self) -> list:
-        """The fixed design, then one per grid stiffness (a few seconds)."""
+        """The fixed design (the one the controller node starts with, from the same
+        cache), then one per grid stiffness (a few seconds)."""
         from .designer import design_in_process
-        return [design_in_process({**self.params, 'model.object.stiffness': float(k)},
-                                  f'object bank ({k:.4g} N/m)' if k else 'object bank')
-                for k in (0.0, *self.stiffness)]
+        fixed = design_cache.cached_design(self.params, 'object bank', self.cache_dir)
+        return [fixed] + [design_in_process({**self.params, 'model.object.stiffness': float(k)},
+                                            f'object bank ({k:.4g} N/m)')
+                          for k in self.stiffness]
 
     def select(self, stiffness: float):
         """(design stiffness N/m or None for the fixed design, DesignResult) nearest in log."""
@@ -98,63 +103,6 @@ class ObjectMatchedBank:
         if i >= self.stiffness.size:
             return None, self.fixed
         return float(self.stiffness[i]), self.designs[i]
-
-
-#: the bank's designs are kept here between runs (``$PIEZO_FORCE_CACHE``, else
-#: ``$XDG_CACHE_HOME/piezo_force_control``, else ``~/.cache/piezo_force_control``)
-CACHE_ENV = 'PIEZO_FORCE_CACHE'
-_CACHE_VERSION = 1
-
-
-def _cache_path(params: Mapping[str, Any], stiffness: np.ndarray,
-                cache_dir: str | None) -> str | None:
-    """The cache file of this bank (its parameters and grid, hashed), or None (no cache
-    folder can be had)."""
-    import hashlib
-    import json
-    import os
-    folder = cache_dir or os.environ.get(CACHE_ENV) or os.path.join(
-        os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
-        'piezo_force_control')
-    here = os.path.dirname(os.path.abspath(__file__))
-    code = hashlib.sha256()                # the design code itself: a change is a miss
-    for name in sorted(os.listdir(here)):
-        if name.endswith('.py'):
-            with open(os.path.join(here, name), 'rb') as stream:
-                code.update(stream.read())
-    key = json.dumps([_CACHE_VERSION, code.hexdigest(),
-                      sorted((k, repr(v)) for k, v in params.items()),
-                      [repr(float(k)) for k in stiffness]])
-    digest = hashlib.sha256(key.encode()).hexdigest()[:24]
-    return os.path.join(folder, f'object_bank_{digest}.pickle')
-
-
-def _load(path: str | None):
-    """The cached designs, or None (none, unreadable or of another version)."""
-    import pickle
-    if path is None:
-        return None
-    try:
-        with open(path, 'rb') as stream:
-            return pickle.load(stream)
-    except Exception:  # noqa: BLE001 - a bad cache is only a miss
-        return None
-
-
-def _store(path: str | None, designs: list) -> None:
-    """Write the designs atomically; a cache that cannot be written is only a miss."""
-    import os
-    import pickle
-    if path is None:
-        return
-    try:
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        tmp = f'{path}.tmp{os.getpid()}'
-        with open(tmp, 'wb') as stream:
-            pickle.dump(designs, stream, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-    except OSError:
-        pass
 
 
 @dataclass

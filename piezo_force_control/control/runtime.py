@@ -138,14 +138,44 @@ def antiwindup_gain(A: np.ndarray, C: np.ndarray, dt: float, bandwidth_hz: float
     if n == 1:
         c = float(C[0])
         return np.array([(A[0, 0] - target[0].real) / c]) if c != 0 else np.zeros(1)
-    try:
-        from scipy.signal import place_poles
-        gain = place_poles(A.T, C.reshape(-1, 1), target).gain_matrix
-        L = np.asarray(gain, float).reshape(-1)
-    except Exception:
-        return np.zeros(n)
+    L = _ackermann_observer_gain(A, C, target)
+    if L is None:               # ill-conditioned: scipy's robust placement (1.3 s import)
+        try:
+            from scipy.signal import place_poles
+            gain = place_poles(A.T, C.reshape(-1, 1), target).gain_matrix
+            L = np.asarray(gain, float).reshape(-1)
+        except Exception:
+            return np.zeros(n)
     if not np.all(np.abs(np.linalg.eigvals(A - np.outer(L, C))) < 1.0):
         return np.zeros(n)
+    return L
+
+
+def _ackermann_observer_gain(A: np.ndarray, C: np.ndarray, target: np.ndarray
+                             ) -> np.ndarray | None:
+    """L with eig(A - L C) = ``target`` for one output (Ackermann's formula on the dual
+    system: L = p(A) O^-1 e_n, O the observability matrix, p the target polynomial), or
+    None when O is ill-conditioned or the placed poles miss ``target`` by more than 1e-6
+    (then :func:`antiwindup_gain` falls back to scipy's ``place_poles``). Numpy only: the
+    controller node starts without importing scipy.signal."""
+    n = A.shape[0]
+    c = np.asarray(C, float).reshape(1, -1)
+    rows = [c]
+    for _ in range(n - 1):
+        rows.append(rows[-1] @ A)
+    O = np.vstack(rows)
+    if np.linalg.cond(O) > 1e10:
+        return None
+    coeffs = np.real(np.poly(target))
+    pA = np.zeros_like(A)
+    for a in coeffs:                          # Horner: p(A) = A^n + a1 A^(n-1) + ...
+        pA = pA @ A + a * np.eye(n)
+    e_n = np.zeros(n)
+    e_n[-1] = 1.0
+    L = pA @ np.linalg.solve(O, e_n)
+    placed = np.sort_complex(np.linalg.eigvals(A - np.outer(L, c)))
+    if not np.allclose(placed, np.sort_complex(np.asarray(target, complex)), atol=1e-6):
+        return None
     return L
 
 

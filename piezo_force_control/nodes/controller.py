@@ -82,6 +82,7 @@ from ._params import add_param_validator, declare_params
 from ..errors import one_line
 from ._running import run_node, run_nodes
 from ..control.designer import DesignResult, DesignWorker, design_in_process
+from ..control.design_cache import cached_design
 from .controller_loop import ControlLoop
 from ._lifecycle import ManagedNode
 
@@ -186,8 +187,10 @@ class ControllerNode(ManagedNode):
         self.mode = self.node_params['clock_mode']
         reference_table = _load_reference_table(self.node_params['reference_file'])
         try:
-            self.design = design_in_process({s.name: values[s.name]
-                                             for s in self.ctrl_specs}, where)
+            # an earlier run's design of the same params from the cache (no
+            # python-control import then: ~2 s of a cold start)
+            self.design = cached_design({s.name: values[s.name]
+                                         for s in self.ctrl_specs}, where)
         except SynthesisError as exc:         # a bad params file: exit 2, one line
             raise InputError(f'{where}: {one_line(exc)}') from None
         self.ctrl_params = dict(self.design.params)

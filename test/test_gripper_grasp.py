@@ -253,3 +253,27 @@ def test_coupling_stays_stable_on_a_lightly_damped_object(stiffness, damping, ma
     assert finals[1e5] > 1e-4 and spread[1e5] < 0.01 * finals[1e5], (finals, spread)
     assert finals[1e4] == pytest.approx(finals[1e5], rel=0.01), finals
     assert spread[1e4] < 0.01 * finals[1e5], spread
+
+
+@pytest.mark.parametrize('stiffness, damping, mass', [
+    (3.0e2, 0.07, 1e-9), (4.0e3, 0.2, 1e-6), (1.0e5, 1.0, 1e-7),      # the presets
+    (1e4, 0.1, 1e-8), (4e3, 0.05, 1e-8), (1e3, 0.02, 1e-9), (3e2, 0.01, 1e-9),
+    (1e5, 0.1, 1e-7), (1e5, 0.0, 1e-7)])
+def test_controllers_squeeze_any_object_when_both_tips_are_integrated_together(
+        controller_factory, stiffness, damping, mass):
+    """The defect above is the exchange's, not the controllers': integrated together
+    (test/monolithic_gripper.py, an independent reference of the two tips and the object),
+    the H-infinity design and the finger's loop with its load feedforward squeeze every
+    object without overshoot, the lightly damped and undamped ones included (measured:
+    -0.03 to -0.2 %, i.e. none); without the feedforward the finger yields and the force
+    overshoots by 4-6 % on the stiff objects, as the position loop's docstring says."""
+    from monolithic_gripper import squeeze
+    run = squeeze(stiffness, damping, mass, controller_factory())
+    f = run['force'][300:]
+    assert np.all(np.isfinite(f))
+    assert f.max() <= 8e-3 * 1.002, f.max()
+    assert abs(np.mean(f[-100:]) / 8e-3 - 1) < 0.003
+    if stiffness >= 4e3:
+        soft_jaw = squeeze(stiffness, damping, mass, controller_factory(),
+                           load_feedforward=False)['force'][300:]
+        assert soft_jaw.max() > 8e-3 * 1.03

@@ -13,6 +13,7 @@ controller:
       max_force: 0.015  # any measured force above aborts to the safe state [N]
       contact_threshold: 5.0e-05  # [N]
       contact_samples: 3
+      touch_force: 0.0002  # after the contact, press on to this force (the matcher measures soft objects on it) [N]
       open_position: 0.0  # [m]
       approach_speed: 0.00025  # [m/s]
       approach_travel: 3.0e-05  # no contact within this travel aborts [m]

@@ -95,6 +95,32 @@ def test_sequencer_detects_contact_and_runs_the_script():
     assert seq.phase == 'done' and seq.finished and seq.step(0.0).hold
 
 
+def test_sequencer_presses_on_to_the_touch_force_then_settles():
+    """After the contact the reference goes on until the force has been at touch_force
+    (at most half the set-point) for contact_samples samples; on an object too soft to
+    reach it, until the travel limit plus settle_time; without touch_force, at once."""
+    base = {'grasp.start_delay': 0.0, 'grasp.settle_time': 0.002, 'grasp.touch_force': 2e-4}
+    seq = GraspSequencer(base, T)
+    assert seq.press_force == 2e-4
+    ramp = [min(1e-5 * k, 1e-2) for k in range(400)]          # 10 uN a sample
+    cmds = [seq.step(f) for f in ramp]
+    assert seq.contact_sample == 8                              # 3rd above 50 uN (k = 6..)
+    settle = next(k for k, p in seq.events if p == 'settle')
+    assert settle == 22                                         # 3rd at >= 200 uN (k = 20..)
+    assert cmds[settle - 1].finger_reference > cmds[seq.contact_sample].finger_reference
+    assert cmds[settle + 5].finger_reference == cmds[settle].finger_reference
+    assert GraspSequencer({**base, 'grasp.force_setpoint': 3e-4}, T).press_force == 1.5e-4
+    assert GraspSequencer({**base, 'grasp.force_setpoint': 1e-4}, T).press_force == 0.0
+    # too soft: the reference reaches its travel limit, settle_time later the press ends
+    soft = GraspSequencer({**base, 'grasp.approach_travel': 1e-7}, T)
+    for _ in range(60):
+        soft.step(1e-4)
+    events = dict((p, k) for k, p in soft.events)
+    assert 'settle' in events and events['settle'] > soft.n_settle   # not before the limit
+    with pytest.raises(InputError, match='touch_force'):
+        GraspSequencer({'grasp.touch_force': 1e-5}, T)
+
+
 def test_sequencer_analysis_is_the_schroeder_multisine_around_the_setpoint():
     freqs = [5.0, 40.0, 320.0]
     seq = GraspSequencer({'grasp.start_delay': 0.001, 'grasp.settle_time': 0.001,
@@ -158,8 +184,14 @@ def test_grasp_in_process_reaches_8mN_without_overshoot(preset, controller_facto
     above = result.force > 5e-5
     assert np.all(above[k - 2:k + 1])
     assert not any(np.all(above[j - 2:j + 1]) for j in range(2, k))
-    assert result.phase[k] == PHASE_CODES['settle'] and result.phase[k - 1] == \
+    # then the press to touch_force (gripper.yaml), contact_samples in a row, and settle
+    settle = next(e['sample'] for e in seq.summary()['events'] if e['phase'] == 'settle')
+    assert settle >= k and seq.press_force > 0
+    assert result.phase[settle] == PHASE_CODES['settle'] and result.phase[settle - 1] == \
         PHASE_CODES['approach']
+    assert np.all(result.force[settle - 2:settle + 1] >= seq.press_force)
+    if result.force[k] < seq.press_force:           # the flexible object: a press at all
+        assert not np.all(result.force[settle - 3:settle] >= seq.press_force)
     # released and opened: no force, finger back, voltage safe
     assert result.force[-1] < 5e-5 and abs(result.finger_position[-1]) < 5e-7
     assert result.voltage_command[-1] == 0.0

@@ -54,15 +54,51 @@ def test_stiff_objects_keep_the_fixed_design(bank):
     assert decision['design_stiffness'] is None        # se < 2.5 % of sp: Eq. 17 holds
 
 
-def test_infeasible_setpoint_is_lowered_with_the_voltage_it_needs(bank):
+def test_infeasible_setpoint_is_lowered_before_the_squeeze_with_the_voltage_it_needs(bank):
+    """The issue's case (8 mN on 100 N/m at +-100 V), decided on the touch press: the
+    set-point is lowered before the squeeze starts, with the voltage it would need, and the
+    design matched to the object squeezes to the lowered one."""
     figures, decision = grasp(bank, 100.0, 0.03, 1e-9)
-    assert not decision['feasible']
+    assert decision['at_touch'] and not decision['feasible']
     assert decision['required_voltage_v'] > 150       # ~200 V at alpha_o - alpha_e
     assert 'needs' in decision['reason'] and ' V ' in decision['reason']
+    assert 'before the squeeze' in decision['reason']
     assert 2e-3 < decision['setpoint_n'] < 8e-3
-    assert decision['design_stiffness'] is None       # the fixed design finishes (no overshoot)
+    assert decision['design_stiffness'] is not None
+    assert figures['setpoint_n'] == decision['setpoint_n']   # the step went to it
     assert figures['overshoot'] <= 0.005                # nothing saturates into an overshoot
     assert figures['peak_force_n'] <= 1.005 * decision['setpoint_n']
+    assert figures['response_time_s'] <= 0.010
+
+
+def test_infeasible_at_the_squeeze_without_the_touch_press(bank):
+    """Without the press (touch_force 0) the probe at a quarter of the squeeze finds it:
+    lowered there, the fixed design finishes (the fast matched one overshoots a set-point
+    lowered mid-squeeze: 2.5 % measured at 200 N/m)."""
+    run = grasp_on_object(100.0, 0.03, 1e-9, bank=bank, overrides={'grasp.touch_force': 0.0})
+    decision, figures = run['decision'], run['figures']
+    assert not decision['at_touch'] and not decision['feasible']
+    assert decision['design_stiffness'] is None and 'at the squeeze' in decision['reason']
+    assert figures['overshoot'] <= 0.005
+
+
+def test_a_soft_object_is_matched_at_the_touch_and_a_1_mN_step_meets_the_specs(bank):
+    """The issue's 1 mN step on a 50 N/m object (~45 V): measured on the touch press, the
+    matched design squeezes from the start (12.3 ms before, with the fixed design's first
+    quarter)."""
+    from piezo_force_control.cli.demo import sweep_object
+    figures, decision = grasp(bank, *sweep_object(50.0), setpoint=1e-3)
+    assert decision['at_touch'] and decision['feasible']
+    assert 35.0 < decision['estimate']['stiffness'] < 70.0
+    assert figures['response_time_s'] <= 0.010
+    assert figures['overshoot'] <= 0.005 and figures['static_error'] <= 0.001
+
+
+def test_stiffer_objects_are_left_to_the_squeeze_probe(bank):
+    """The press cannot resolve the flexible object (0.05 um of compression): the
+    decision waits for the squeeze, as without the press."""
+    _, decision = grasp(bank, *OBJECT_PRESETS['flexible'])
+    assert not decision['at_touch'] and decision['design_stiffness'] is not None
 
 
 def test_bank_is_cached_between_runs_and_a_changed_parameter_misses(tmp_path):

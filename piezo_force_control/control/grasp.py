@@ -18,7 +18,9 @@ Phases::
   ``approach_speed``; contact = ``contact_samples`` consecutive samples above
   ``contact_threshold``. No contact ``settle_time`` after the reference has travelled
   ``approach_travel``: abort (finger opens).
-- ``settle``: the finger stops where contact was detected and comes to rest.
+- ``settle``: the finger stops where contact was detected and comes to rest. With
+  ``touch_force`` it first presses on after the contact until the force has reached that
+  value (the object matcher measures a soft object on that press, before the squeeze).
 - ``regulate``: the H-infinity loop takes over (bumpless from the held voltage) with a
   step of the set-point to ``force_setpoint`` (Fig. 15); ``regulate_time`` long.
 - ``hold``: the set-point is held for ``hold_time``; ``analysis``: a multisine around the
@@ -113,6 +115,11 @@ def grasp_parameter_specs() -> list[ParamSpec]:
                   'object is touched (25 x the sensor noise)', (positive,)),
         ParamSpec(p + 'contact_samples', 3, '', 'consecutive samples above the threshold '
                   'that make a contact', (_count,)),
+        ParamSpec(p + 'touch_force', 0.0, 'N', 'after the contact the finger keeps '
+                  'approaching until the force has reached this, at most half the '
+                  'set-point (contact_samples in a row), then settles: a press the object '
+                  'matcher measures a soft object on before the squeeze (0: stop at the '
+                  'contact)', (non_negative,)),
         ParamSpec(p + 'open_position', 0.0, 'm', 'finger reference when open', (finite,)),
         ParamSpec(p + 'approach_speed', 2.5e-4, 'm/s', 'finger reference speed toward the '
                   'object', (positive,)),
@@ -153,14 +160,20 @@ def grasp_parameter_specs() -> list[ParamSpec]:
                   'design squeezes to before the object is estimated', (_fraction,)),
         ParamSpec(p + 'match.lag', 5, '', 'samples between the probe and the decision (the '
                   'age of the compression data it uses)', (_count,)),
-        ParamSpec(p + 'match.margin', 0.9, '1', 'share of the voltage swing a set-point may '
-                  'use on the measured object (the rest for the transient)', (_fraction,)),
+        ParamSpec(p + 'match.margin', 0.9, '1', 'a set-point the amplifier cannot reach on '
+                  'the measured object (at the piezo gain\'s low edge alpha_o - alpha_e) is '
+                  'lowered to use this share of the voltage swing (the rest for the '
+                  'transient)', (_fraction,)),
         ParamSpec(p + 'match.stiffness_min', 100.0, 'N/m', 'softest object of the design '
                   'bank', (positive,)),
         ParamSpec(p + 'match.rigid_above', 3.0e4, 'N/m', 'stiffer objects keep the fixed '
                   'design (their compliance is < 2.5 % of the cantilever\'s)', (positive,)),
         ParamSpec(p + 'match.grid_ratio', 2.0, '1', 'stiffness ratio between neighbouring '
                   'designs of the bank', (_above_one,)),
+        ParamSpec(p + 'match.touch_spread', 4.0, '1', 'with touch_force: decide on the '
+                  'touch press (before the squeeze) when the estimate\'s 2-sigma stiffness '
+                  'interval spans at most this ratio (a soft object); else at the squeeze '
+                  '(0: always at the squeeze)', (non_negative,)),
     ]
 
 
@@ -177,6 +190,10 @@ def resolve_grasp_params(given: Mapping[str, Any], where: str = '') -> dict[str,
     if p[PREFIX + 'contact_threshold'] >= p[PREFIX + 'force_setpoint']:
         raise InputError(f'{prefix}{PREFIX}contact_threshold: must be < force_setpoint, got '
                          f'{p[PREFIX + "contact_threshold"]!r}')
+    touch = p[PREFIX + 'touch_force']
+    if touch and not touch > p[PREFIX + 'contact_threshold']:
+        raise InputError(f'{prefix}{PREFIX}touch_force: must be 0 or > contact_threshold '
+                         f'({p[PREFIX + "contact_threshold"]!r}), got {touch!r}')
     if freqs and peak >= p[PREFIX + 'max_force']:
         raise InputError(f'{prefix}{PREFIX}analysis.amplitude: the multisine can reach '
                          f'{peak:.4g} N >= max_force {p[PREFIX + "max_force"]:.4g} N')
@@ -232,6 +249,7 @@ class GraspSequencer:
         self.max_force = p['max_force']
         self.n_ramp = max(1, n(p['force_ramp_time']))
         self.threshold = p['contact_threshold']
+        self.touch_force = p['touch_force']
         self.open_position = p['open_position']
         self.approach_step = p['approach_speed'] * T        # m per sample
         self.open_step = p['open_speed'] * T
@@ -278,9 +296,17 @@ class GraspSequencer:
         self.grasps = 1 if not self.commanded else 0    # grasps started
         self._new_grasp()
 
+    @property
+    def press_force(self) -> float:
+        """N, the force the touch press goes to: ``touch_force``, at most half the
+        set-point (0: no press, when that is not above the contact threshold)."""
+        press = min(self.touch_force, 0.5 * self.setpoint)
+        return press if press > self.threshold else 0.0
+
     def _new_grasp(self) -> None:
         """The per-grasp state, at the start of each (commanded) grasp."""
         self._above = 0
+        self._pressed = 0                 # consecutive samples at the touch force
         self._below = 0
         self.contact_sample: int | None = None
         self.contact_position: float | None = None
@@ -447,12 +473,21 @@ class GraspSequencer:
             self._enter('approach')
         elif phase == 'approach':
             self._above = self._above + 1 if force > self.threshold else 0
-            if self._above >= self.p['contact_samples']:
+            in_contact = self._above >= self.p['contact_samples']
+            if in_contact and self.contact_sample is None:
                 self.contact_sample = k
+            # the press to touch_force (0: none): on, until the force has reached it, or
+            # the reference its travel limit for settle_time (a very soft object)
+            press = self.press_force
+            self._pressed = self._pressed + 1 if force >= press else 0
+            pressed = press <= 0.0 or self._pressed >= self.p['contact_samples']
+            at_limit = self.finger_reference + self.approach_step > self.travel_limit
+            if in_contact and at_limit:
+                self._at_limit += 1
+            if in_contact and (pressed or self._at_limit > self.n_settle):
                 self.contact_position = self.finger_reference
                 self._enter('settle')
-            elif self.finger_reference + self.approach_step > self.travel_limit and \
-                    self._above == 0:
+            elif at_limit and self._above == 0:
                 # the reference is at the end of its travel: the finger (lagging at high
                 # speeds) gets settle_time to arrive before the approach gives up
                 self._at_limit += 1

@@ -32,6 +32,10 @@ from .object_estimate import ObjectEstimate, estimate_object, feasible_force, re
 
 __all__ = ['ObjectMatchedBank', 'ObjectMatcher', 'MatchDecision', 'matcher_from_params']
 
+#: a bank design whose gamma exceeds the specs' allowance serves objects at least this
+#: much softer than its own stiffness (see :meth:`ObjectMatchedBank.select_safe`)
+WEAK_DESIGN_FACTOR = 2.5
+
 
 class ObjectMatchedBank:
     """Controller designs over a stiffness grid (N/m), designed once, ahead of the grasps.
@@ -100,9 +104,22 @@ class ObjectMatchedBank:
         if not upper < self.rigid_above:
             return None, self.fixed
         i = int(np.searchsorted(self.stiffness, upper * (1 - 1e-9)))
+        # a design that missed its weights (gamma above the specs' design_margin: the
+        # softest ones, where the amplifier limits what can be asked) is not robust to
+        # the stiffness error it was posed with: only for objects 2.5x softer than it
+        # (measured, the 200 N/m design, gamma 1.41: 1.6 % overshoot on 194 N/m and
+        # 0.8 % on 150 N/m at 4 mN; on 100 N/m a 0.07 % smoothed overshoot but a +1.7 %
+        # raw peak, the finger ringing; the 400 N/m design there: +0.11 %, 9.5 ms)
+        while i < self.stiffness.size and self._gamma_exceeded(i) and \
+                self.stiffness[i] < WEAK_DESIGN_FACTOR * upper * (1 - 1e-9):
+            i += 1
         if i >= self.stiffness.size:
             return None, self.fixed
         return float(self.stiffness[i]), self.designs[i]
+
+    def _gamma_exceeded(self, i: int) -> bool:
+        allowance = float(self.params.get('specs.design_margin', 1.1))
+        return float(self.designs[i].summary.get('gamma', 1.0)) > allowance
 
 
 @dataclass
@@ -117,9 +134,10 @@ class MatchDecision:
     available_voltage: float             #: V of swing left at the step
     feasible: bool
     reason: str = ''
+    at_touch: bool = False               #: decided on the touch press, before the squeeze
 
     def as_dict(self) -> dict[str, Any]:
-        return {'sample': self.sample,
+        return {'sample': self.sample, 'at_touch': self.at_touch,
                 'estimate': self.estimate.as_dict() if self.estimate else None,
                 'design_stiffness': self.design_stiffness, 'setpoint_n': self.setpoint,
                 'required_voltage_v': self.required_voltage,
@@ -146,22 +164,30 @@ class ObjectMatcher:
         Share of the set-point the force reaches under the fixed design before the object
         is estimated (0.25: measured, the compliance within ~20 % on the soft object).
     margin : float
-        Share of the voltage swing a set-point may use (the rest for the transient and the
-        hysteresis).
+        Share of the voltage swing an infeasible set-point is lowered to use, at the piezo
+        gain's low edge alpha_o - alpha_e (the rest for the transient). A set-point is
+        feasible when that edge's swing reaches it (the amplifier's limit).
     lag : int
         Samples between the probe and the decision (the compression data's age).
+    touch_spread : float
+        A decision at the touch (the sequencer's ``touch_force`` press, in ``settle``)
+        needs an estimate whose 2-sigma stiffness interval spans at most this ratio and
+        stays below ``rigid_above``: a soft object, which the press resolves (0: never
+        decide at the touch). Otherwise the squeeze's probe decides, as without a press.
     """
 
     bank: ObjectMatchedBank
     probe_fraction: float = 0.25
     margin: float = 0.9
     lag: int = 5
+    touch_spread: float = 4.0
     decision: MatchDecision | None = None
     decisions: list = field(default_factory=list)
     _start: int | None = field(default=None, repr=False)
     _forces: list = field(default_factory=list, repr=False)
     _probe: int | None = field(default=None, repr=False)
     _step_voltage: float | None = field(default=None, repr=False)
+    _touch_tried: bool = field(default=False, repr=False)
 
     def needs(self, k: int) -> int:
         """The sample whose compression must be known before sample ``k`` is processed
@@ -187,8 +213,20 @@ class ObjectMatcher:
             self._reset()
             return
         self._forces.append(force)
+        if phase == 'settle' and self.touch_spread > 0 and not self._touch_tried and \
+                sequencer.press_force > 0:
+            if self._probe is None:               # the press is over: its last sample
+                self._probe = k
+            if k >= self._probe + self.lag:
+                self._touch_tried = True
+                self._decide(sequencer, k, compression, controller, at_touch=True)
+                if self.decision is None:
+                    self._probe = None            # unresolved: the squeeze's probe
+            return
         if phase != 'regulate':
             return
+        if self._probe is not None and self.decision is None and self._touch_tried is False:
+            self._touch_tried, self._probe = True, None     # settle too short to decide
         if self._step_voltage is None:
             self._step_voltage = float(controller.voltage)
         if self._probe is None and force >= self.probe_fraction * sequencer.setpoint:
@@ -198,9 +236,14 @@ class ObjectMatcher:
 
     def _reset(self) -> None:
         self._start, self._forces, self._probe, self._step_voltage = None, [], None, None
+        self._touch_tried = False
         self.decision = None
 
-    def _decide(self, sequencer, k: int, compression, controller) -> None:
+    def _decide(self, sequencer, k: int, compression, controller,
+                at_touch: bool = False) -> None:
+        """The estimate from the approach to the probe, then the feasibility and the
+        design; at the touch, only an estimate that resolves the object decides (else
+        no decision: the squeeze's probe will)."""
         p = self.bank.params
         start, probe = self._start, self._probe
         forces = np.asarray(self._forces[:probe - start + 1])
@@ -208,35 +251,59 @@ class ObjectMatcher:
         try:
             estimate = estimate_object(forces, comp)
         except InputError as exc:              # keep the fixed design, say why
+            if at_touch:
+                return
             estimate = None
             reason = f'object estimate: {exc}; the fixed design goes on'
+        if at_touch and not self._resolves(estimate):
+            return
         if estimate is None:
             self.decision = MatchDecision(k, None, None, sequencer.setpoint, math.nan,
                                           math.nan, True, reason)
             self.decisions.append(self.decision)
             return
+        if at_touch:
+            self._step_voltage = float(controller.voltage)
         ke = estimate.stiffness
         alpha_o, alpha_e, sp = p['model.alpha_o'], p['model.alpha_e'], p['model.sp']
         available = float(p['voltage_max']) - self._step_voltage
         asked = sequencer.setpoint
         needed = required_voltage(asked, ke, alpha_o - alpha_e, sp)
+        # feasible: the amplifier's swing reaches the set-point even at the gain's low
+        # edge; else the largest safe force keeps ``margin`` of the swing for the
+        # transient (a lowered set-point at 100 % of it saturated the step: 1.8 %
+        # overshoot at 170 N/m, measured)
+        feasible = needed <= available
         reachable = feasible_force(ke, alpha_o, alpha_e, sp, available, self.margin)
-        feasible = asked <= reachable
         reason = ''
         design_ke, design = self.bank.select_safe(estimate)
+        where = 'measured at the touch, before the squeeze' if at_touch else 'at the squeeze'
         if not feasible:
-            # lowered mid-squeeze, the fast matched design overshoots the new set-point
-            # (2.5 % measured at 200 N/m): the fixed, slower design finishes the squeeze
-            reason = (f'set-point {asked * 1e3:.3g} mN needs {needed:.0f} V of swing on this '
-                      f'object (ke ~ {ke:.3g} N/m), {available:.0f} V left: holding '
-                      f'{reachable * 1e3:.3g} mN with the fixed design')
             sequencer.setpoint = reachable
-            design_ke = None
-        elif design_ke is not None:
+            if at_touch:
+                # lowered before the squeeze: the matched design squeezes to it
+                how = ('with the design matched to it' if design_ke is not None
+                       else 'with the fixed design')
+            else:
+                # lowered mid-squeeze, the fast matched design overshoots the new set-point
+                # (2.5 % measured at 200 N/m): the fixed, slower design finishes the squeeze
+                design_ke, how = None, 'with the fixed design'
+            reason = (f'set-point {asked * 1e3:.3g} mN needs {needed:.0f} V of swing on this '
+                      f'object (ke ~ {ke:.3g} N/m, {where}), {available:.0f} V left: holding '
+                      f'{reachable * 1e3:.3g} mN {how}')
+        if design_ke is not None:
             controller.swap(design.controller())
         self.decision = MatchDecision(k, estimate, design_ke, sequencer.setpoint, needed,
-                                      available, feasible, reason)
+                                      available, feasible, reason, at_touch)
         self.decisions.append(self.decision)
+
+    def _resolves(self, estimate: ObjectEstimate | None) -> bool:
+        """The touch's estimate decides: a soft object, its interval within
+        ``touch_spread`` (a stiffness ratio) and below ``rigid_above``."""
+        if estimate is None:
+            return False
+        lo, hi = estimate.stiffness_bounds
+        return hi < self.bank.rigid_above and hi <= self.touch_spread * lo
 
 
 def matcher_from_params(grasp: Mapping[str, Any], design_params: Mapping[str, Any]
@@ -249,4 +316,5 @@ def matcher_from_params(grasp: Mapping[str, Any], design_params: Mapping[str, An
     bank = ObjectMatchedBank(design_params, grasp['grasp.match.stiffness_min'],
                              grasp['grasp.match.rigid_above'], grasp['grasp.match.grid_ratio'])
     return ObjectMatcher(bank, grasp['grasp.match.probe_fraction'],
-                         grasp['grasp.match.margin'], int(grasp['grasp.match.lag']))
+                         grasp['grasp.match.margin'], int(grasp['grasp.match.lag']),
+                         grasp['grasp.match.touch_spread'])

@@ -10,7 +10,9 @@ Measured (``run() -> dict``), alternately so that all see the same machine load:
   ratio to the ceiling of its kind (processes: two-process ping-pong; composed:
   one-process ping-pong), and the real-time factor at the 10 kHz loop;
 - the recorder: messages written per second during the grasp run, and its CPU share
-  (utime + stime of its process over the run's wall time; composed: not separable).
+  (utime + stime of its process over the run's wall time; composed: not separable);
+- ``piezo-force bringup --no-record`` as a user runs it (to the first lockstep sample, to
+  its exit) and, without ``--quick``, ``piezo-force demo`` once (wall s, set up).
 
 One lockstep step of the graph is one force sample answered by the controller (voltage,
 finger reference, force reference) and the finger (position), i.e. at least one round
@@ -109,6 +111,22 @@ def bringup_command(work: str, name: str) -> dict:
     return {'to_first_sample_s': matched, 'total_s': total}
 
 
+def demo_command(work: str) -> dict:
+    """``piezo-force demo`` (set up: the colcon build and the design caches exist), wall s
+    from the command's start to its exit, as the README's main job runs it."""
+    import subprocess
+    exe = os.path.join(os.path.dirname(sys.executable), 'piezo-force')
+    argv = ([exe] if os.path.exists(exe) else
+            [sys.executable, '-m', 'piezo_force_control.cli']) + [
+        'demo', '--out', os.path.join(work, 'demo_out')]
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    total = time.monotonic() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f'demo: exit {proc.returncode}: {proc.stderr[-500:]}')
+    return {'total_s': total}
+
+
 def run(quick: bool = False) -> dict:
     """Ceilings and graph rates, alternated ``repeats`` times; medians compared."""
     from bench.bench_ros import one_process, two_process
@@ -147,6 +165,8 @@ def run(quick: bool = False) -> dict:
     results['bringup_to_first_sample_s'] = median('bringup_command', 'to_first_sample_s')
     results['bringup_total_s'] = median('bringup_command', 'total_s')
     results['processes_startup_s'] = median('processes', 'startup_s')
+    if not quick:                      # once, after the alternated runs (~1.5 min)
+        results['demo_total_s'] = demo_command(work)['total_s']
     results['recorder_msgs_per_s'] = median('processes_recorder', 'recorder_msgs_per_s')
     results['recorder_cpu_share'] = median('processes_recorder', 'recorder_cpu_share')
     results['goal'] = ('lockstep rate / ping-pong ceiling >= 0.8; composed real-time factor '

@@ -234,3 +234,30 @@ def test_graph_matches_the_controller_to_a_soft_object_as_in_process(tmp_path):
     assert 200 < decisions[0]['estimate']['stiffness'] < 600      # the preset: 300 N/m
     fig = ref.figures()
     assert fig['response_time_s'] <= 0.010 and fig['overshoot'] <= 0.005
+
+
+def test_graph_reproduces_the_in_process_gripper_on_a_loaded_machine(tmp_path):
+    """Two CPU-bound processes (as many as this machine has cores) run through the whole
+    graph run at the nodes' own priority: the lockstep still loses, repeats and reorders
+    nothing, and the bag equals the in-process gripper sample for sample (issue 10)."""
+    import subprocess
+    import sys
+
+    from piezo_force_control.bringup.graph import run_graph
+    burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+               for _ in range(max(2, os.cpu_count() or 2))]
+    try:
+        setup = _setup(tmp_path, 'loaded')
+        result = run_graph(setup, log_dir=str(tmp_path / 'logs'))
+        still_burning = all(b.poll() is None for b in burners)
+    finally:
+        for burner in burners:
+            burner.kill()
+        for burner in burners:
+            burner.wait(timeout=10)
+    assert still_burning
+    assert result.ok, result.error
+    assert result.phase == 'done'
+    assert result.counters['voltages_late'] == 0 and result.counters['voltages_missing'] == 0
+    assert result.counters['finger_stamp_mismatch'] == 0
+    _check_reproduction(setup, tmp_path)

@@ -1,6 +1,6 @@
 """``piezo-force diagnose`` on measured recordings (data/real/, none made by this project):
-import -> identify -> diagnose, as a user's lab data would go. Slow (a few seconds each,
-but the identification fits the simulator)."""
+import -> identify -> diagnose, as a user's lab data would go. In the default run: the
+three tests take ~30 s together (the identification fits the simulator)."""
 import json
 import os
 
@@ -12,8 +12,7 @@ from piezo_force_control.params import dump_params_file, load_params_sections
 REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA', os.path.join(
     os.path.dirname(__file__), '..', '..', 'shared', 'data', 'real')))
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not os.path.isdir(REAL), reason=f'no real data at {REAL}')]
+pytestmark = pytest.mark.skipif(not os.path.isdir(REAL), reason=f'no real data at {REAL}')
 
 
 def identified_models(tmp_path, bag):
@@ -30,6 +29,18 @@ def identified_models(tmp_path, bag):
     nominal_path = tmp_path / 'nominal.yaml'
     dump_params_file(nominal_path, {'cantilever': nominal})
     return model, nominal_path
+
+
+def without_hysteresis(tmp_path, bag):
+    """The identified model with its hysteresis block switched off (creep, delay and the
+    rest as identified): what a user whose calibration had no slow sine would hold."""
+    ident = tmp_path / 'ident_nohyst.yaml'
+    assert main(['identify', str(bag), '--out', str(ident)]) == 0
+    cant = dict(load_params_sections(ident)['cantilever'],
+                **{'object.preset': 'none', 'hysteresis.enabled': False})
+    path = tmp_path / 'model_nohyst.yaml'
+    dump_params_file(path, {'cantilever': cant})
+    return path
 
 
 def diagnose(tmp_path, bag, model, name, skip):
@@ -70,3 +81,29 @@ def test_micromanipulator_model_from_one_run_diagnosed_on_another(tmp_path):
     assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 10
     d = diagnose(tmp_path, bags['test_run'], model, 'identified', 2.0)
     assert d['fit_after']['deflection'] >= d['fit_before']['deflection']
+
+
+def test_identified_models_without_hysteresis_are_diagnosed_hysteresis(tmp_path):
+    """Issue 13 on the real recordings: the identified model with only its hysteresis
+    block switched off; diagnose names hysteresis first, as missing physics (not a
+    refinement), with a held-out gain (measured: actuator 85.6 -> 99.5 %,
+    micromanipulator 67.7 -> 97.0 %)."""
+    bag = tmp_path / 'act'
+    assert main(['import', os.path.join(REAL, 'piezo-actuator-150V-1Hz',
+                                        'hysteresis_v_150_1hz.csv'), '--out', str(bag),
+                 '--time', '2', '--deflection', '3', '--deflection-unit', 'um',
+                 '--voltage', '4']) == 0
+    d = diagnose(tmp_path, bag, without_hysteresis(tmp_path, bag), 'act_nohyst', 4.3)
+    assert d['verdict'][0] == 'hysteresis' and not d['refinements']
+    assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 5
+    flags = ['--rate', '200', '--voltage', '1', '--deflection', '5', '--deflection-unit', 'um']
+    bags = {}
+    for name, table in (('model_run', 'Model_Vi_Do.dat'), ('test_run', 'Test_Vi_Do_Di.dat')):
+        bags[name] = tmp_path / name
+        assert main(['import', os.path.join(REAL, 'piezo-micromanipulator', table),
+                     '--out', str(bags[name]), *flags]) == 0
+    (tmp_path / 'mm').mkdir()
+    model = without_hysteresis(tmp_path / 'mm', bags['model_run'])
+    d = diagnose(tmp_path, bags['test_run'], model, 'mm_nohyst', 2.0)
+    assert d['verdict'][0] == 'hysteresis' and not d['refinements']
+    assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 10

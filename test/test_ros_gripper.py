@@ -143,7 +143,9 @@ def test_a_node_crash_stops_the_graph_and_leaves_nothing(tmp_path):
 
     def kill_finger(launcher, processes):
         import time
-        time.sleep(0.5)
+        # (the hook runs once all connections are matched; the lockstep's first sample
+        # can come ~1 s later on a loaded machine: 0.5 s left 1 force in the bag)
+        time.sleep(2.0)
         victims['finger'] = processes['finger'].pid
         os.kill(processes['finger'].pid, signal.SIGKILL)
 

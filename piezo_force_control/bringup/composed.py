@@ -195,12 +195,14 @@ class GraphProbe:
     def spin(self, seconds: float) -> None:
         self.executor.spin_once(timeout_sec=seconds)
 
-    def drain(self, timeout: float = 1.0) -> None:
+    def drain(self, timeout: float = 1.0, until: Callable[[], bool] | None = None) -> None:
         """Take what is queued (the final statuses and phase): spin until two rounds
-        bring nothing new, at most ``timeout`` s."""
+        bring nothing new and ``until()`` (if given: e.g. every awaited final status is
+        in) holds, at most ``timeout`` s."""
         deadline = time.monotonic() + timeout
         quiet = 0
-        while quiet < 2 and time.monotonic() < deadline:
+        while (quiet < 2 or (until is not None and not until())) and \
+                time.monotonic() < deadline:
             before = self.diagnostics.received, len(self.phase.history)
             self.spin(0.02)
             quiet = quiet + 1 if (self.diagnostics.received,

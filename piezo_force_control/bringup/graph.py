@@ -77,6 +77,8 @@ LOCKSTEP_COUNTERS = {
 #: the counters of which any non-zero one means the lockstep exchange broke
 BROKEN_LOCKSTEP = ('voltages_late', 'voltages_missing', 'finger_answers_missing',
                    'finger_stamp_mismatch')
+#: s, longest wait after the stop for the checked nodes' final statuses
+FINAL_STATUS_WAIT = 3.0
 #: the nodes whose final status the lockstep check needs
 _CHECKED_NODES = ('cantilever', 'finger')
 
@@ -380,7 +382,10 @@ def _last_words(run: _GraphRun) -> dict[str, dict[str, dict[str, str]]]:
     if probe is None:
         return {}
     try:
-        probe.drain()
+        # every checked node's final status, or what came within the bound (a loaded
+        # machine delivered them late: a composed run's came after two quiet rounds)
+        probe.drain(FINAL_STATUS_WAIT, until=lambda: not lockstep_counters(
+            probe.diagnostics.statuses, run.setup.ns)[1])
         run.phase = run.phase or probe.phase.phase
         run.reason = run.reason or probe.phase.reason
         return probe.diagnostics.statuses

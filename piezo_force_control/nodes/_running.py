@@ -85,7 +85,7 @@ def diagnostics_array(name: str, hardware_id: str, counters: Mapping[str, Any],
     return array
 
 
-def publish_final_diagnostics(node: Node, timeout: float = 0.5) -> None:
+def publish_final_diagnostics(node: Node, timeout: float = 2.0) -> None:
     """``node.publish_diagnostics()`` and wait (bounded) until every reader acknowledged
     it: the last status is delivered before the process exits."""
     from rclpy.duration import Duration

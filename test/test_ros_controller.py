@@ -146,7 +146,9 @@ def test_retune_during_hold_and_refused_changes(launcher, ros_node):
     from piezo_force_control.nodes._params import RemoteParameters
     from piezo_force_control.physics import CantileverPlant
     from piezo_force_control.sim.closed_loop import run_closed_loop
-    n = 20000
+    # long enough for four refusals and a re-design on a loaded machine (20 000 samples
+    # ran out before the swap once, with another job on the machine)
+    n = 60000
     probe = Probe(ros_node, forces=True)
     ctrl, plant = _start_pair(launcher, probe, n, {'reference': 8e-3})
     remote = RemoteParameters(ros_node, ros_node.executor, '/controller', timeout=60)

@@ -311,7 +311,10 @@ class GripperSetup:
                 contract.DEFLECTION.name: (1, 1 + rec + mat),
                 contract.VOLTAGE.name: (1, 1 + rec),
                 contract.FINGER_POSITION.name: (1, 1 + rec + mat),
-                self.clock_topic(): (1, 1 + rec)}
+                # (the controller listens to /clock only while no force sample comes: it
+                # unsubscribes 1 000 samples into the run, before a probe on a loaded
+                # machine may have seen it; the cantilever's start waits for the rest)
+                self.clock_topic(): (1, rec)}
         if grasp:
             want[contract.FINGER_REFERENCE.name] = (1, 1 + rec)
             want[contract.FORCE_REFERENCE.name] = (1, 1 + rec)

@@ -70,3 +70,5 @@ cantilever:
       offset_drift: 0.0  # offset drift rate (with sensor_dynamics on) [m/s]
     sensor_dynamics:  # sensor filtering and offset drift
       enabled: false  # switch the sensor_dynamics block on (sensor filtering and offset drift)
+    acquisition:  # latency of the sensors' acquisition
+      latency: 0.0  # the sensors sample the signal this long before t_k (below one period) [s]

@@ -42,3 +42,39 @@ def test_the_simulator_fit_holds_and_enables_no_delay_the_device_lacks(identifie
     cant = result.cantilever_params()
     assert cant['delay.enabled'] is False
     assert 'not enabled' in sim.reason          # the reason is given, in one line
+
+
+def _device_lag(channel, oversample, rate):
+    """Low-frequency lag (s) of the device's deflection channel: the 2nd-order
+    Butterworth's group delay sqrt(2)/(2 pi f_c), its exact-ZOH discretization at the
+    internal step (half a step), and the transport latency."""
+    import math
+    lag = channel.latency
+    if channel.anti_alias:
+        lag += math.sqrt(2) / (2 * math.pi * channel.anti_alias) + 0.5 / (oversample * rate)
+    return lag
+
+
+def test_the_acquisition_lag_is_measured_and_written(identified):
+    """The device's anti-alias filter delays the sensed deflection by a sixth of a
+    sample: identify measures it from the step and writes ``acquisition.latency``."""
+    result, _ = identified
+    cal, _, _, _ = up.devices(up.Case('x', 0, 'none', 'force', 'multisine'))
+    lag = _device_lag(cal.deflection_channel, cal.oversample, cal.sample_rate)
+    assert result.latency.ok
+    assert result.latency.value == pytest.approx(lag, abs=1e-6)
+    assert result.cantilever_params()['acquisition.latency'] == result.latency.value
+
+
+def test_no_latency_on_a_device_without_an_acquisition_lag(tmp_path):
+    """Without an anti-alias filter the device samples its deflection at t_k: no latency
+    is written (the params keep the default 0)."""
+    from proof.acquisition import Channel
+    cal, _, _, _ = up.devices(up.Case('x', 1, 'none', 'topic', 'multisine'))
+    cal = cal.with_(deflection_channel=Channel(noise_std=4e-9, resolution=1e-9,
+                                               anti_alias=None))
+    sig = record(ReferenceDevice(cal), calibration_program(hold=3.0))
+    bag = write_bag(tmp_path / 'bag', sig, force=True, tip_load=True)
+    result = identify_recording(load_recording(str(bag)))
+    assert not result.latency.ok, result.latency
+    assert result.cantilever_params()['acquisition.latency'] == 0.0

@@ -49,6 +49,11 @@ def test_one_clean_case_end_to_end(tmp_path):
     # the augmented model is never worse on the held-out part
     for sig, before in out.fit_before.items():
         assert out.fit_after[sig] >= before - 1e-6
+    # the device's acquisition lag is in the identified model, so nothing is missing
+    # (before it was, a ~3 kHz `amplifier` lag was named on every clean multisine)
+    ident = json.loads((tmp_path / 'cal_s0_topic' / 'identify.json').read_text())
+    assert ident['acquisition_latency']['value'] == pytest.approx(16e-6, abs=2e-6)
+    assert j['verdict'] == ['none'], j['verdict']
 
 
 @pytest.mark.slow

@@ -183,7 +183,10 @@ def fit_step_response(voltage, deflection, period: float, step_index: int,
     details.update({'residual_rms_m': math.sqrt(s2), 'residual_lag1_corr': r1,
                     'corr_a_b': corr, 'offset_m': float(c0), 'drift_m_per_s': float(c1),
                     'creep_rate_m_per_s': float(c2),
-                    'delay_samples': float(dn), 'nfev': int(sol.nfev)})
+                    'delay_samples': float(dn),
+                    'delay_se_samples': float(math.sqrt(cov[2, 2]))
+                    if np.isfinite(cov[2, 2]) and cov[2, 2] >= 0 else None,
+                    'nfev': int(sol.nfev)})
     out = DynamicsFit(Estimate('a', a, sa, 's^2', 'step response fit (Jacobian CI)',
                                dict(details)),
                       Estimate('b', b, sb, 's', 'step response fit (Jacobian CI)',

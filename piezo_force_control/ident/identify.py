@@ -31,6 +31,10 @@ from .result import DEFAULT_MAX_RELATIVE_UNCERTAINTY, Estimate
 from .segments import SegmentSet, detect_segments
 from .simulator_fit import SimulatorFit, fit_simulator
 
+#: shortest acquisition latency taken, as a share of the sample period: 1 % (1 us at
+#: 10 kHz) shifts the phase at 1 kHz by 0.36 deg (a 0.6 % error of that tone)
+MIN_LATENCY_PERIODS = 0.01
+
 #: the JSON / controller names and their units
 PARAMETERS = {'alpha_o': 'm/V', 'alpha_e': 'm/V', 'sp': 'm/N', 'a': 's^2', 'b': 's'}
 
@@ -53,6 +57,8 @@ class Identification:
     #: own figures (Bouc-Wen from alpha_o, alpha_e) or switched off, and why (one line)
     fallback: dict[str, Any] = field(default_factory=dict)
     fallback_reason: str = ''
+    #: the acquisition's sub-sample latency measured by the step fit, or null with why
+    latency: Estimate | None = None
 
     def cantilever_notes(self) -> list[str]:
         """Lines for the params file: what the cantilever section does not take from the
@@ -86,6 +92,8 @@ class Identification:
         if self.simulator is not None and self.simulator.ok:
             params.update(self.simulator.params)
         params.update(self.fallback)
+        if self.latency is not None and self.latency.ok:
+            params['acquisition.latency'] = float(self.latency.value)
         noise = self.sensor_noise()
         if noise is not None:
             params['deflection_sensor.noise_std'] = noise
@@ -106,6 +114,8 @@ class Identification:
         if self.simulator is not None and self.simulator.ok:
             names += list(self.simulator.params)
         names += [k for k in self.fallback if k not in names]
+        if self.latency is not None and self.latency.ok:
+            names.append('acquisition.latency')
         if self.sensor_noise() is not None:
             names.append('deflection_sensor.noise_std')
         return names
@@ -120,6 +130,7 @@ class Identification:
         out['simulator'] = self.simulator.as_dict() if self.simulator else None
         out['simulator_fallback'] = ({'params': self.fallback, 'reason': self.fallback_reason}
                                      if self.fallback_reason else None)
+        out['acquisition_latency'] = self.latency.as_dict() if self.latency else None
         out['deflection_noise_std_m'] = self.sensor_noise()
         out['model_fit_percent'] = self.model_fit
         out['segments'] = self.segments.as_list(rec)
@@ -143,7 +154,62 @@ class Identification:
                          else f'simulator fit: {state}')
         if self.fallback_reason:
             lines.append(self.fallback_reason)
+        if self.latency is not None:
+            lines.append(str(self.latency))
         return lines
+
+
+def acquisition_latency(dyn: DynamicsFit | None, period: float) -> Estimate:
+    """The acquisition's latency (s) from the step fit's delay, when its data show one.
+
+    The D(s) step fit (:func:`~.dynamics_step.fit_step_response`) fits a delay ``d``
+    (fractional samples) of the sensed deflection against the applied voltage; its first
+    samples after the step fix it to a few microseconds. A delay below one sample period
+    is what a real acquisition has (the anti-alias filter's group delay, a converter's
+    latency): it is taken as ``acquisition.latency`` when its 95 % interval
+    ``d +- 1.96 sigma`` excludes zero and it is at least :data:`MIN_LATENCY_PERIODS` of a
+    period (the Jacobian interval of a 3000:1 step is a few ns wide, narrower than what
+    model error moves the delay by: a lag too small to change any fit is not worth a
+    block). A delay of a period or more is a transport delay,
+    the ``delay`` block's (the simulator fit's, cross-checked with this one), and no
+    latency is taken then; nor without a step fit.
+
+    Parameters
+    ----------
+    dyn : DynamicsFit or None
+        The D(s) fit; only a successful ``step`` fit measures a delay.
+    period : float
+        Sample period of the recording (s).
+
+    Returns
+    -------
+    Estimate
+        ``acquisition.latency`` (s) with its standard uncertainty, or null with the reason.
+    """
+    name, unit = 'acquisition.latency', 's'
+    if dyn is None or not dyn.ok or dyn.method != 'step':
+        return Estimate.null(name, 'no step fit of D(s): the latency is not measured', unit)
+    d = dyn.details.get('delay_samples')
+    se = dyn.details.get('delay_se_samples')
+    if d is None or se is None or not (math.isfinite(d) and math.isfinite(se)):
+        return Estimate.null(name, 'the step fit gives no delay interval', unit)
+    value, sigma = float(d) * period, float(se) * period
+    details = {'step_delay_s': value, 'step_delay_ci95_s': [value - 1.96 * sigma,
+                                                            value + 1.96 * sigma]}
+    if value - 1.96 * sigma <= 0.0:
+        return Estimate.null(name, f'the step fit\'s delay {value * 1e6:.3g} us: its 95 % '
+                             f'interval includes zero (no latency taken)', unit, **details)
+    if value < MIN_LATENCY_PERIODS * period:
+        return Estimate.null(name, f'the step fit\'s delay {value * 1e6:.3g} us is below '
+                             f'{100 * MIN_LATENCY_PERIODS:.0f} % of a sample period: no '
+                             f'latency worth modelling', unit, **details)
+    if value >= period:
+        return Estimate.null(name, f'the step fit\'s delay {value * 1e6:.3g} us is a sample '
+                             f'period or more: a transport delay (delay block), not the '
+                             f'acquisition\'s latency', unit, **details)
+    return Estimate(name, value, sigma, unit,
+                    'step response fit: the sensed deflection lags the applied voltage by '
+                    'less than a sample (acquisition latency)', details)
 
 
 def _dynamics(rec: Recording, segs: SegmentSet, max_rel: float) -> DynamicsFit:
@@ -259,6 +325,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
 
     dyn = _dynamics(rec, segs, max_relative_uncertainty)
     est['a'], est['b'] = dyn.a, dyn.b
+    latency = acquisition_latency(dyn, rec.period)
 
     piezo = None
     if segs.sine:
@@ -341,7 +408,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                                  f'cantilever was not free, sp F adds to the deflection')
     model_fit = _nominal_fit(rec, segs, est, dyn, load if segs.weight else None)
     return Identification(est, segs, rec, dyn, piezo, sim, model_fit, notes, contact,
-                          fallback, fallback_reason)
+                          fallback, fallback_reason, latency)
 
 
 def _blocks_without_the_fit(est: dict[str, Estimate], segs: SegmentSet, rec: Recording,

@@ -1,4 +1,5 @@
 """The plant physics: named blocks composed into :class:`CantileverPlant` (no rclpy)."""
+from .acquisition import AcquisitionLatency
 from .amplifier import VoltageAmplifier
 from .block import PhysicsBlock
 from .contact_nonlinearity import ContactNonlinearity
@@ -15,7 +16,7 @@ from .sensor_dynamics import SensorDynamics
 from .thermal_drift import ThermalDrift
 
 __all__ = [
-    'BLOCKS', 'NODE_SPECS', 'OBJECT_PRESETS', 'PRESET_NAMES', 'PAPER_A', 'PAPER_ALPHA_E', 'PAPER_ALPHA_O',
+    'AcquisitionLatency', 'BLOCKS', 'NODE_SPECS', 'OBJECT_PRESETS', 'PRESET_NAMES', 'PAPER_A', 'PAPER_ALPHA_E', 'PAPER_ALPHA_O',
     'PAPER_B', 'PAPER_SP', 'BoucWenHysteresis', 'CantileverDynamics', 'CantileverPlant',
     'ContactNonlinearity', 'DeflectionSensor', 'ForceSensor', 'LinearCreep', 'MicroObject',
     'PhysicsBlock', 'PlantConfig', 'PlantSample', 'SecondMode', 'Sensor', 'SensorDynamics',

@@ -9,8 +9,12 @@ contract between the two.
 Per sample period, with the voltage u_k held (zero-order hold) over [t_k, t_k + T):
 delay -> amplifier (limits, bandwidth, slew) -> Bouc-Wen hysteresis (exact in U) ->
 creep (exact) -> thermal gain -> cantilever modes + micro-object (exact ZOH, in contact
-or free) -> unilateral contact switching -> sensors (filter, offset, noise, resolution).
+or free) -> unilateral contact switching -> acquisition latency (the state at
+t_k - latency, exact) -> sensors (filter, offset, noise, resolution).
 The measurement at t_k is taken just before u_k is applied.
+
+``sub`` holds 8 matrices: the free and contact (phi, gamma) over a touch sub-step
+(``sub[0:4]``) and over the period less the acquisition latency (``sub[4:8]``).
 """
 from __future__ import annotations
 
@@ -55,7 +59,8 @@ P_D_RES = 37
 P_DELAY_N = 38
 P_SP = 39
 P_SUBSTEPS = 40    # sub-steps of the sample in which the object is first touched
-P_SIZE = 41
+P_LAT_ON = 41      # 1.0: the sensors see the state at t_k - latency (sub[4:8])
+P_SIZE = 42
 
 # --- z: state ----------------------------------------------------------------------
 Z_MECH = 0         # 4 slots: x1, v1, x2, v2 (modal deflections and rates)
@@ -77,7 +82,9 @@ Z_CONTACT = 21     # 1.0 in contact
 Z_FM = 22          # true manipulation force at the current time, N
 Z_TIME = 23        # current time t_k, s
 Z_DELAY_I = 24     # ring-buffer index
-Z_SIZE = 25
+Z_LAT_D = 25       # deflection at t_k - latency, m
+Z_LAT_F = 26       # manipulation force at t_k - latency, N
+Z_SIZE = 27
 
 # --- out: one column per sample ----------------------------------------------------------
 O_FORCE = 0        # measured force, N
@@ -138,8 +145,12 @@ def _quantize(y, res):
 def measure(p, wv, z, noise_f, noise_d, out, k):
     """Fill column ``k`` of ``out`` with the measurement at the current time (updates the
     sensor states)."""
-    delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
-    fm = z[Z_FM]
+    if p[P_LAT_ON] > 0.5:
+        delta = z[Z_LAT_D]
+        fm = z[Z_LAT_F]
+    else:
+        delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
+        fm = z[Z_FM]
     if p[P_SD_ON] > 0.5:
         af = p[P_F_ALPHA]
         ad = p[P_D_ALPHA]
@@ -154,8 +165,8 @@ def measure(p, wv, z, noise_f, noise_d, out, k):
         yd = delta
     out[O_FORCE, k] = _quantize(yf + p[P_F_NOISE] * noise_f, p[P_F_RES])
     out[O_DEFL, k] = _quantize(yd + p[P_D_NOISE] * noise_d, p[P_D_RES])
-    out[O_FORCE_TRUE, k] = fm
-    out[O_DEFL_TRUE, k] = delta
+    out[O_FORCE_TRUE, k] = z[Z_FM]
+    out[O_DEFL_TRUE, k] = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
     out[O_CONTACT, k] = z[Z_CONTACT]
     out[O_VOLTAGE, k] = z[Z_UPREV]
     out[O_PSI, k] = z[Z_PSI]
@@ -177,6 +188,39 @@ def _mech_step(phi, gam, work, z):
         for j in range(4):
             acc += phi[r, j] * work[j] + gam[r, j] * work[4 + j]
         z[Z_MECH + r] = acc
+
+
+@numba.njit(cache=True, inline='always')
+def _latent(sub, kz, ku, wv, z, work, contact, present):
+    """The deflection and force at the end of the period less the acquisition latency
+    (``sub[4:8]``), from the state at its start and the same held inputs, into
+    ``Z_LAT_D``, ``Z_LAT_F``: the signals the sensors sample at the period's end. The
+    contact mode is the period's start's (a touch inside that fraction is not split)."""
+    base = 6 if contact else 4
+    x0 = 0.0
+    x1 = 0.0
+    x2 = 0.0
+    x3 = 0.0
+    for r in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += sub[base, r, j] * work[j] + sub[base + 1, r, j] * work[4 + j]
+        if r == 0:
+            x0 = acc
+        elif r == 1:
+            x1 = acc
+        elif r == 2:
+            x2 = acc
+        else:
+            x3 = acc
+    z[Z_LAT_D] = wv[0] * x0 + wv[1] * x2
+    f = 0.0
+    if present and contact:
+        f = (kz[0] * x0 + kz[1] * x1 + kz[2] * x2 + kz[3] * x3 + ku[0] * work[4]
+             + ku[1] * work[5] + ku[2] * work[6] + ku[3] * work[7])
+        if f < 0.0:
+            f = 0.0
+    z[Z_LAT_F] = f
 
 
 @numba.njit(cache=True, inline='always')
@@ -268,6 +312,8 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, db
     work[5] = fext
     work[6] = qg
     work[7] = fnl
+    if p[P_LAT_ON] > 0.5:
+        _latent(sub, kz, ku, wv, z, work, contact, p[P_OBJ_PRESENT] > 0.5)
     if contact:
         _mech_step(phi_c, gam_c, work, z)
     else:

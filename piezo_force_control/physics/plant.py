@@ -19,6 +19,7 @@ from ..errors import InputError
 from ..contract import VOLTAGE_DRIVERS
 from ..params import ParamSpec, load_params_file, non_negative, positive, seed_range
 from . import kernel as K
+from .acquisition import AcquisitionLatency
 from .amplifier import VoltageAmplifier
 from .block import PhysicsBlock
 from .contact_nonlinearity import ContactNonlinearity
@@ -37,7 +38,7 @@ from .thermal_drift import ThermalDrift
 BLOCKS: tuple[type[PhysicsBlock], ...] = (
     TransportDelay, VoltageAmplifier, BoucWenHysteresis, LinearCreep, ThermalDrift,
     CantileverDynamics, SecondMode, MicroObject, ContactNonlinearity,
-    ForceSensor, DeflectionSensor, SensorDynamics,
+    ForceSensor, DeflectionSensor, SensorDynamics, AcquisitionLatency,
 )
 
 GENERAL_SPECS = (
@@ -181,6 +182,7 @@ class PlantConfig:
             mine = {n[len(head):]: v for n, v in params.items() if n.startswith(head)}
             self.blocks[block_type.name] = block_type(mine, where)
         self.params = self.to_params()
+        self._where = prefix
         self._build()
 
     def __getitem__(self, name: str) -> PhysicsBlock:
@@ -250,11 +252,18 @@ class PlantConfig:
         p[K.P_D_NOISE], p[K.P_D_RES] = ds['noise_std'], ds['resolution']
         delay = b['delay']
         p[K.P_DELAY_N] = round(delay['time'] / T) if delay.enabled else 0
+        latency = b['acquisition']['latency']
+        if latency >= T:
+            raise InputError(f'{self._where}acquisition.latency: must be below one sample '
+                             f'period ({T:.6g} s; whole periods are the delay block\'s), '
+                             f'got {latency}')
+        p[K.P_LAT_ON] = float(latency > 0.0)
         self.p = p
         self._build_mechanics(T, dyn, b['second_mode'], ke, ce, me, obj.present,
-                              int(p[K.P_SUBSTEPS]))
+                              int(p[K.P_SUBSTEPS]), latency)
 
-    def _build_mechanics(self, T, dyn, mode2, ke, ce, me, present, substeps) -> None:
+    def _build_mechanics(self, T, dyn, mode2, ke, ce, me, present, substeps,
+                         latency=0.0) -> None:
         """Exact ZOH matrices of the cantilever modes, free and in contact (Eq. 4-6).
 
         State [x1, v1, x2, v2] (modal deflections), inputs [psi, F_ext, q - gap, F_nl].
@@ -295,11 +304,17 @@ class PlantConfig:
         # sub-step is the sample itself (the kernel does not sub-step then)
         if substeps > 1:
             h = T / substeps
-            self.sub = np.stack([*_zoh(A0, B_free, h), *_zoh(A_c, B_c, h)])
+            touch = [*_zoh(A0, B_free, h), *_zoh(A_c, B_c, h)]
             self.phi_os = _object_relaxation(ke, ce, me, present, h)
         else:
-            self.sub = np.stack([self.phi_f, self.gam_f, self.phi_c, self.gam_c])
+            touch = [self.phi_f, self.gam_f, self.phi_c, self.gam_c]
             self.phi_os = self.phi_o
+        # over the period less the acquisition latency: the state the sensors sample
+        if latency > 0.0:
+            late = [*_zoh(A0, B_free, T - latency), *_zoh(A_c, B_c, T - latency)]
+        else:
+            late = [self.phi_f, self.gam_f, self.phi_c, self.gam_c]
+        self.sub = np.ascontiguousarray(np.stack(touch + late))
 
     def kernel_coefficients(self) -> tuple[np.ndarray, ...]:
         return (self.p, self.phi_f, self.gam_f, self.phi_c, self.gam_c, self.kz, self.ku,

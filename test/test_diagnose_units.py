@@ -284,3 +284,32 @@ def test_diagnosis_runs_on_one_blas_thread_and_restores_the_pool(monkeypatch):
         after = blas_threads()
     assert seen and all(n == 1 for n in seen[0])
     assert all(n == 2 for n in after)
+
+
+def test_creep_of_a_four_term_model_is_re_fitted_as_a_refinement():
+    """identify writes four creep terms (the kernel's maximum): the creep candidate still
+    applies, re-fits the model's own gains at their time constants (dp kept) and is
+    reported as a refinement, not as missing physics (issue 13)."""
+    taus = [0.01, 0.2, 2.0, 20.0]
+    model = free_model(**{'creep.gains': [2e-9, 1e-8, 1e-8, 1e-8],
+                          'creep.time_constants': taus})
+    truth = dict(model, **{'creep.gains': [2e-9, 1.8e-8, 2.5e-8, 1e-8]})
+    u = steps(4.0, seed=5, hold=(0.4, 1.2))
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['creep']()
+    assert cand.applicable(ctx) is None
+    ev = cand.evidence(ctx)
+    assert ev.hint['refit'] and ev.score > 0.9
+    fit = cand.fit(ctx, ev)
+    assert fit.changes['creep.time_constants'] == taus
+    assert 'dynamics.dp' not in fit.changes
+    assert fit.changes['creep.gains'][1] == pytest.approx(1.8e-8, rel=0.15)
+    assert fit.changes['creep.gains'][2] == pytest.approx(2.5e-8, rel=0.15)
+    # the 20 s term is slower than the 4 s recording: not re-fitted
+    assert fit.changes['creep.gains'][3] == 1e-8
+    d = diagnose(recording_of(truth, u), model, workers=1, candidates=['creep', 'delay'])
+    j = d.to_json()
+    assert j['verdict'] == ['none']
+    assert [r['effect'] for r in j['refinements']] == ['creep']
+    assert j['refinements'][0]['fit_gain'] >= 0.4
+    assert j['fit_after']['deflection'] > j['fit_before']['deflection'] + 0.4

@@ -33,6 +33,19 @@ class Creep(CandidateEffect):
     its time scale, so the low-passed voltage times the static gain is the regressor;
     the static piezo gain ``dp`` is refitted with it when the model had no creep (an
     identification without creep puts part of it into ``dp``). Polished on the simulator.
+
+    When the model has creep, two kinds of change compete (lowest BIC): one term more
+    at a new time constant (while the model has fewer than :data:`MAX_TERMS`, the
+    kernel's maximum), or a re-fit of the model's own terms: their gains at their time
+    constants (what an identification over a hold shorter than the test's leaves least
+    certain). ``dp`` stays as identified in both (the slow sine's loop fixes it; a
+    lower dp with a larger slow term is a gain rising over the recording, the shape of a
+    warm-up, not of creep). Only the terms whose time constant is at most the
+    recording's duration are re-fitted: a slower one is a ramp over the recording,
+    collinear with its neighbour and with an offset drift, and its gain is not what the
+    recording can tell. A model with four terms, as ``identify`` writes them, can
+    still have its creep re-fitted; being the model's own block, either is a refinement
+    (``switch``), never missing physics.
     """
 
     name = 'creep'
@@ -49,9 +62,6 @@ class Creep(CandidateEffect):
         return gains, taus, float(p['dynamics.dp']), bool(p['creep.enabled'])
 
     def applicable(self, ctx: DiagnosisContext) -> str | None:
-        gains, _, _, _ = self._model(ctx)
-        if len(gains) >= MAX_TERMS:
-            return f'the model already has {MAX_TERMS} creep terms'
         if np.ptp(ctx.u) <= 0:
             return 'the voltage never changes'
         return None
@@ -64,13 +74,10 @@ class Creep(CandidateEffect):
 
     def evidence(self, ctx: DiagnosisContext) -> Evidence:
         gains_map = static_gains(ctx)
-        taus = self._taus(ctx)
-        _, _, dp, on = self._model(ctx)
+        gains0, taus0, dp, on = self._model(ctx)
+        taus = self._taus(ctx) if len(gains0) < MAX_TERMS else np.zeros(0)
         u_pre = ctx.replay.voltage            # the whole simulated input
-        cols_tau = []
-        for tau in taus:
-            c = creep_response(u_pre, tau, ctx.T)[ctx.replay.n_pre:]
-            cols_tau.append(c)
+        cols_tau = [creep_response(u_pre, tau, ctx.T)[ctx.replay.n_pre:] for tau in taus]
         results = []
         base_cols = []
         if not on:
@@ -91,7 +98,29 @@ class Creep(CandidateEffect):
             k_par = len(sub) * 2 + len(base_cols)
             crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, k_par)
             results.append((crit, share, sub, coef))
+        free = self._refittable(ctx, taus0) if on else []
+        if free:
+            # the model's own terms re-fitted: a gain change per term, dp as identified
+            own = [creep_response(u_pre, taus0[i], ctx.T)[ctx.replay.n_pre:] for i in free]
+            cols = {k: np.column_stack([c * gains_map[k] for c in own])
+                    for k in ctx.signals}
+            coef, share = ctx.linear_fit(cols)
+            crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, len(own))
+            results.append((crit, share, 'refit', coef))
+        if not results:
+            return Evidence(score=0.0, text='no creep change to try', statistics={},
+                            hint={'refit': False, 'taus': [], 'gains': [], 'dp_rel': 0.0})
         crit, share, sub, coef = min(results, key=lambda r: r[0])
+        if sub == 'refit':
+            dk = [float(c) for c in coef]
+            text = ', '.join(f'{gains0[i] * 1e9:.3g} -> {(gains0[i] + d) * 1e9:.3g} nm/V '
+                             f'at {taus0[i]:.3g} s' for i, d in zip(free, dk))
+            text = (f'the model\'s creep terms re-fitted ({text}) explain '
+                    f'{100 * share:.0f} % of the residual')
+            return Evidence(score=share, text=text,
+                            statistics={'time_constants_s': [taus0[i] for i in free],
+                                        'gain_changes_m_per_v': dk},
+                            hint={'refit': True, 'dk': dk, 'terms': free})
         dp_rel = float(coef[0]) if base_cols else 0.0
         ks = [float(c) for c in coef[len(base_cols):]]
         tau_best = [float(taus[i]) for i in sub]
@@ -118,9 +147,42 @@ class Creep(CandidateEffect):
         return Evidence(score=share, text=text,
                         statistics={'time_constants_s': tau_best, 'gains_m_per_v': ks,
                                     'dp_relative_change': dp_rel, 'low_frequency_share': low},
-                        hint={'taus': tau_best, 'gains': ks, 'dp_rel': dp_rel})
+                        hint={'refit': False, 'taus': tau_best, 'gains': ks,
+                              'dp_rel': dp_rel})
+
+    @staticmethod
+    def _refittable(ctx: DiagnosisContext, taus0: list[float]) -> list[int]:
+        """Indices of the model's creep terms the recording can re-fit: time constant
+        at most its duration."""
+        duration = ctx.n * ctx.T
+        return [i for i, tau in enumerate(taus0) if tau <= duration]
+
+    def _fit_refit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit:
+        """The model's own creep gains re-fitted at their time constants (dp kept)."""
+        gains0, taus0, dp, _ = self._model(ctx)
+        free = list(evidence.hint['terms'])
+        m = len(free)
+
+        def changes(x):
+            gains = list(gains0)
+            for i, v in zip(free, x):
+                gains[i] = float(gains0[i] + v * dp)
+            return {'creep.enabled': True, 'creep.gains': gains,
+                    'creep.time_constants': list(taus0)}
+
+        x0 = [d / dp for d in evidence.hint['dk']]
+        x, _, pred = self.least_squares(ctx, changes, x0, [-1.0] * m, [1.0] * m,
+                                        [2e-3] * m, max_nfev=6)
+        ch = changes(x)
+        params = {'creep.gains': ch['creep.gains']}
+        return self.finish(ctx, ch, params, m, variant=f'{m} terms re-fitted',
+                           evidence=evidence, prediction=pred)
 
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
+        if evidence.hint.get('refit'):
+            return self._fit_refit(ctx, evidence)
+        if not evidence.hint.get('taus'):
+            return None
         gains0, taus0, dp, on = self._model(ctx)
         taus = list(evidence.hint['taus'])
         ks = list(evidence.hint['gains'])

@@ -43,7 +43,10 @@ The time rule (the same for every reader):
    ``timing`` says which: ``uniform`` (every signal on the grid), ``snapped`` (some
    jittered) or ``resampled``.
 5. Extent: from the later of the first voltage and first reference sample to the earlier of
-   their last ones. ``t`` starts at 0; ``start_time`` is where that is on the stamp timeline.
+   their last ones, shortened to the other measured output (deflection or force) where it
+   starts or ends at most ``max_gap`` periods inside (receive jitter at the edges: a
+   ``ros2 bag record`` deflection's last mapped time falls a period before the force's
+   last stamp); a shorter output keeps its NaN there. ``t`` starts at 0; ``start_time`` is where that is on the stamp timeline.
    A signal that lands nowhere on the grid is left out and said so in ``missing``.
 """
 from __future__ import annotations
@@ -450,6 +453,22 @@ def to_uniform(channels: dict[str, tuple[np.ndarray, np.ndarray]], source: str =
             timing = 'snapped'
             notes.append(f'jittered fixed-rate sampling ({name} up to {off:.2f} periods off '
                          f'the {1 / T:.6g} Hz grid): samples snapped to the grid')
+    # rule 5 at the edges: an output with no sample in the first or last few grid points
+    # (receive jitter mapped onto the reference's stamps) shortens the grid there
+    lead, trail = 0, 0
+    for name in ('deflection', 'force'):
+        if name in signals and name != reference:
+            ok = np.flatnonzero(np.isfinite(signals[name]))
+            a, b = int(ok[0]), int(n - 1 - ok[-1])
+            lead = max(lead, a if a <= max_gap else 0)
+            trail = max(trail, b if b <= max_gap else 0)
+    if (lead or trail) and n - lead - trail >= 4:
+        for name in signals:
+            signals[name] = signals[name][lead:n - trail]
+        notes.append(f'grid shortened by {lead} sample(s) at the start and {trail} at the '
+                     f'end, where an output had no sample (edge jitter)')
+        g0 += lead * T
+        n -= lead + trail
     return Recording(t=T * np.arange(n), voltage=signals.pop('voltage'),
                      force=signals.pop('force', None),
                      deflection=signals.pop('deflection', None), others=signals,

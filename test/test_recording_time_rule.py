@@ -76,3 +76,28 @@ def test_a_force_whose_stamps_miss_the_grid_is_reported_missing_not_compared():
                       'force': (t + 1.7e9, np.sin(t))})
     assert rec.force is None and 'no sample within' in rec.missing['force']
     assert isinstance(rec, Recording) and rec.deflection is not None
+
+
+def test_an_output_ending_a_period_early_shortens_the_grid_instead_of_a_hole():
+    """Rule 5 at the edges: receive jitter of two periods (``ros2 bag record`` at 10 kHz)
+    puts the deflection's last mapped time before the force's last stamp; the grid ends
+    at the deflection's last sample, so no output has a hole there (diagnose refuses
+    holes) and nothing is extrapolated. An output missing over more than ``max_gap``
+    periods keeps its NaN."""
+    T, n = 1e-4, 2000
+    k = np.arange(n)
+    rng = np.random.default_rng(2)
+    t_d = k * T + rng.uniform(-T, T, n)
+    t_d[-1] = (n - 1.6) * T
+    t_d[0] = 0.7 * T
+    t_d = np.sort(t_d)
+    y = np.sin(2 * np.pi * 30 * k * T)
+    chans = {'voltage': (k * T, np.ones(n)), 'force': (k * T, y), 'deflection': (t_d, y)}
+    rec = to_uniform(chans, reference='force')
+    assert np.isfinite(rec.deflection).all() and np.isfinite(rec.force).all()
+    assert len(rec) == n - 2 and rec.start_time == pytest.approx(T)
+    assert any('grid shortened by 1' in note for note in rec.notes)
+    # a deflection ending 20 periods early does not cut the recording: NaN there
+    short = dict(chans, deflection=(t_d[:-20], y[:-20]))
+    rec2 = to_uniform(short, reference='force')
+    assert len(rec2) == n - 1 and np.isnan(rec2.deflection[-1])

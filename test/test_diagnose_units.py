@@ -290,7 +290,7 @@ def test_creep_of_a_four_term_model_is_re_fitted_as_a_refinement():
     """identify writes four creep terms (the kernel's maximum): the creep candidate still
     applies, re-fits the model's own gains at their time constants (dp kept) and is
     reported as a refinement, not as missing physics (issue 13)."""
-    taus = [0.01, 0.2, 2.0, 20.0]
+    taus = [0.01, 0.2, 2.0, 20.0]          # the last is slower than 2 x the 4 s recording
     model = free_model(**{'creep.gains': [2e-9, 1e-8, 1e-8, 1e-8],
                           'creep.time_constants': taus})
     truth = dict(model, **{'creep.gains': [2e-9, 1.8e-8, 2.5e-8, 1e-8]})

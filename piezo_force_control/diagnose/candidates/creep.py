@@ -11,6 +11,9 @@ from ..candidate import CandidateEffect, CandidateFit, Evidence, bic_delta, stat
 from ..context import DiagnosisContext
 
 MAX_TERMS = 4
+#: a model's creep term is re-fitted when its time constant is at most this many times
+#: the recording's duration (its curvature, not only its slope, is in the recording)
+REFIT_SPAN = 2.0
 
 
 def creep_response(u: np.ndarray, tau: float, period: float) -> np.ndarray:
@@ -40,10 +43,11 @@ class Creep(CandidateEffect):
     constants (what an identification over a hold shorter than the test's leaves least
     certain). ``dp`` stays as identified in both (the slow sine's loop fixes it; a
     lower dp with a larger slow term is a gain rising over the recording, the shape of a
-    warm-up, not of creep). Only the terms whose time constant is at most the
-    recording's duration are re-fitted: a slower one is a ramp over the recording,
-    collinear with its neighbour and with an offset drift, and its gain is not what the
-    recording can tell. A model with four terms, as ``identify`` writes them, can
+    warm-up, not of creep). Only the terms whose time constant is at most
+    :data:`REFIT_SPAN` times the recording's duration are re-fitted: a slower one is a
+    ramp over the recording, collinear with its neighbour and with an offset drift, and
+    its gain is not what the recording can tell (re-fitted together, a 4.6 s and a 100 s
+    term on a 4 s recording went to +1.6 and -19.5 um/V). A model with four terms, as ``identify`` writes them, can
     still have its creep re-fitted; being the model's own block, either is a refinement
     (``switch``), never missing physics.
     """
@@ -153,9 +157,9 @@ class Creep(CandidateEffect):
     @staticmethod
     def _refittable(ctx: DiagnosisContext, taus0: list[float]) -> list[int]:
         """Indices of the model's creep terms the recording can re-fit: time constant
-        at most its duration."""
+        at most :data:`REFIT_SPAN` times its duration."""
         duration = ctx.n * ctx.T
-        return [i for i, tau in enumerate(taus0) if tau <= duration]
+        return [i for i, tau in enumerate(taus0) if tau <= REFIT_SPAN * duration]
 
     def _fit_refit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit:
         """The model's own creep gains re-fitted at their time constants (dp kept)."""

@@ -602,6 +602,29 @@ class _Search:
             self.accepted[i] = best
         return self.context(self.accepted_changes)
 
+    def kept_if_not_worse(self, ctx: DiagnosisContext,
+                          forward: tuple[list, dict, DiagnosisContext]) -> DiagnosisContext:
+        """The pruned model, unless it fits the held-out part worse than the forward
+        selection's by a practically significant amount (``MIN_FIT_GAIN`` points, mean
+        over the outputs): each elimination costs less than ``min_gain`` of the residual,
+        but leave-one-out swaps and several eliminations can add up (the independent
+        suite's contact_nonlinearity_s0: pruned 92.6 % force fit, forward selection
+        94.0 %); then the forward selection's blocks are kept."""
+        accepted, changes, fwd = forward
+        if not accepted:
+            return ctx
+
+        def mean_fit(c):
+            return float(np.mean([c.baseline.fit_val[k] for k in c.signals]))
+
+        if mean_fit(fwd) - mean_fit(ctx) <= MIN_FIT_GAIN:
+            return ctx
+        self.say(0.91, f'pruning cost {mean_fit(fwd) - mean_fit(ctx):.2f} points of held-out '
+                       f'fit: the forward selection is kept')
+        self.dropped_effects = [e for e in self.dropped_effects if e not in changes]
+        self.accepted, self.accepted_changes = list(accepted), dict(changes)
+        return fwd
+
     def prune(self, ctx: DiagnosisContext) -> DiagnosisContext:
         """Elimination, then up to twice leave-one-out and elimination again while it
         drops blocks."""
@@ -641,7 +664,9 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
     regime_rows = regimes(base_ctx)
 
     search = _Search(recording, replay, fixed, names, min_gain, workers, say)
-    ctx = search.prune(search.forward(base_ctx, max_effects))
+    ctx = search.forward(base_ctx, max_effects)
+    forward = (list(search.accepted), dict(search.accepted_changes), ctx)
+    ctx = search.kept_if_not_worse(search.prune(ctx), forward)
     accepted, iterations = search.accepted, search.iterations
 
     say(0.92, 'scoring the augmented model on the held-out part')

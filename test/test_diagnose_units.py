@@ -284,3 +284,61 @@ def test_diagnosis_runs_on_one_blas_thread_and_restores_the_pool(monkeypatch):
         after = blas_threads()
     assert seen and all(n == 1 for n in seen[0])
     assert all(n == 2 for n in after)
+
+
+def test_creep_of_a_four_term_model_is_re_fitted_as_a_refinement():
+    """identify writes four creep terms (the kernel's maximum): the creep candidate still
+    applies, re-fits the model's own gains at their time constants (dp kept) and is
+    reported as a refinement, not as missing physics (issue 13)."""
+    taus = [0.01, 0.2, 2.0, 20.0]          # the last is slower than 2 x the 4 s recording
+    model = free_model(**{'creep.gains': [2e-9, 1e-8, 1e-8, 1e-8],
+                          'creep.time_constants': taus})
+    truth = dict(model, **{'creep.gains': [2e-9, 1.8e-8, 2.5e-8, 1e-8]})
+    u = steps(4.0, seed=5, hold=(0.4, 1.2))
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['creep']()
+    assert cand.applicable(ctx) is None
+    ev = cand.evidence(ctx)
+    assert ev.hint['refit'] and ev.score > 0.9
+    fit = cand.fit(ctx, ev)
+    assert fit.changes['creep.time_constants'] == taus
+    assert 'dynamics.dp' not in fit.changes
+    assert fit.changes['creep.gains'][1] == pytest.approx(1.8e-8, rel=0.15)
+    assert fit.changes['creep.gains'][2] == pytest.approx(2.5e-8, rel=0.15)
+    # the 20 s term is slower than the 4 s recording: not re-fitted
+    assert fit.changes['creep.gains'][3] == 1e-8
+    d = diagnose(recording_of(truth, u), model, workers=1, candidates=['creep', 'delay'])
+    j = d.to_json()
+    assert j['verdict'] == ['none']
+    assert [r['effect'] for r in j['refinements']] == ['creep']
+    assert j['refinements'][0]['fit_gain'] >= 0.4
+    assert j['fit_after']['deflection'] > j['fit_before']['deflection'] + 0.4
+
+
+def test_pruning_that_costs_a_significant_fit_keeps_the_forward_selection():
+    """Pruning may cost less than ``min_gain`` per elimination, but not a practically
+    significant held-out fit in all (MIN_FIT_GAIN points): then the forward selection's
+    blocks stay."""
+    from types import SimpleNamespace
+    from piezo_force_control.diagnose.engine import _Search
+
+    def ctx(**fit):
+        return SimpleNamespace(signals=list(fit), baseline=SimpleNamespace(fit_val=fit))
+
+    search = object.__new__(_Search)
+    search.say = lambda *a: None
+    fwd_results = [SimpleNamespace(effect='object_dynamics'), SimpleNamespace(effect='creep')]
+    fwd = ctx(force=83.3, deflection=83.6)
+    forward = (fwd_results, {'object_dynamics': {'object.stiffness': 1.0}, 'creep': {}}, fwd)
+    # pruned to one block at a much worse fit: the forward selection comes back
+    search.accepted, search.accepted_changes = [fwd_results[1]], {'creep': {}}
+    search.dropped_effects = ['object_dynamics']
+    pruned = ctx(force=88.4, deflection=51.6)
+    assert search.kept_if_not_worse(pruned, forward) is fwd
+    assert [r.effect for r in search.accepted] == ['object_dynamics', 'creep']
+    assert search.dropped_effects == []
+    # a prune that costs under 0.4 points stands
+    search.accepted, search.accepted_changes = [fwd_results[0]], {'object_dynamics': {}}
+    close = ctx(force=83.2, deflection=83.4)
+    assert search.kept_if_not_worse(close, forward) is close
+    assert [r.effect for r in search.accepted] == ['object_dynamics']

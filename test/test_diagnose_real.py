@@ -31,6 +31,27 @@ def identified_models(tmp_path, bag):
     return model, nominal_path
 
 
+def import_actuator(tmp_path):
+    """The 150 V actuator's 1 Hz table as a bag (time s, deflection um, voltage V)."""
+    bag = tmp_path / 'act'
+    assert main(['import', os.path.join(REAL, 'piezo-actuator-150V-1Hz',
+                                        'hysteresis_v_150_1hz.csv'), '--out', str(bag),
+                 '--time', '2', '--deflection', '3', '--deflection-unit', 'um',
+                 '--voltage', '4']) == 0
+    return bag
+
+
+def import_micromanipulator(tmp_path):
+    """The micromanipulator's model and test runs as bags (200 Hz, voltage, deflection um)."""
+    flags = ['--rate', '200', '--voltage', '1', '--deflection', '5', '--deflection-unit', 'um']
+    bags = {}
+    for name, table in (('model_run', 'Model_Vi_Do.dat'), ('test_run', 'Test_Vi_Do_Di.dat')):
+        bags[name] = tmp_path / name
+        assert main(['import', os.path.join(REAL, 'piezo-micromanipulator', table),
+                     '--out', str(bags[name]), *flags]) == 0
+    return bags
+
+
 def without_hysteresis(tmp_path, bag):
     """The identified model with its hysteresis block switched off (creep, delay and the
     rest as identified): what a user whose calibration had no slow sine would hold."""
@@ -53,11 +74,7 @@ def diagnose(tmp_path, bag, model, name, skip):
 
 
 def test_actuator_150v_nominal_model_misses_the_hysteresis(tmp_path):
-    bag = tmp_path / 'act'
-    assert main(['import', os.path.join(REAL, 'piezo-actuator-150V-1Hz',
-                                        'hysteresis_v_150_1hz.csv'), '--out', str(bag),
-                 '--time', '2', '--deflection', '3', '--deflection-unit', 'um',
-                 '--voltage', '4']) == 0
+    bag = import_actuator(tmp_path)
     model, nominal = identified_models(tmp_path, bag)
     d = diagnose(tmp_path, bag, nominal, 'nominal', 4.3)
     assert d['verdict'][0] == 'hysteresis'
@@ -69,12 +86,7 @@ def test_actuator_150v_nominal_model_misses_the_hysteresis(tmp_path):
 
 
 def test_micromanipulator_model_from_one_run_diagnosed_on_another(tmp_path):
-    flags = ['--rate', '200', '--voltage', '1', '--deflection', '5', '--deflection-unit', 'um']
-    bags = {}
-    for name, table in (('model_run', 'Model_Vi_Do.dat'), ('test_run', 'Test_Vi_Do_Di.dat')):
-        bags[name] = tmp_path / name
-        assert main(['import', os.path.join(REAL, 'piezo-micromanipulator', table),
-                     '--out', str(bags[name]), *flags]) == 0
+    bags = import_micromanipulator(tmp_path)
     model, nominal = identified_models(tmp_path, bags['model_run'])
     d = diagnose(tmp_path, bags['test_run'], nominal, 'nominal', 2.0)
     assert d['verdict'][0] == 'hysteresis'
@@ -88,20 +100,11 @@ def test_identified_models_without_hysteresis_are_diagnosed_hysteresis(tmp_path)
     block switched off; diagnose names hysteresis first, as missing physics (not a
     refinement), with a held-out gain (measured: actuator 85.6 -> 99.5 %,
     micromanipulator 67.7 -> 97.0 %)."""
-    bag = tmp_path / 'act'
-    assert main(['import', os.path.join(REAL, 'piezo-actuator-150V-1Hz',
-                                        'hysteresis_v_150_1hz.csv'), '--out', str(bag),
-                 '--time', '2', '--deflection', '3', '--deflection-unit', 'um',
-                 '--voltage', '4']) == 0
+    bag = import_actuator(tmp_path)
     d = diagnose(tmp_path, bag, without_hysteresis(tmp_path, bag), 'act_nohyst', 4.3)
     assert d['verdict'][0] == 'hysteresis' and not d['refinements']
     assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 5
-    flags = ['--rate', '200', '--voltage', '1', '--deflection', '5', '--deflection-unit', 'um']
-    bags = {}
-    for name, table in (('model_run', 'Model_Vi_Do.dat'), ('test_run', 'Test_Vi_Do_Di.dat')):
-        bags[name] = tmp_path / name
-        assert main(['import', os.path.join(REAL, 'piezo-micromanipulator', table),
-                     '--out', str(bags[name]), *flags]) == 0
+    bags = import_micromanipulator(tmp_path)
     (tmp_path / 'mm').mkdir()
     model = without_hysteresis(tmp_path / 'mm', bags['model_run'])
     d = diagnose(tmp_path, bags['test_run'], model, 'mm_nohyst', 2.0)

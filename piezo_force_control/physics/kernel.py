@@ -182,12 +182,18 @@ def contact_force(kz, ku, z, m):
 
 
 @numba.njit(cache=True, inline='always')
+def _zoh_row(phi, gam, work, r):
+    """Row ``r`` of phi @ state + gam @ inputs (``work[0:4]``, ``work[4:8]``)."""
+    acc = 0.0
+    for j in range(4):
+        acc += phi[r, j] * work[j] + gam[r, j] * work[4 + j]
+    return acc
+
+
+@numba.njit(cache=True, inline='always')
 def _mech_step(phi, gam, work, z):
     for r in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += phi[r, j] * work[j] + gam[r, j] * work[4 + j]
-        z[Z_MECH + r] = acc
+        z[Z_MECH + r] = _zoh_row(phi, gam, work, r)
 
 
 @numba.njit(cache=True, inline='always')
@@ -197,22 +203,11 @@ def _latent(sub, kz, ku, wv, z, work, contact, present):
     ``Z_LAT_D``, ``Z_LAT_F``: the signals the sensors sample at the period's end. The
     contact mode is the period's start's (a touch inside that fraction is not split)."""
     base = 6 if contact else 4
-    x0 = 0.0
-    x1 = 0.0
-    x2 = 0.0
-    x3 = 0.0
-    for r in range(4):
-        acc = 0.0
-        for j in range(4):
-            acc += sub[base, r, j] * work[j] + sub[base + 1, r, j] * work[4 + j]
-        if r == 0:
-            x0 = acc
-        elif r == 1:
-            x1 = acc
-        elif r == 2:
-            x2 = acc
-        else:
-            x3 = acc
+    phi, gam = sub[base], sub[base + 1]
+    x0 = _zoh_row(phi, gam, work, 0)
+    x1 = _zoh_row(phi, gam, work, 1)
+    x2 = _zoh_row(phi, gam, work, 2)
+    x3 = _zoh_row(phi, gam, work, 3)
     z[Z_LAT_D] = wv[0] * x0 + wv[1] * x2
     f = 0.0
     if present and contact:

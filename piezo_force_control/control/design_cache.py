@@ -59,10 +59,8 @@ def cache_path(kind: str, params: Mapping[str, Any], extra: Any = None,
     return os.path.join(cache_folder(cache_dir), f'{kind}_{digest}.pickle')
 
 
-def load(path: str | None):
+def load(path: str):
     """The cached object, or None (none, unreadable or of another version)."""
-    if path is None:
-        return None
     try:
         with open(path, 'rb') as stream:
             return pickle.load(stream)
@@ -70,10 +68,8 @@ def load(path: str | None):
         return None
 
 
-def store(path: str | None, value: Any) -> None:
+def store(path: str, value: Any) -> None:
     """Write ``value`` atomically (a temporary file renamed); an error is only a miss."""
-    if path is None:
-        return
     tmp = f'{path}.tmp{os.getpid()}'
     try:
         os.makedirs(os.path.dirname(path), exist_ok=True)

@@ -225,7 +225,7 @@ class ObjectMatcher:
             return
         if phase != 'regulate':
             return
-        if self._probe is not None and self.decision is None and self._touch_tried is False:
+        if self._probe is not None and self.decision is None and not self._touch_tried:
             self._touch_tried, self._probe = True, None     # settle too short to decide
         if self._step_voltage is None:
             self._step_voltage = float(controller.voltage)
@@ -251,8 +251,6 @@ class ObjectMatcher:
         try:
             estimate = estimate_object(forces, comp)
         except InputError as exc:              # keep the fixed design, say why
-            if at_touch:
-                return
             estimate = None
             reason = f'object estimate: {exc}; the fixed design goes on'
         if at_touch and not self._resolves(estimate):

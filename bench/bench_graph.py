@@ -89,15 +89,20 @@ def graph_rate(work: str, composed: bool, record: bool, name: str) -> dict:
     return out
 
 
+def _cli(*args: str) -> list[str]:
+    """``piezo-force ARGS`` as a user runs it: the venv's command (make setup writes it),
+    else the CLI module in this interpreter."""
+    exe = os.path.join(os.path.dirname(sys.executable), 'piezo-force')
+    return ([exe] if os.path.exists(exe) else
+            [sys.executable, '-m', 'piezo_force_control.cli']) + list(args)
+
+
 def bringup_command(work: str, name: str) -> dict:
     """``piezo-force bringup --no-record`` (the 0.79 s grasp) as a user runs it, wall s
     from the command's start: to the "all connections matched" line (the lockstep's first
     sample follows at once), and to its exit."""
     import subprocess
-    exe = os.path.join(os.path.dirname(sys.executable), 'piezo-force')
-    argv = ([exe] if os.path.exists(exe) else
-            [sys.executable, '-m', 'piezo_force_control.cli']) + [
-        'bringup', '--no-record', '--log-dir', os.path.join(work, name)]
+    argv = _cli('bringup', '--no-record', '--log-dir', os.path.join(work, name))
     t0 = time.monotonic()
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     matched = None
@@ -115,10 +120,7 @@ def demo_command(work: str) -> dict:
     """``piezo-force demo`` (set up: the colcon build and the design caches exist), wall s
     from the command's start to its exit, as the README's main job runs it."""
     import subprocess
-    exe = os.path.join(os.path.dirname(sys.executable), 'piezo-force')
-    argv = ([exe] if os.path.exists(exe) else
-            [sys.executable, '-m', 'piezo_force_control.cli']) + [
-        'demo', '--out', os.path.join(work, 'demo_out')]
+    argv = _cli('demo', '--out', os.path.join(work, 'demo_out'))
     t0 = time.monotonic()
     proc = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     total = time.monotonic() - t0

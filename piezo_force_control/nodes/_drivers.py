@@ -8,7 +8,9 @@ accepts only the nodes of ``voltage_drivers`` (each with its loop helper,
 :func:`~piezo_force_control.contract.driver_node_names`). Any other publisher is ignored,
 counted and named once in the log and on /diagnostics (node, GID); a GID the graph does not
 show yet is looked up again at most every ``RESOLVE_INTERVAL`` s, its voltages ignored
-meanwhile (a driver is resolved before the lockstep starts: :meth:`driver_present`).
+meanwhile (a driver is resolved before the lockstep starts: :meth:`driver_present`). A
+publisher first logged unresolved is logged once more, by name, when the graph resolves it
+(on a loaded machine its first voltage can arrive before its node's name does).
 """
 from __future__ import annotations
 
@@ -57,6 +59,7 @@ class DriverFilter:
         self._node_of: dict[bytes, str] = {}        # GID -> node fqn, as the graph says
         self._next_lookup: dict[bytes, float] = {}  # unknown or foreign GID -> monotonic s
         self.foreign: dict[bytes, int] = {}         # ignored GID -> voltages ignored
+        self._logged_by_name: set[bytes] = set()     # ignored GIDs the log has named
         self.ignored = 0
         self.set_drivers(drivers)
 
@@ -107,7 +110,10 @@ class DriverFilter:
         count = self.foreign.get(gid, 0)
         self.foreign[gid] = count + 1
         self.ignored += 1
-        if count == 0:
+        resolved = gid in self._node_of
+        if (count == 0 or resolved) and gid not in self._logged_by_name:
+            if resolved:
+                self._logged_by_name.add(gid)
             self.node.get_logger().warning(
                 f'{self.topic}: ignoring voltages from {self.who(gid)}: only '
                 f'{", ".join(self.names)} may drive the piezo')

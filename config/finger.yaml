@@ -1,17 +1,19 @@
 # The gripper's finger (piezo_force_control `finger` node): the second piezo cantilever,
 # position-controlled, pushing the object against the force cantilever. SI units.
 # Its piezo is modelled like the force cantilever's (the paper's identified values); its
-# noise has its own seed. `contact.*` describe the object between the tips for the
-# reaction on the finger (see piezo_force_control/sim/gripper.py): `piezo-force bringup`
-# and the demo set them from the cantilever's object.* so that both sides agree.
+# noise has its own seed. The finger's tip is simulated together with the force
+# cantilever and the object (one mechanical system: the cantilever's paired_finger.*,
+# which `piezo-force bringup` and the demo set from this file's dynamics.a, b, sp; see
+# piezo_force_control/sim/gripper.py): this node runs the finger's piezo (its static
+# deflection psi_f goes out on finger/actuation), its position sensor and its loop.
 finger:
   ros__parameters:
     # --- node ---
     clock_mode: lockstep  # lockstep (answer every force sample, sim time) | wall
     lockstep_timeout: 1.0  # wall time to wait for the position reference of a sample [s]
-    lockstep_inputs: [force, deflection]  # awaited each step (+ position_reference, force_reference with the grasp sequence)
+    lockstep_inputs: [force, position]  # awaited each step (+ position_reference, force_reference with the grasp sequence)
     reference: 0.0  # position reference until finger/position_reference publishes one [m]
-    start_subscribers: 1  # matched finger/position subscribers awaited before the first position (2 with a recorder)
+    start_subscribers: 1  # matched finger/actuation subscribers awaited before the first answer (2 with a recorder)
     duration: 0.0  # simulated time after which the node stops (0: never) [s]
     # --- position loop (piezo_force_control/control/position_loop.py) ---
     position_loop:
@@ -26,12 +28,6 @@ finger:
       antiwindup: true  # no integration while clamped and pushing further
       voltage_min: -100.0  # [V]
       voltage_max: 100.0  # [V]
-    # --- the object between the tips (reaction on the finger) ---
-    contact:
-      stiffness: 4000.0  # object stiffness ke (flexible preset; 0: no object) [N/m]
-      damping: 0.2  # object damping ce [N s/m]
-      gap: 0.0  # the force cantilever's object.gap [m]
-      force_threshold: 1.0e-05  # measured force above which the reaction is anchored to it [N]
     # --- the finger's piezo cantilever (same blocks as config/cantilever.yaml) ---
     sample_rate: 10000.0  # must equal the force cantilever's [Hz]
     seed: 1  # noise seed (not the cantilever's: independent sensor noise)

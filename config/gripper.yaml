@@ -2,7 +2,9 @@
 # each node's own params file (cantilever.yaml, finger.yaml, controller.yaml). SI units.
 cantilever:
   ros__parameters:
-    lockstep_inputs: [voltage, finger]  # the cantilever waits for the finger each step
+    lockstep_inputs: [voltage, finger]  # the cantilever waits for the finger's psi_f each step
+    paired_finger:  # the finger's tip simulated here, with the object (bringup sets a, b, sp from the finger's dynamics)
+      enabled: true
     object:
       gap: 1.0e-05  # the object is 10 um from the force cantilever's tip at rest [m]
 controller:
@@ -35,4 +37,4 @@ controller:
         probe_fraction: 0.25  # the fixed design squeezes to this share of the set-point first
 finger:
   ros__parameters:
-    lockstep_inputs: [force, deflection, position_reference, force_reference]
+    lockstep_inputs: [force, position, position_reference, force_reference]

@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = ['Topic', 'VOLTAGE', 'FORCE', 'DEFLECTION', 'FORCE_REFERENCE', 'FINGER_REFERENCE',
-           'FINGER_POSITION', 'TIP_LOAD', 'GRASP_PHASE', 'GRASP_RESULT', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
+           'FINGER_POSITION', 'FINGER_ACTUATION', 'TIP_LOAD', 'GRASP_PHASE', 'GRASP_RESULT', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
            'DATA_TOPICS', 'RECORDED_TOPICS', 'absolute', 'DATA_QOS_DEPTH', 'PHASE_QOS_DEPTH',
            'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV', 'GRASP_SERVICE',
            'RELEASE_SERVICE', 'ENABLE_SERVICE', 'VOLTAGE_DRIVERS', 'loop_node_name',
@@ -44,7 +44,11 @@ FORCE_REFERENCE = Topic('force/reference', 'std_msgs/msg/Float64', 'force set-po
 FINGER_REFERENCE = Topic('finger/position_reference', 'std_msgs/msg/Float64',
                          'finger tip set-point, m')
 FINGER_POSITION = Topic('finger/position', 'std_msgs/msg/Float64',
-                        'finger tip position, m')
+                        'finger tip position, m (simulated with the force cantilever\'s '
+                        'mechanics: the cantilever node publishes it)')
+FINGER_ACTUATION = Topic('finger/actuation', 'std_msgs/msg/Float64',
+                         "the finger piezo's static deflection psi_f held over the sample, "
+                         'm (the finger node; input of the paired mechanics)')
 TIP_LOAD = Topic('cantilever/tip_load', 'std_msgs/msg/Float64',
                  'a load hung at the tip (the weight test), N; simulation and identification')
 GRASP_PHASE = Topic('grasp/phase', 'std_msgs/msg/String',
@@ -58,13 +62,13 @@ DIAGNOSTICS = Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray',
 
 #: every topic of the contract
 TOPICS = (VOLTAGE, FORCE, DEFLECTION, FORCE_REFERENCE, FINGER_REFERENCE, FINGER_POSITION,
-          TIP_LOAD, GRASP_PHASE, GRASP_RESULT, CLOCK, DIAGNOSTICS)
+          FINGER_ACTUATION, TIP_LOAD, GRASP_PHASE, GRASP_RESULT, CLOCK, DIAGNOSTICS)
 #: the sampled signals of a recording (what identify, import and diagnose read)
 DATA_TOPICS = (VOLTAGE, FORCE, DEFLECTION, FORCE_REFERENCE, FINGER_REFERENCE,
                FINGER_POSITION, TIP_LOAD)
 #: what bringup's recorder records (the lockstep data, the phase, the clock, diagnostics)
 RECORDED_TOPICS = (VOLTAGE, FORCE, DEFLECTION, FORCE_REFERENCE, FINGER_REFERENCE,
-                   FINGER_POSITION, GRASP_PHASE, GRASP_RESULT, CLOCK, DIAGNOSTICS)
+                   FINGER_POSITION, FINGER_ACTUATION, GRASP_PHASE, GRASP_RESULT, CLOCK, DIAGNOSTICS)
 
 
 def absolute(topic: Topic | str, namespace: str = '') -> str:

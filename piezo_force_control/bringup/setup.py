@@ -25,7 +25,7 @@ from .. import contract
 from ..errors import InputError
 from ..params import load_params_sections
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
-from ..sim.gripper import FINGER_NODE_SPECS, contact_from_cantilever
+from ..sim.gripper import FINGER_NODE_SPECS, paired_finger_params
 
 __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
            'LOCKSTEP_TIMEOUT', 'MANAGED_ORDER']
@@ -153,9 +153,9 @@ class GripperSetup:
         """Flat parameters of ``node`` after files and overrides (node-only names too)."""
         out = _merged(self.files.get(node, []), node) if node in self.files else {}
         out.update(self.overrides.get(node, {}))
-        if node == 'finger':
-            out.update(contact_from_cantilever(self.params('cantilever')))
-            out.update(self.overrides.get('finger', {}))
+        if node == 'cantilever':     # the finger's tip is simulated with the cantilever
+            out.update(paired_finger_params(self.params('finger')))
+            out.update(self.overrides.get('cantilever', {}))
         return out
 
     def cantilever_plant_params(self) -> dict[str, Any]:
@@ -245,22 +245,23 @@ class GripperSetup:
         over: dict[str, Any] = {}
         if node == 'cantilever':
             # the first sample waits for its listeners: force (controller, finger,
-            # recorder), deflection (finger, recorder, the controller's object matching),
-            # /clock (the recorder): the nodes may start in any order
-            over = {'clock_mode': 'lockstep', 'lockstep_inputs': ['voltage', 'finger'],
-                    'start_timeout': 120.0, 'duration': self.sim_duration(),
-                    'lockstep_timeout': LOCKSTEP_TIMEOUT,
-                    'start_subscribers': 2 + rec,
-                    'start_deflection_subscribers': 1 + rec + self.matching,
-                    'start_clock_subscribers': int(rec)}
+            # recorder), deflection (recorder, the controller's object matching), the
+            # finger's tip (finger, recorder, matching), /clock (the recorder): the nodes
+            # may start in any order
+            over = dict(paired_finger_params(self.params('finger')))
+            over.update({'clock_mode': 'lockstep', 'lockstep_inputs': ['voltage', 'finger'],
+                         'start_timeout': 120.0, 'duration': self.sim_duration(),
+                         'lockstep_timeout': LOCKSTEP_TIMEOUT,
+                         'start_subscribers': 2 + rec,
+                         'start_deflection_subscribers': rec + self.matching,
+                         'start_finger_subscribers': 1 + rec + self.matching,
+                         'start_clock_subscribers': int(rec)})
         elif node == 'finger':
-            over = dict(contact_from_cantilever(self.params('cantilever')))
-            over.update({'clock_mode': 'lockstep',
-                         'start_subscribers': 1 + rec + self.matching,
-                         'lockstep_timeout': LOCKSTEP_TIMEOUT})
-            over['lockstep_inputs'] = (['force', 'deflection', 'position_reference',
+            over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
+                    'lockstep_timeout': LOCKSTEP_TIMEOUT}
+            over['lockstep_inputs'] = (['force', 'position', 'position_reference',
                                         'force_reference'] if self.grasp
-                                       else ['force', 'deflection'])
+                                       else ['force', 'position'])
         elif node == 'controller':
             over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
                     'start_force_subscribers': 2 + rec}

@@ -8,7 +8,8 @@ contract between the two.
 
 Per sample period, with the voltage u_k held (zero-order hold) over [t_k, t_k + T):
 delay -> amplifier (limits, bandwidth, slew) -> Bouc-Wen hysteresis (exact in U) ->
-creep (exact) -> thermal gain -> cantilever modes + micro-object (exact ZOH, in contact
+creep (exact) -> thermal gain (:func:`actuate`, the front end) -> cantilever modes +
+micro-object, and with the ``paired_finger`` block the finger's tip (exact ZOH, in contact
 or free) -> unilateral contact switching -> acquisition latency (the state at
 t_k - latency, exact) -> sensors (filter, offset, noise, resolution).
 The measurement at t_k is taken just before u_k is applied.
@@ -60,31 +61,33 @@ P_DELAY_N = 38
 P_SP = 39
 P_SUBSTEPS = 40    # sub-steps of the sample in which the object is first touched
 P_LAT_ON = 41      # 1.0: the sensors see the state at t_k - latency (sub[4:8])
-P_SIZE = 42
+P_PAIRED = 42      # 1.0: the finger's tip is a mode of the state (paired_finger block)
+P_SIZE = 43
 
 # --- z: state ----------------------------------------------------------------------
-Z_MECH = 0         # 4 slots: x1, v1, x2, v2 (modal deflections and rates)
-Z_C = 4            # object compression, m
-Z_CD = 5           # object compression rate, m/s
-Z_H = 6            # Bouc-Wen state h, V
-Z_UPREV = 7        # voltage applied over the last period, V
-Z_CREEP = 8        # 4 slots, m
-Z_UAMP = 12        # amplifier output state, V
-Z_YF_F = 13        # force sensor filter state, N
-Z_YF_D = 14        # deflection sensor filter state, m
-Z_OFF_F = 15       # force sensor offset, N
-Z_OFF_D = 16       # deflection sensor offset, m
-Z_PSI = 17         # held static deflection psi, m
-Z_FEXT = 18        # held external tip force, N
-Z_QG = 19          # held finger position minus gap, m
-Z_FNL = 20         # held contact-nonlinearity force, N
-Z_CONTACT = 21     # 1.0 in contact
-Z_FM = 22          # true manipulation force at the current time, N
-Z_TIME = 23        # current time t_k, s
-Z_DELAY_I = 24     # ring-buffer index
-Z_LAT_D = 25       # deflection at t_k - latency, m
-Z_LAT_F = 26       # manipulation force at t_k - latency, N
-Z_SIZE = 27
+Z_MECH = 0         # 6 slots: x1, v1, x2, v2 (modal deflections and rates), y, y' (the
+                   # paired finger's tip minus the gap, and its rate; unused unpaired)
+Z_C = 6            # object compression, m
+Z_CD = 7           # object compression rate, m/s
+Z_H = 8            # Bouc-Wen state h, V
+Z_UPREV = 9        # voltage applied over the last period, V
+Z_CREEP = 10       # 4 slots, m
+Z_UAMP = 14        # amplifier output state, V
+Z_YF_F = 15        # force sensor filter state, N
+Z_YF_D = 16        # deflection sensor filter state, m
+Z_OFF_F = 17       # force sensor offset, N
+Z_OFF_D = 18       # deflection sensor offset, m
+Z_PSI = 19         # held static deflection psi, m
+Z_FEXT = 20        # held external tip force, N
+Z_QG = 21          # held finger input minus gap (position, or paired: its psi), m
+Z_FNL = 22         # held contact-nonlinearity force, N
+Z_CONTACT = 23     # 1.0 in contact
+Z_FM = 24          # true manipulation force at the current time, N
+Z_TIME = 25        # current time t_k, s
+Z_DELAY_I = 26     # ring-buffer index
+Z_LAT_D = 27       # deflection at t_k - latency, m
+Z_LAT_F = 28       # manipulation force at t_k - latency, N
+Z_SIZE = 29
 
 # --- out: one column per sample ----------------------------------------------------------
 O_FORCE = 0        # measured force, N
@@ -94,7 +97,8 @@ O_DEFL_TRUE = 3    # true deflection delta, m
 O_CONTACT = 4      # 1.0 in contact
 O_VOLTAGE = 5      # voltage applied over the period before this sample, V
 O_PSI = 6          # static deflection psi(U) held over that period, m
-O_SIZE = 7
+O_FINGER = 7       # finger tip position, m (paired: the simulated tip; else the input)
+O_SIZE = 8
 
 
 @numba.njit(cache=True, inline='always')
@@ -170,30 +174,61 @@ def measure(p, wv, z, noise_f, noise_d, out, k):
     out[O_CONTACT, k] = z[Z_CONTACT]
     out[O_VOLTAGE, k] = z[Z_UPREV]
     out[O_PSI, k] = z[Z_PSI]
+    out[O_FINGER, k] = (z[Z_MECH + 4] if p[P_PAIRED] > 0.5 else z[Z_QG]) + p[P_GAP]
+
+
+#: offset of the held inputs in the ``work`` scratch (``work[0:W_IN]``: the state)
+W_IN = 6
+#: size of the ``work`` scratch: state slots + 4 inputs [psi, F_ext, finger - gap, F_nl]
+W_SIZE = W_IN + 4
 
 
 @numba.njit(cache=True, inline='always')
 def contact_force(kz, ku, z, m):
     """Manipulation force in contact: Fm = kz . mech_state + ku . inputs (N)."""
     f = 0.0
-    for j in range(4):
-        f += kz[j] * z[Z_MECH + j] + ku[j] * m[4 + j]
+    for j in range(4):          # (interleaved as the unpaired plant always summed)
+        f += kz[j] * z[Z_MECH + j] + ku[j] * m[W_IN + j]
+    for j in range(4, kz.shape[0]):
+        f += kz[j] * z[Z_MECH + j]
     return f
 
 
 @numba.njit(cache=True, inline='always')
 def _zoh_row(phi, gam, work, r):
-    """Row ``r`` of phi @ state + gam @ inputs (``work[0:4]``, ``work[4:8]``)."""
+    """Row ``r`` of phi @ state + gam @ inputs (``work[0:ns]``, ``work[W_IN:W_IN+4]``)."""
     acc = 0.0
-    for j in range(4):
-        acc += phi[r, j] * work[j] + gam[r, j] * work[4 + j]
+    for j in range(4):          # (interleaved as the unpaired plant always summed)
+        acc += phi[r, j] * work[j] + gam[r, j] * work[W_IN + j]
+    for j in range(4, phi.shape[0]):
+        acc += phi[r, j] * work[j]
     return acc
 
 
 @numba.njit(cache=True, inline='always')
 def _mech_step(phi, gam, work, z):
-    for r in range(4):
+    for r in range(phi.shape[0]):
         z[Z_MECH + r] = _zoh_row(phi, gam, work, r)
+
+
+@numba.njit(cache=True, inline='always')
+def _closure(p, wv, x, qg):
+    """How far the tips have closed on the object (its compression when in contact), m:
+    the deflection plus the finger (its simulated tip when paired, else the held input
+    ``qg``); ``x`` holds the state from ``Z_MECH`` (the kernel state or a scratch)."""
+    delta = wv[0] * x[0] + wv[1] * x[2]
+    if p[P_PAIRED] > 0.5:
+        return delta + x[4]
+    return delta + qg
+
+
+@numba.njit(cache=True, inline='always')
+def _closure_rate(p, wv, x):
+    """Rate of :func:`_closure`, m/s (the held finger input does not move)."""
+    rate = wv[0] * x[1] + wv[1] * x[3]
+    if p[P_PAIRED] > 0.5:
+        return rate + x[5]
+    return rate
 
 
 @numba.njit(cache=True, inline='always')
@@ -204,17 +239,23 @@ def _latent(sub, kz, ku, wv, z, work, contact, present):
     contact mode is the period's start's (a touch inside that fraction is not split)."""
     base = 6 if contact else 4
     phi, gam = sub[base], sub[base + 1]
-    x0 = _zoh_row(phi, gam, work, 0)
-    x1 = _zoh_row(phi, gam, work, 1)
-    x2 = _zoh_row(phi, gam, work, 2)
-    x3 = _zoh_row(phi, gam, work, 3)
-    z[Z_LAT_D] = wv[0] * x0 + wv[1] * x2
+    delta = 0.0
     f = 0.0
+    for r in range(phi.shape[0]):
+        x_r = _zoh_row(phi, gam, work, r)
+        f += kz[r] * x_r
+        if r == 0:
+            delta += wv[0] * x_r
+        elif r == 2:
+            delta += wv[1] * x_r
+    z[Z_LAT_D] = delta
     if present and contact:
-        f = (kz[0] * x0 + kz[1] * x1 + kz[2] * x2 + kz[3] * x3 + ku[0] * work[4]
-             + ku[1] * work[5] + ku[2] * work[6] + ku[3] * work[7])
+        for j in range(4):
+            f += ku[j] * work[W_IN + j]
         if f < 0.0:
             f = 0.0
+    else:
+        f = 0.0
     z[Z_LAT_F] = f
 
 
@@ -225,13 +266,14 @@ def _touch_step(p, sub, phi_os, wv, z, work, c0, cd0):
     Detected at the end of a free step, a touch would otherwise start with the object
     already compressed by up to a sample's relative travel (at 10 kHz and 0.25 mm/s on
     the rigid object: up to 2.5 mN, not physical). Re-run from the state at t_k
-    (``work[0:4]``, object ``c0``, ``cd0``) with the same held inputs, free until the
+    (``work[0:ns]``, object ``c0``, ``cd0``) with the same held inputs, free until the
     sub-step at which the tip meets the object, in contact after it: the compression
     at the touch is then at most a sub-step's travel. Returns whether the sample ends
     in contact.
     """
     n = int(p[P_SUBSTEPS])
-    qg = work[6]
+    qg = work[W_IN + 2]
+    ns = sub[0].shape[0]
     c, cd = c0, cd0
     contact = False
     for _ in range(n):
@@ -240,9 +282,8 @@ def _touch_step(p, sub, phi_os, wv, z, work, c0, cd0):
         else:
             _mech_step(sub[0], sub[1], work, z)
             c, cd = phi_os[0, 0] * c + phi_os[0, 1] * cd, phi_os[1, 0] * c + phi_os[1, 1] * cd
-            delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
-            contact = delta + qg - c >= 0.0
-        for j in range(4):
+            contact = _closure(p, wv, z[Z_MECH:], qg) - c >= 0.0
+        for j in range(ns):
             work[j] = z[Z_MECH + j]
     if not contact:
         z[Z_C] = c
@@ -251,12 +292,10 @@ def _touch_step(p, sub, phi_os, wv, z, work, c0, cd0):
 
 
 @numba.njit(cache=True, inline='always')
-def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, dbuf, work,
-            u_cmd, q, fext):
-    """Advance the state by one sample period with the voltage ``u_cmd`` (V) held.
-
-    ``work`` is scratch space of 8 floats (no allocation per sample); ``sub`` (the free
-    and contact phi, gamma) and ``phi_os`` (the object): a sub-step's, for the touch."""
+def actuate(p, z, dbuf, u_cmd):
+    """The piezo's front end over one period with ``u_cmd`` (V) held: delay, amplifier,
+    hysteresis, creep, thermal gain. Updates their states; returns the static deflection
+    psi held over the period, m (the mechanics' input; the paired finger's whole step)."""
     # transport delay (ring buffer of whole samples)
     n_delay = int(p[P_DELAY_N])
     if n_delay > 0:
@@ -293,6 +332,30 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, db
     psi = p[P_DP] * (u - h) + creep
     if p[P_THERM_ON] > 0.5:
         psi *= 1.0 + p[P_THERM_AMP] * (1.0 - math.exp(-z[Z_TIME] / p[P_THERM_TAU]))
+    return psi
+
+
+@numba.njit(cache=True)
+def actuate_only(p, z, dbuf, u_cmd):
+    """One period of the front end alone (:func:`actuate`), the clock moved on: the
+    paired finger, whose tip is a mode of the force cantilever's mechanics. Returns psi."""
+    psi = actuate(p, z, dbuf, u_cmd)
+    z[Z_PSI] = psi
+    z[Z_TIME] += p[P_T]
+    return psi
+
+
+@numba.njit(cache=True, inline='always')
+def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, dbuf, work,
+            u_cmd, q, fext):
+    """Advance the state by one sample period with the voltage ``u_cmd`` (V) held.
+
+    ``q`` (m) is the finger's position, or paired (``P_PAIRED``) its piezo's static
+    deflection psi_f: the finger's tip is then a mode of the state, pushed back by the
+    object. ``work`` is scratch space of ``W_SIZE`` floats (no allocation per sample);
+    ``sub`` (the free and contact phi, gamma) and ``phi_os`` (the object): a sub-step's,
+    for the touch."""
+    psi = actuate(p, z, dbuf, u_cmd)
     qg = q - p[P_GAP]
     contact = z[Z_CONTACT] > 0.5
     # nonlinear contact stiffness: correction force held over the period
@@ -300,21 +363,19 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, db
     if contact and p[P_CN_ON] > 0.5:
         c = max(z[Z_C], 0.0)
         fnl = p[P_KE] * c * ((c / p[P_CN_CREF]) ** (p[P_CN_EXP] - 1.0) - 1.0)
-    # work[0:4]: mechanical state before the step, work[4:8]: inputs held over it
-    for j in range(4):
+    # work[0:ns]: mechanical state before the step, work[W_IN:]: inputs held over it
+    for j in range(phi_f.shape[0]):
         work[j] = z[Z_MECH + j]
-    work[4] = psi
-    work[5] = fext
-    work[6] = qg
-    work[7] = fnl
+    work[W_IN] = psi
+    work[W_IN + 1] = fext
+    work[W_IN + 2] = qg
+    work[W_IN + 3] = fnl
     if p[P_LAT_ON] > 0.5:
         _latent(sub, kz, ku, wv, z, work, contact, p[P_OBJ_PRESENT] > 0.5)
     if contact:
         _mech_step(phi_c, gam_c, work, z)
     else:
         _mech_step(phi_f, gam_f, work, z)
-    delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
-    delta_rate = wv[0] * z[Z_MECH + 1] + wv[1] * z[Z_MECH + 3]
     fm = 0.0
     if p[P_OBJ_PRESENT] > 0.5:
         if not contact:
@@ -322,14 +383,12 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, db
             cd0 = z[Z_CD]
             z[Z_C] = phi_o[0, 0] * c0 + phi_o[0, 1] * cd0
             z[Z_CD] = phi_o[1, 0] * c0 + phi_o[1, 1] * cd0
-            contact = delta + qg - z[Z_C] >= 0.0
+            contact = _closure(p, wv, z[Z_MECH:], qg) - z[Z_C] >= 0.0
             if contact and p[P_SUBSTEPS] > 1.5:
                 contact = _touch_step(p, sub, phi_os, wv, z, work, c0, cd0)
-                delta = wv[0] * z[Z_MECH] + wv[1] * z[Z_MECH + 2]
-                delta_rate = wv[0] * z[Z_MECH + 1] + wv[1] * z[Z_MECH + 3]
         if contact:
-            z[Z_C] = delta + qg
-            z[Z_CD] = delta_rate
+            z[Z_C] = _closure(p, wv, z[Z_MECH:], qg)
+            z[Z_CD] = _closure_rate(p, wv, z[Z_MECH:])
             fm = contact_force(kz, ku, z, work)
             if fm < 0.0:          # an object cannot pull: contact is lost
                 contact = False

@@ -29,6 +29,7 @@ from .dynamics import CantileverDynamics
 from .hysteresis import BoucWenHysteresis
 from .micro_object import MicroObject
 from .noise import NoiseStream
+from .paired_finger import PairedFinger
 from .second_mode import SecondMode
 from .sensor import DeflectionSensor, ForceSensor
 from .sensor_dynamics import SensorDynamics
@@ -37,7 +38,7 @@ from .thermal_drift import ThermalDrift
 #: every block of the plant, in signal order
 BLOCKS: tuple[type[PhysicsBlock], ...] = (
     TransportDelay, VoltageAmplifier, BoucWenHysteresis, LinearCreep, ThermalDrift,
-    CantileverDynamics, SecondMode, MicroObject, ContactNonlinearity,
+    CantileverDynamics, SecondMode, MicroObject, PairedFinger, ContactNonlinearity,
     ForceSensor, DeflectionSensor, SensorDynamics, AcquisitionLatency,
 )
 
@@ -76,6 +77,9 @@ NODE_SPECS = (
     ParamSpec('start_deflection_subscribers', 0, '',
               'lockstep: subscribers the deflection publisher must see before the first '
               'sample', (non_negative,)),
+    ParamSpec('start_finger_subscribers', 0, '',
+              'lockstep: subscribers the finger-tip publisher (paired_finger) must see '
+              'before the first sample', (non_negative,)),
     ParamSpec('start_clock_subscribers', 0, '',
               'lockstep: subscribers the /clock publisher must see before the first sample '
               '(a recorder logging at sim time)', (non_negative,)),
@@ -123,6 +127,8 @@ class SimResult:
     voltage: np.ndarray
     psi: np.ndarray
     params: dict[str, Any] = field(default_factory=dict)
+    #: m, the finger's tip position (paired: simulated; else the position input held)
+    finger: np.ndarray | None = None
 
     @classmethod
     def from_columns(cls, t: np.ndarray, out: np.ndarray, params: dict) -> 'SimResult':
@@ -130,7 +136,7 @@ class SimResult:
         return cls(t=t, force=out[K.O_FORCE], deflection=out[K.O_DEFL],
                    force_true=out[K.O_FORCE_TRUE], deflection_true=out[K.O_DEFL_TRUE],
                    in_contact=out[K.O_CONTACT] > 0.5, voltage=out[K.O_VOLTAGE],
-                   psi=out[K.O_PSI], params=params)
+                   psi=out[K.O_PSI], params=params, finger=out[K.O_FINGER])
 
 
 def _no_noise() -> float:
@@ -258,47 +264,61 @@ class PlantConfig:
                              f'period ({T:.6g} s; whole periods are the delay block\'s), '
                              f'got {latency}')
         p[K.P_LAT_ON] = float(latency > 0.0)
+        finger = b['paired_finger']
+        p[K.P_PAIRED] = float(finger.enabled)
         self.p = p
         self._build_mechanics(T, dyn, b['second_mode'], ke, ce, me, obj.present,
-                              int(p[K.P_SUBSTEPS]), latency)
+                              int(p[K.P_SUBSTEPS]), latency,
+                              finger if finger.enabled else None)
 
     def _build_mechanics(self, T, dyn, mode2, ke, ce, me, present, substeps,
-                         latency=0.0) -> None:
+                         latency=0.0, finger=None) -> None:
         """Exact ZOH matrices of the cantilever modes, free and in contact (Eq. 4-6).
 
         State [x1, v1, x2, v2] (modal deflections), inputs [psi, F_ext, q - gap, F_nl].
         Each mode: a_i x_i'' + b_i x_i' + x_i = psi + sp (F_ext - Fm); delta = sum w_i x_i.
         In contact Fm = me c'' + ce c' + ke c + F_nl with c = delta + q - gap, solved for
-        Fm algebraically (the object's mass loads the modes).
+        Fm algebraically (the object's mass loads the modes). With the paired ``finger``
+        the state has its tip too, [.., y, y'] with y = q - gap, and the third input is
+        psi_f - gap: a_f y'' + b_f y' + y = psi_f - gap - sp_f Fm, c = delta + y (the
+        object's mass loads both tips).
         """
         sp = dyn['sp']
         a2, b2 = mode2.modal_coefficients()
         w2 = mode2['weight'] if mode2.enabled else 0.0
-        a = np.array([dyn['a'], a2])
-        bb = np.array([dyn['b'], b2])
-        w = np.array([1.0 - w2, w2])
-        A0 = np.zeros((4, 4))
-        Bp = np.zeros(4)
-        for i in range(2):
+        modes = [(dyn['a'], dyn['b'], 1.0 - w2, sp), (a2, b2, w2, sp)]   # a, b, w, s
+        if finger is not None:
+            modes.append((finger['a'], finger['b'], 1.0, finger['sp']))
+        ns = 2 * len(modes)
+        S = sum(w / a for a, b, w, s in modes[:2])
+        # (the expressions of the unpaired plant keep their order: the same numbers)
+        D = 1.0 + me * sp * S + (me * finger['sp'] / finger['a'] if finger else 0.0)
+        A0 = np.zeros((ns, ns))
+        Bp = np.zeros(ns)            # d/dt of the state per metre of a mode's input
+        compliance = np.zeros(ns)    # each row's elastic constant (Fm pushes back by it)
+        kz = np.zeros(ns)
+        for i, (a, b, w, s) in enumerate(modes):
             A0[2 * i, 2 * i + 1] = 1.0
-            A0[2 * i + 1, 2 * i] = -1.0 / a[i]
-            A0[2 * i + 1, 2 * i + 1] = -bb[i] / a[i]
-            Bp[2 * i + 1] = 1.0 / a[i]
-        B_free = np.zeros((4, 4))
-        B_free[:, 0] = Bp
-        B_free[:, 1] = sp * Bp
-        S = float(np.sum(w / a))
-        D = 1.0 + me * sp * S
-        kz = np.zeros(4)
-        for i in range(2):
-            kz[2 * i] = (-me * w[i] / a[i] + ke * w[i]) / D
-            kz[2 * i + 1] = (-me * w[i] * bb[i] / a[i] + ce * w[i]) / D
-        ku = np.array([me * S, me * S * sp, ke, 1.0]) / D
-        A_c = A0 - sp * np.outer(Bp, kz)
-        B_c = B_free - sp * np.outer(Bp, ku)
+            A0[2 * i + 1, 2 * i] = -1.0 / a
+            A0[2 * i + 1, 2 * i + 1] = -b / a
+            Bp[2 * i + 1] = 1.0 / a
+            compliance[2 * i:2 * i + 2] = s
+            kz[2 * i] = (-me * w / a + ke * w) / D
+            kz[2 * i + 1] = (-me * w * b / a + ce * w) / D
+        B_free = np.zeros((ns, 4))
+        B_free[:4, 0] = Bp[:4]                 # the force cantilever: psi, F_ext
+        B_free[:4, 1] = sp * Bp[:4]
+        B_free[4:, 2] = Bp[4:]                 # the finger: psi_f - gap
+        if finger is None:
+            ku = np.array([me * S, me * S * sp, ke, 1.0]) / D
+        else:
+            ku = np.array([me * S, me * S * sp, me / finger['a'], 1.0]) / D
+        A_c = A0 - np.outer(Bp, kz) * compliance[:, None]
+        B_c = B_free - np.outer(Bp, ku) * compliance[:, None]
         self.phi_f, self.gam_f = _zoh(A0, B_free, T)
         self.phi_c, self.gam_c = _zoh(A_c, B_c, T)
-        self.kz, self.ku, self.wv = kz, ku, w
+        self.kz, self.ku = kz, ku
+        self.wv = np.array([1.0 - w2, w2])
         self.phi_o = _object_relaxation(ke, ce, me, present, T)
         # the same over a sub-step: the sample of the first touch (micro_object.py); one
         # sub-step is the sample itself (the kernel does not sub-step then)
@@ -314,7 +334,10 @@ class PlantConfig:
             late = [*_zoh(A0, B_free, T - latency), *_zoh(A_c, B_c, T - latency)]
         else:
             late = [self.phi_f, self.gam_f, self.phi_c, self.gam_c]
-        self.sub = np.ascontiguousarray(np.stack(touch + late))
+        # one stack: the input matrices (ns x 4) padded to ns columns (the kernel reads 4)
+        width = max(ns, 4)
+        self.sub = np.ascontiguousarray(np.stack(
+            [np.pad(m, ((0, width - ns), (0, width - m.shape[1]))) for m in touch + late]))
 
     def kernel_coefficients(self) -> tuple[np.ndarray, ...]:
         return (self.p, self.phi_f, self.gam_f, self.phi_c, self.gam_c, self.kz, self.ku,
@@ -344,7 +367,7 @@ class CantileverPlant:
                  where: str = ''):
         self.config = PlantConfig(params, where)
         self._row = np.zeros((K.O_SIZE, 1))
-        self._work = np.zeros(8)
+        self._work = np.zeros(K.W_SIZE)
         self.reset(seed)
 
     # --- construction -----------------------------------------------------------------
@@ -386,6 +409,41 @@ class CantileverPlant:
     def in_contact(self) -> bool:
         return bool(self._z[K.Z_CONTACT] > 0.5)
 
+    @property
+    def paired(self) -> bool:
+        """The finger's tip is simulated here (``paired_finger``): the finger input of
+        :meth:`step` is then its piezo's static deflection psi_f, m."""
+        return self.config['paired_finger'].enabled
+
+    @property
+    def finger_tip(self) -> float:
+        """The finger's tip position at the current time, m (see ``SimResult.finger``)."""
+        return float(self._row[K.O_FINGER, 0])
+
+    # --- the front end alone (a paired finger's own piezo) -----------------------------
+    def actuate(self, voltage: float) -> float:
+        """Hold ``voltage`` (V) over one period through the piezo's front end only
+        (delay, amplifier, hysteresis, creep, thermal gain) and move the clock on; returns
+        the static deflection psi held over the period, m. For a finger whose tip another
+        plant simulates (``paired_finger``): its mechanics here are not stepped."""
+        if not math.isfinite(voltage):
+            raise InputError(f'non-finite plant input: voltage={voltage}')
+        c = self.config
+        return K.actuate_only(c.p, self._z, self._dbuf, float(voltage))
+
+    def sense(self, deflection: float) -> PlantSample:
+        """The sensors' reading of a tip deflection ``deflection`` (m) given from outside
+        (the paired finger's tip, simulated by the force cantilever): one noise draw, as
+        :meth:`step`'s measurement. Only for a plant without second mode or acquisition
+        latency (their states would not follow the given deflection)."""
+        c = self.config
+        z = self._z
+        z[K.Z_MECH] = deflection
+        z[K.Z_MECH + 1:K.Z_MECH + 6] = 0.0
+        draw_f, draw_d = self._noise_draws()
+        K.measure(c.p, c.wv, z, draw_f(), draw_d(), self._row, 0)
+        return self.measure()
+
     # --- state ------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> PlantSample:
         """Back to rest at t = 0 (object touching when gap = 0); returns the first sample."""
@@ -398,6 +456,8 @@ class CantileverPlant:
         obj = self.config['object']
         z[K.Z_CONTACT] = 1.0 if (obj.present and obj['gap'] <= 0.0) else 0.0
         z[K.Z_QG] = -obj['gap']
+        if self.config['paired_finger'].enabled:
+            z[K.Z_MECH + 4] = -obj['gap']      # the finger's tip at rest, minus the gap
         self._z = z
         self._dbuf = np.zeros(max(1, int(self.config.p[K.P_DELAY_N])))
         draw_f, draw_d = self._noise_draws()
@@ -431,8 +491,10 @@ class CantileverPlant:
              tip_force: float = 0.0) -> PlantSample:
         """Hold ``voltage`` (V) over one period; returns the measurement at the new time.
 
-        ``finger_position`` (m) moves the object toward the tip; ``tip_force`` (N) is an
-        external load at the tip (the weight test). Non-finite inputs are refused.
+        ``finger_position`` (m) moves the object toward the tip (:attr:`paired`: it is
+        the finger piezo's static deflection psi_f, m, and the tip is simulated);
+        ``tip_force`` (N) is an external load at the tip (the weight test). Non-finite
+        inputs are refused.
         """
         if not (math.isfinite(voltage) and math.isfinite(finger_position)
                 and math.isfinite(tip_force)):
@@ -525,6 +587,10 @@ class PlantRun:
     def deflection(self, k: int) -> float:
         """Measured deflection at t_k, m."""
         return self.out[K.O_DEFL, k]
+
+    def finger_tip(self, k: int) -> float:
+        """The finger's tip position at t_k, m (paired: simulated)."""
+        return self.out[K.O_FINGER, k]
 
     def step(self, k: int, voltage: float, finger_position: float = 0.0,
              tip_force: float = 0.0) -> float:

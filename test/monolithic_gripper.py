@@ -76,3 +76,33 @@ def squeeze(stiffness: float, damping: float, mass: float, controller, *,
         x = phi @ x + gam @ psi
     out['t'] = np.arange(steps) * T
     return out
+
+
+def pressed(stiffness: float, damping: float, voltage_cantilever: np.ndarray,
+            voltage_finger: np.ndarray) -> np.ndarray:
+    """Open loop: both piezos driven by the given voltages (V, one per sample) with the
+    object between the tips from t = 0 (gap 0, massless), kept pressed. Returns Fm at
+    t_k (N) from this reference's own mechanics; the piezos' psi as in :func:`squeeze`."""
+    setup = GripperSetup.default(object_preset='none')
+    pc = CantileverPlant({**setup.cantilever_plant_params(), 'object.preset': 'none'})
+    pf = Finger(setup.finger_params()).plant         # the finger's piezo (its psi)
+    psi_c = pc.simulate(voltage_cantilever)
+    psi_f = pf.simulate(voltage_finger)
+    # psi over period k is the one the sample after it reports (O_PSI: the period before)
+    psi = np.stack([np.append(psi_c.psi[1:], pc.measure().psi),
+                    np.append(psi_f.psi[1:], pf.measure().psi)])
+    a, b, sp = (pc.params[f'dynamics.{f}'] for f in ('a', 'b', 'sp'))
+    af, bf, spf = (pf.params[f'dynamics.{f}'] for f in ('a', 'b', 'sp'))
+    ke, ce = stiffness, damping
+    A = np.array([[0.0, 1.0, 0.0, 0.0],
+                  [(-1 - sp * ke) / a, (-b - sp * ce) / a, -sp * ke / a, -sp * ce / a],
+                  [0.0, 0.0, 0.0, 1.0],
+                  [-spf * ke / af, -spf * ce / af, (-1 - spf * ke) / af, (-bf - spf * ce) / af]])
+    B = np.array([[0.0, 0.0], [1.0 / a, 0.0], [0.0, 0.0], [0.0, 1.0 / af]])
+    phi, gam = _zoh(A, B, pc.sample_period)
+    x = np.zeros(4)
+    force = np.empty(psi.shape[1])
+    for k in range(psi.shape[1]):
+        force[k] = ke * (x[0] + x[2]) + ce * (x[1] + x[3])
+        x = phi @ x + gam @ psi[:, k]
+    return force

@@ -46,30 +46,58 @@ def test_position_loop_margins_and_limits():
         PositionLoop(T, {'position_loop.voltage_max': -200.0})
 
 
+class _FreeTip:
+    """The finger's tip alone, the test's own: ``a q'' + b q' + q = psi - sp F`` over a
+    sample with psi and the load F held (exact ZOH), from the finger's dynamics.*."""
+
+    def __init__(self, params):
+        import scipy.linalg
+        a, b, self.sp = params['dynamics.a'], params['dynamics.b'], params['dynamics.sp']
+        block = np.zeros((3, 3))
+        block[:2, :2] = [[0.0, 1.0], [-1.0 / a, -b / a]]
+        block[1, 2] = 1.0 / a
+        e = scipy.linalg.expm(block * T)
+        self.phi, self.gam = e[:2, :2], e[:2, 2]
+        self.x = np.zeros(2)
+
+    @property
+    def q(self) -> float:
+        return float(self.x[0])
+
+    def advance(self, psi: float, load: float = 0.0) -> None:
+        self.x = self.phi @ self.x + self.gam * (psi - self.sp * load)
+
+
 def test_free_finger_tracks_a_step_without_ringing_and_rejects_its_load():
     finger = Finger(GripperSetup.default(object_preset='none').finger_params())
+    tip = _FreeTip(finger.plant.params)
+
+    def step(reference, load=0.0, force_reference=0.0):
+        tip.advance(finger.step(tip.q, reference, load, force_reference), load)
+
     n = 600
     q = np.empty(n)
     for k in range(n):
-        q[k] = finger.position
-        finger.step(5e-6 if k >= 100 else 0.0, 0.0, -1.0)
+        q[k] = tip.q
+        step(5e-6 if k >= 100 else 0.0)
     after = q[100:]
     # the notch: a 5 um step settles within 5 ms and does not ring the 732 Hz resonance
     assert np.max(after) < 5e-6 * 1.05
     settled = np.nonzero(np.abs(after - 5e-6) > 0.02 * 5e-6)[0]
     assert settled[-1] * T < 5e-3
     assert abs(q[-1] - 5e-6) < 2e-8
+    assert finger.position == q[-1]                    # what the finger sensed last
     # a tip load with its feedforward (force set-point > 0): the finger holds
     for k in range(300):
-        finger.step(5e-6, 8e-3 if k >= 10 else 0.0, -1.0, force_reference=8e-3)
-    assert abs(finger.position - 5e-6) < 2e-7
+        step(5e-6, 8e-3 if k >= 10 else 0.0, force_reference=8e-3)
+    assert abs(tip.q - 5e-6) < 2e-7
     # voltage limits: a reference out of reach saturates, and the loop recovers
     for _ in range(300):
-        finger.step(1e-3, 0.0, -1.0)
+        step(1e-3)
     assert finger.loop.voltage == 100.0 and finger.loop.saturated_samples > 0
     for _ in range(600):
-        finger.step(5e-6, 0.0, -1.0)
-    assert abs(finger.position - 5e-6) < 1e-7          # anti-windup: no long excursion
+        step(5e-6)
+    assert abs(tip.q - 5e-6) < 1e-7          # anti-windup: no long excursion
 
 
 # --- the sequencer alone ------------------------------------------------------------------
@@ -203,9 +231,10 @@ def test_grasp_in_process_reaches_8mN_without_overshoot(preset, controller_facto
 
 
 def test_stiff_surprise_aborts_and_opens(controller_factory):
-    # a fragile object (max_force 0.3 mN): the finger's press after the touch exceeds it
+    # a fragile object (max_force 0.2 mN): the finger's press after the touch (0.25 mN on
+    # the rigid object: the finger lags its approach ramp) exceeds it
     setup = GripperSetup.default(object_preset='rigid', overrides={'controller': {
-        'grasp.max_force': 3e-4, 'grasp.force_setpoint': 2e-4,
+        'grasp.max_force': 2e-4, 'grasp.force_setpoint': 1.5e-4,
         'grasp.analysis.frequencies': [0.0]}})
     result, seq = run_in_process(setup, controller_factory(), steps=1500)
     assert seq.phase == 'aborted' and 'max_force' in seq.reason and 'settle' in seq.reason
@@ -222,8 +251,8 @@ def test_stiff_surprise_aborts_and_opens(controller_factory):
 
 
 def test_coupling_converges_to_the_fine_step_solution():
-    """The exchanged finger/object coupling at 10 kHz against the same physics at 100 kHz:
-    a finger pressing the object against the force cantilever at rest."""
+    """The paired tips at 10 kHz against the same physics at 100 kHz: a finger pressing
+    the object against the force cantilever at rest (the touch is sub-stepped)."""
     finals, touches = {}, {}
     for rate in (1e4, 1e5):
         for preset in ('flexible', 'rigid'):
@@ -251,19 +280,14 @@ def test_coupling_converges_to_the_fine_step_solution():
         assert touches[preset, 1e4] == pytest.approx(touches[preset, 1e5], rel=0.15), touches
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason='issue 14, open: the finger/force-cantilever exchange '
-                   'once per sample diverges on lightly damped objects at 10 kHz (a '
-                   'simulator defect, not the controller: the same press is stable at '
-                   '100 kHz, and the force loop alone against a fixed finger is not '
-                   'affected); the fix needs the two tips\' contact mechanics integrated '
-                   'in one place')
-@pytest.mark.parametrize('stiffness, damping, mass', [(1e4, 0.1, 1e-8), (4e3, 0.05, 1e-8)])
+@pytest.mark.parametrize('stiffness, damping, mass', [
+    (1e4, 0.1, 1e-8), (4e3, 0.05, 1e-8), (3e2, 0.01, 1e-9), (1e5, 0.0, 1e-7)])
 def test_coupling_stays_stable_on_a_lightly_damped_object(stiffness, damping, mass):
     """A finger pressing a lightly damped object (between the presets: the sweep's damping
     is 3.5x higher at 10 kN/m) against the force cantilever at rest, no force loop: the
-    10 kHz coupling must settle where the 100 kHz one does (measured today: 10 kN/m
-    diverges to 1e15 N at 10 kHz, 0.49 mN at 100 kHz; 4 kN/m rings at 1.2 +- 2.6 mN
-    against 0.46 mN)."""
+    10 kHz gripper settles where the 100 kHz one does. (With the tips integrated apart and
+    exchanged once per sample, until issue 14: 10 kN/m diverged to 1e15 N at 10 kHz,
+    0.49 mN at 100 kHz; 4 kN/m rang at 1.2 +- 2.6 mN against 0.46 mN.)"""
     finals, spread = {}, {}
     for rate in (1e4, 1e5):
         setup = GripperSetup.default(object_preset='custom', overrides={
@@ -287,14 +311,41 @@ def test_coupling_stays_stable_on_a_lightly_damped_object(stiffness, damping, ma
     assert spread[1e4] < 0.01 * finals[1e5], spread
 
 
+@pytest.mark.parametrize('stiffness, damping', [(3e2, 0.01), (4e3, 0.2), (1e4, 0.1),
+                                               (1e5, 0.0)])
+def test_paired_mechanics_equal_an_independent_two_tip_reference(stiffness, damping):
+    """The package's paired plant (kernel, paired_finger block) against the reference's own
+    equations and discretization, both piezos driven open loop, the object pressed from t
+    = 0: the same force to rounding (a mistake in the kernel's coupling terms, a sign, a
+    wrong compliance, shows at the 1e-3 level at once)."""
+    from monolithic_gripper import pressed
+    n = 3000
+    t = np.arange(n) * T
+    u_c = 10.0 * np.sin(2 * np.pi * 40.0 * t) - 5.0 * (t > 0.1)
+    u_f = 50.0 + 15.0 * np.sin(2 * np.pi * 7.0 * t) + 20.0 * (t > 0.2)
+    reference = pressed(stiffness, damping, u_c, u_f)
+    setup = GripperSetup.default(object_preset='custom', gap=0.0, overrides={'cantilever': {
+        'object.stiffness': stiffness, 'object.damping': damping, 'object.mass': 0.0}})
+    plant = CantileverPlant(setup.cantilever_plant_params())
+    finger = Finger(setup.finger_params()).plant
+    force = np.empty(n)
+    for k in range(n):
+        force[k] = plant.measure().force_true
+        plant.step(u_c[k], finger.actuate(u_f[k]))
+    assert np.min(reference[50:]) > 1e-3                # pressed throughout: no loss
+    scale = np.max(np.abs(reference))
+    np.testing.assert_allclose(force, reference, rtol=0, atol=1e-11 * scale)   # measured: 1e-15 to 4e-13
+
+
 @pytest.mark.parametrize('stiffness, damping, mass', [
     (3.0e2, 0.07, 1e-9), (4.0e3, 0.2, 1e-6), (1.0e5, 1.0, 1e-7),      # the presets
     (1e4, 0.1, 1e-8), (4e3, 0.05, 1e-8), (1e3, 0.02, 1e-9), (3e2, 0.01, 1e-9),
     (1e5, 0.1, 1e-7), (1e5, 0.0, 1e-7)])
 def test_controllers_squeeze_any_object_when_both_tips_are_integrated_together(
         controller_factory, stiffness, damping, mass):
-    """The defect above is the exchange's, not the controllers': integrated together
-    (test/monolithic_gripper.py, an independent reference of the two tips and the object),
+    """The controllers on an independent reference of the gripper's mechanics
+    (test/monolithic_gripper.py: the two tips and the object in one system, written apart
+    from the package's kernel),
     the H-infinity design and the finger's loop with its load feedforward squeeze every
     object without overshoot, the lightly damped and undamped ones included (measured:
     -0.03 to -0.2 %, i.e. none); without the feedforward the finger yields and the force

@@ -50,8 +50,10 @@ def test_matched_squeeze_is_robust_to_the_piezo_gain(bank, preset, alpha):
 
 
 def test_stiff_objects_keep_the_fixed_design(bank):
-    _, decision = grasp(bank, 2.0e4, 0.5, 1e-7)
+    _, decision = grasp(bank, 5.0e4, 0.5, 1e-7)
     assert decision['design_stiffness'] is None        # se < 2.5 % of sp: Eq. 17 holds
+    _, decision = grasp(bank, 2.0e4, 0.5, 1e-7)        # se 2.6 % of sp: matched
+    assert decision['design_stiffness'] is not None
 
 
 def test_infeasible_setpoint_is_lowered_before_the_squeeze_with_the_voltage_it_needs(bank):
@@ -95,10 +97,13 @@ def test_a_soft_object_is_matched_at_the_touch_and_a_1_mN_step_meets_the_specs(b
 
 
 def test_stiffer_objects_are_left_to_the_squeeze_probe(bank):
-    """The press cannot resolve the flexible object (0.05 um of compression): the
-    decision waits for the squeeze, as without the press."""
+    """The press cannot resolve the rigid object (2 nm of compression): the decision waits
+    for the squeeze, as without the press. The flexible one (0.05 um) it resolves since
+    the tips are simulated together (the exchange's ring at the touch blurred it)."""
+    _, decision = grasp(bank, *OBJECT_PRESETS['rigid'])
+    assert not decision['at_touch'] and decision['design_stiffness'] is None
     _, decision = grasp(bank, *OBJECT_PRESETS['flexible'])
-    assert not decision['at_touch'] and decision['design_stiffness'] is not None
+    assert decision['at_touch'] and decision['design_stiffness'] is not None
 
 
 def test_bank_is_cached_between_runs_and_a_changed_parameter_misses(tmp_path):

@@ -219,6 +219,15 @@ class PositionLoop:
         self.saturated = False
         self.saturated_samples = 0
 
+    def engage_load_feedforward(self, load: float) -> None:
+        """Bumpless start of the load feedforward with the load ``load`` (N) already on
+        the tip: the integral action, which has been compensating it, gives up the
+        feedforward's share, so the voltage does not jump. (Without: the compensation
+        counted twice, the finger lunged by sp F, and a 0.25 mN press on the rigid object
+        rose to 0.33 mN at a 0.2 mN set-point's step, measured.)"""
+        if load - load == 0.0:
+            self.integral -= self._fl * load
+
     def integral_gain_squeezing(self, samples: int) -> float:
         """The integral action's share ``samples`` samples after the squeeze began (0: not
         squeezing, 1): ``squeeze_integral_gain``, ramped to 1 over ``squeeze_ramp_time``."""

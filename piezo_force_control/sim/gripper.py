@@ -190,7 +190,8 @@ class Finger:
         Notes
         -----
         Squeezing (``force_reference > 0``), the load feedforward of the position loop
-        compensates the reaction ``force``: the force cantilever, regulated, acts as a
+        (engaged bumplessly: :meth:`PositionLoop.engage_load_feedforward`) compensates the
+        reaction ``force``: the force cantilever, regulated, acts as a
         force source and the finger, its load compensated and its integrator removing
         the rest (the feedforward's gain is off by up to ~18 % with the hysteresis), as
         the fixed jaw of the paper's experiment (without the feedforward the force
@@ -211,6 +212,8 @@ class Finger:
             self._sample = self.plant.sense(tip)
         squeezing = force_reference > 0.0
         self._squeezed = self._squeezed + 1 if squeezing else 0
+        if self._squeezed == 1:
+            self.loop.engage_load_feedforward(force)
         voltage = self.loop.step(self._sample.deflection, reference,
                                  force if squeezing else 0.0,
                                  self.loop.integral_gain_squeezing(self._squeezed))

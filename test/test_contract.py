@@ -148,6 +148,25 @@ def test_cantilever_node_is_wired_by_the_contract(ros_context):
 
 
 @pytest.mark.ros
+def test_paired_cantilever_simulates_the_fingers_tip_by_the_contract(ros_context):
+    """In the gripper (paired_finger) the cantilever publishes the finger's tip and is
+    driven by the finger's psi_f, not by its position."""
+    from rclpy.parameter import Parameter
+
+    from piezo_force_control.nodes.cantilever import CantileverNode
+    node = CantileverNode(context=ros_context, namespace=NAMESPACE, parameter_overrides=[
+        Parameter('paired_finger.enabled', value=True)])
+    try:
+        published, subscribed = _wiring(node)
+    finally:
+        node.destroy_node()
+    assert published == _expected(contract.FORCE, contract.DEFLECTION, contract.CLOCK,
+                                  contract.FINGER_POSITION, contract.DIAGNOSTICS)
+    assert subscribed == _expected(contract.VOLTAGE, contract.FINGER_ACTUATION,
+                                   contract.TIP_LOAD)
+
+
+@pytest.mark.ros
 def test_finger_node_is_wired_by_the_contract(ros_context):
     from piezo_force_control.nodes.finger import FingerNode
     node = FingerNode(context=ros_context, namespace=NAMESPACE)
@@ -155,8 +174,8 @@ def test_finger_node_is_wired_by_the_contract(ros_context):
         published, subscribed = _wiring(node)
     finally:
         node.destroy_node()
-    assert published == _expected(contract.FINGER_POSITION, contract.DIAGNOSTICS)
-    assert subscribed == _expected(contract.FORCE, contract.DEFLECTION,
+    assert published == _expected(contract.FINGER_ACTUATION, contract.DIAGNOSTICS)
+    assert subscribed == _expected(contract.FORCE, contract.FINGER_POSITION,
                                    contract.FINGER_REFERENCE, contract.FORCE_REFERENCE)
 
 

@@ -193,7 +193,8 @@ def test_bringup_cli_composed_and_bad_input(tmp_path, capfd):
 
 
 def test_finger_node_wall_clock_mode_follows_its_reference(launcher, ros_node):
-    """Hardware-like: no lockstep, a timer at the sample rate on the latest values."""
+    """Hardware-like: no lockstep, a timer at the sample rate on the latest values (the
+    tip simulated by a wall-clock cantilever, paired, without an object)."""
     import time
 
     from std_msgs.msg import Float64
@@ -201,8 +202,13 @@ def test_finger_node_wall_clock_mode_follows_its_reference(launcher, ros_node):
     from piezo_force_control.nodes._running import spin_until, wait_for_matched
     from piezo_force_control.bringup.setup import config_path
     proc = launcher.start('finger', params_file=config_path('finger.yaml'),
-                          parameters={'clock_mode': 'wall', 'contact.stiffness': 0.0})
+                          parameters={'clock_mode': 'wall'})
+    tips = launcher.start('cantilever', params_file=config_path('cantilever.yaml'),
+                          parameters={'clock_mode': 'wall', 'paired_finger.enabled': True,
+                                      'object.preset': 'none', 'start_timeout': 0.0,
+                                      'voltage_drivers': ['*']})
     assert proc.wait_for_output('finger ready: wall', 60), proc.output()[-2000:]
+    assert tips.wait_for_output('cantilever ready: wall', 60), tips.output()[-2000:]
     seen = []
     ros_node.create_subscription(Float64, 'finger/position',
                                  lambda m: seen.append((time.monotonic(), m.data)), 100)

@@ -309,9 +309,10 @@ class GripperSetup:
         grasp = self.grasp
         mat = 1 if self.matching else 0       # the controller's matcher listens too
         want = {contract.FORCE.name: (1, 2 + rec),
-                contract.DEFLECTION.name: (1, 1 + rec + mat),
+                contract.DEFLECTION.name: (1, rec + mat),
                 contract.VOLTAGE.name: (1, 1 + rec),
                 contract.FINGER_POSITION.name: (1, 1 + rec + mat),
+                contract.FINGER_ACTUATION.name: (1, 1 + rec),
                 # (the controller listens to /clock only while no force sample comes: it
                 # unsubscribes 1 000 samples into the run, before a probe on a loaded
                 # machine may have seen it; the cantilever's start waits for the rest)

@@ -3,22 +3,26 @@
 
 Topics (relative names, so a namespace or remap moves them):
 
-- subscribes ``cantilever/voltage`` (std_msgs/Float64, V) and, with ``finger`` in
-  ``lockstep_inputs``, ``finger/position`` (std_msgs/Float64, m);
+- subscribes ``cantilever/voltage`` (std_msgs/Float64, V) and the finger: with
+  ``paired_finger`` (the gripper: the finger's tip simulated here, with the object)
+  ``finger/actuation`` (std_msgs/Float64, m: the finger piezo's psi_f), else
+  ``finger/position`` (std_msgs/Float64, m: where the object's far side is); with
+  ``finger`` in ``lockstep_inputs`` each step waits for it;
 - subscribes ``cantilever/tip_load`` (std_msgs/Float64, N): an external load at the tip
   (the weight test of the identification), latest finite value held, default 0; it is
   not a lockstep input (send it before the voltage it should accompany);
 - publishes ``cantilever/force`` (geometry_msgs/WrenchStamped: Fm on ``wrench.force.x``,
   N; ``header.stamp`` = sample time), ``cantilever/deflection`` (std_msgs/Float64, m),
+  with ``paired_finger`` ``finger/position`` (std_msgs/Float64, m: the finger's tip),
   ``/clock`` (rosgraph_msgs/Clock, lockstep only) and ``/diagnostics``.
 
 Clock modes (``clock_mode``):
 
 ``lockstep``
-    Sim time. Sample k (time t_k) goes out as /clock, deflection, force, in that order
-    (/clock first: a recorder logs what follows at t_k; force last: a reader that
-    answers the force has the deflection of the same sample already); then the node
-    waits for the voltage answering it, u_k, steps the plant over [t_k, t_k + T) and
+    Sim time. Sample k (time t_k) goes out as /clock, deflection, finger tip (paired),
+    force, in that order (/clock first: a recorder logs what follows at t_k; force last:
+    a reader that answers the force has the rest of the same sample already); then the
+    node waits for the voltage answering it, u_k (and the finger's psi_f,k), steps the plant over [t_k, t_k + T) and
     publishes sample k+1. If u_k has not come within
     ``lockstep_timeout`` (wall s), it steps with the last valid voltage ("missing"). A
     voltage sent (DDS source time) before the sample it would answer was published
@@ -183,8 +187,13 @@ class CantileverNode(ManagedNode):
         else:
             self.voltage_sub = AttributedSubscription(self, Float64, contract.VOLTAGE.name,
                                                       DATA_QOS, self._on_attributed_voltage)
-        self.finger_sub = self.create_subscription(Float64, contract.FINGER_POSITION.name,
+        # the gripper: the finger's tip is simulated here; the finger node drives it
+        self.paired = self.plant.paired
+        finger_topic = contract.FINGER_ACTUATION if self.paired else contract.FINGER_POSITION
+        self.finger_sub = self.create_subscription(Float64, finger_topic.name,
                                                    self._on_finger, DATA_QOS, raw=True)
+        self.finger_tip_pub = (self.create_publisher(Float64, contract.FINGER_POSITION.name,
+                                                     DATA_QOS) if self.paired else None)
         self.tip_load_sub = self.create_subscription(Float64, contract.TIP_LOAD.name,
                                                      self._on_tip_load, DATA_QOS, raw=True)
 
@@ -212,6 +221,10 @@ class CantileverNode(ManagedNode):
                              f'{", ".join(LOCKSTEP_INPUTS)}, got {inputs!r}')
 
     def _reconfigure_plant(self, changes: dict) -> None:
+        if 'paired_finger.enabled' in changes and \
+                bool(changes['paired_finger.enabled']) != self.paired:
+            raise InputError(f'{self.get_name()}: paired_finger.enabled: fixed while running '
+                             f'(it chooses the finger\'s topics)')
         old_rate = self.plant.params['sample_rate']
         self.plant.reconfigure(changes, where=self.get_name())   # or InputError
         if self.mode == 'wall' and self._timer is not None and \
@@ -248,6 +261,9 @@ class CantileverNode(ManagedNode):
         if max(force, deflection) < max(1, int(node['start_subscribers'])):
             return False
         if deflection < int(node['start_deflection_subscribers']):
+            return False
+        if self.finger_tip_pub is not None and self.finger_tip_pub.get_subscription_count() \
+                < int(node['start_finger_subscribers']):
             return False
         if self.clock_pub is not None and \
                 self.clock_pub.get_subscription_count() < int(node['start_clock_subscribers']):
@@ -298,6 +314,8 @@ class CantileverNode(ManagedNode):
         if self.clock_pub is not None:
             self.clock_pub.publish(self._pack_clock(sec, nanosec))
         self.deflection_pub.publish(self._pack_deflection(sample.deflection))
+        if self.finger_tip_pub is not None:
+            self.finger_tip_pub.publish(self._pack_deflection(self.plant.finger_tip))
         self.force_pub.publish(self._pack_force(sec, nanosec, sample.force))
         self.last_force = sample.force
         self.published += 1

@@ -1,34 +1,38 @@
 """``finger``: the gripper's position-controlled finger as a ROS 2 node (a thin adapter of
-:class:`~piezo_force_control.sim.gripper.Finger`: its own piezo cantilever, the position
-loop of :mod:`piezo_force_control.control.position_loop`, the object's reaction).
+:class:`~piezo_force_control.sim.gripper.Finger`: its own piezo, its position sensor, the
+position loop of :mod:`piezo_force_control.control.position_loop`). Its tip is simulated
+with the force cantilever and the object, in the ``cantilever`` node (``paired_finger``:
+one mechanical system, integrated together); this node gives it its piezo's static
+deflection psi_f.
 
 Topics (relative names, so a namespace or remap moves them):
 
-- subscribes ``cantilever/force`` (geometry_msgs/WrenchStamped, N: the reaction and the
-  load feedforward), ``cantilever/deflection`` (std_msgs/Float64, m: where the object
-  is before the first touch), ``finger/position_reference`` (std_msgs/Float64, m) and
-  ``force/reference`` (std_msgs/Float64, N: > 0 while the force loop squeezes);
-- publishes ``finger/position`` (std_msgs/Float64, m: the tip position, the simulator's
-  true value, which the force cantilever's object touches) and ``/diagnostics``.
+- subscribes ``cantilever/force`` (geometry_msgs/WrenchStamped, N: the load
+  feedforward), ``finger/position`` (std_msgs/Float64, m: the tip, from the cantilever
+  node), ``finger/position_reference`` (std_msgs/Float64, m) and ``force/reference``
+  (std_msgs/Float64, N: > 0 while the force loop squeezes);
+- publishes ``finger/actuation`` (std_msgs/Float64, m: psi_f held over the sample) and
+  ``/diagnostics``.
 
 Clock modes (``clock_mode``, fixed while running):
 
 ``lockstep``
-    The finger at t_k answers the force sample k (stamp t_k) with its tip position q_k,
-    then steps over [t_k, t_k + T) once it holds, for sample k, the force and deflection
-    and (if in ``lockstep_inputs``) the position reference and force reference, the
-    k-th message of each topic. The ``cantilever`` node (``lockstep_inputs: [voltage,
-    finger]``) steps once it has u_k and q_k, the controller answers sample k with u_k
-    (and, running the grasp sequence, p_k and r_k). Nobody waits for a value that
-    depends on its own answer, so the exchange cannot deadlock, and every value is
-    matched to its sample by order (and the force by its stamp: a mismatch is counted
-    as ``stamp_mismatch``), so arrival order between topics does not matter. The result
-    is the in-process :func:`~piezo_force_control.sim.gripper.run_gripper`, sample for
-    sample. A reference that does not come within ``lockstep_timeout`` (wall s) is
-    replaced by the last one (``*_missing``).
+    The finger answers the force sample k (stamp t_k) with psi_f,k once it holds, for
+    sample k, the force and the tip position, and (if in ``lockstep_inputs``) the
+    position reference and force set-point of sample k-1 (the finger acts on the previous
+    sample's: :mod:`~piezo_force_control.sim.gripper`), the k-th (k-1-th) message of each
+    topic. The ``cantilever`` node (``lockstep_inputs: [voltage, finger]``) steps once it
+    has u_k and psi_f,k; the controller answers sample k with u_k (and, running the grasp
+    sequence, p_k and r_k). Nobody waits for a value that depends on its own answer, so
+    the exchange cannot deadlock, and every value is matched to its sample by order (and
+    the force by its stamp: a mismatch is counted as ``stamp_mismatch``), so arrival order
+    between topics does not matter. The result is the in-process
+    :func:`~piezo_force_control.sim.gripper.run_gripper`, sample for sample. A reference
+    that does not come within ``lockstep_timeout`` (wall s) is replaced by the last one
+    (``*_missing``).
 ``wall``
     A steady timer (ticks of at least 1 ms) steps the finger at ``sample_rate`` with the
-    latest values; the latest position is published every tick (hardware-like).
+    latest values; the latest psi_f is published every tick (hardware-like).
 
 Parameters: the finger's (``config/finger.yaml``, section ``finger:``) and the node's own
 (:data:`~piezo_force_control.sim.gripper.FINGER_NODE_SPECS`); changes while running are
@@ -56,10 +60,10 @@ from ._running import diagnostics_array, publish_final_diagnostics, request_shut
 
 __all__ = ['FingerNode', 'main', 'LOCKSTEP_INPUTS', 'CLOCK_MODES']
 
-LOCKSTEP_INPUTS = ('force', 'deflection', 'position_reference', 'force_reference')
+LOCKSTEP_INPUTS = ('force', 'position', 'position_reference', 'force_reference')
 WALL_TICK = 1e-3
 WALL_MAX_CATCH_UP = 200
-START_WAIT = 10.0          # s, longest wait for matched finger/position subscribers
+START_WAIT = 10.0          # s, longest wait for matched finger/actuation subscribers
 
 
 def _set_data(msg, value) -> None:
@@ -87,7 +91,7 @@ class _Stream:
                 value = self.latest     # a NaN reference: the last one
         else:
             self.latest = value
-        self.queue.append(value)        # a NaN force/deflection: Finger.step handles it
+        self.queue.append(value)        # a NaN force/tip: Finger.step handles it
 
 
 class FingerNode(ManagedNode):
@@ -105,7 +109,7 @@ class FingerNode(ManagedNode):
 
         reference = self.params.node['reference']
         self.streams = {'force': _Stream('force', 0.0, hold_nan=False),
-                        'deflection': _Stream('deflection', 0.0, hold_nan=False),
+                        'position': _Stream('position', 0.0, hold_nan=False),
                         'position_reference': _Stream('position_reference', reference),
                         'force_reference': _Stream('force_reference', 0.0)}
         self._refresh_awaited()
@@ -116,7 +120,6 @@ class FingerNode(ManagedNode):
         self.extra_samples = 0
         self.skipped_samples = 0
         self.finished = False
-        self._answered = False          # q_k published for the current sample k
         self._start_checked = False
         self._wait_since = None         # monotonic s: since when a reference is awaited
         self._wall_start = 0.0
@@ -125,14 +128,15 @@ class FingerNode(ManagedNode):
         self._last_step = None          # monotonic s: the last step
 
         self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
-        self.position_pub = self.create_publisher(Float64, contract.FINGER_POSITION.name, DATA_QOS)
+        self.actuation_pub = self.create_publisher(Float64, contract.FINGER_ACTUATION.name,
+                                                   DATA_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray,
                                                      contract.DIAGNOSTICS.name, 10)
         self.force_sub = self.create_subscription(WrenchStamped, contract.FORCE.name,
                                                   self._on_force, DATA_QOS, raw=True)
-        self.deflection_sub = self.create_subscription(
-            Float64, contract.DEFLECTION.name,
-            self._on_deflection, DATA_QOS, raw=True)
+        self.position_sub = self.create_subscription(
+            Float64, contract.FINGER_POSITION.name,
+            self._on_position, DATA_QOS, raw=True)
         self.reference_sub = self.create_subscription(
             Float64, contract.FINGER_REFERENCE.name,
             self._on_position_reference, DATA_QOS, raw=True)
@@ -155,17 +159,15 @@ class FingerNode(ManagedNode):
         loop = self.finger.loop
         self.get_logger().info(
             f'finger ready: {self.mode}, {1 / self.finger.sample_period:g} Hz, position '
-            f'loop {loop.crossover_hz:g} Hz, contact stiffness '
-            f'{self.finger.contact["contact.stiffness"]:g} N/m, awaiting '
-            f'{", ".join(self._awaited_names())}')
+            f'loop {loop.crossover_hz:g} Hz, awaiting {", ".join(self._awaited_names())}')
 
     # --- parameters -------------------------------------------------------------------
     def _check_node_params(self, params: dict) -> None:
         where = self.get_name()
         inputs = params['lockstep_inputs']
         if any(name not in LOCKSTEP_INPUTS for name in inputs) or \
-                not {'force', 'deflection'} <= set(inputs):
-            raise InputError(f'{where}: lockstep_inputs: must contain force and deflection '
+                not {'force', 'position'} <= set(inputs):
+            raise InputError(f'{where}: lockstep_inputs: must contain force and position '
                              f'and only names of {", ".join(LOCKSTEP_INPUTS)}, got {inputs!r}')
         if not math.isfinite(params['reference']):
             raise InputError(f'{where}: reference: must be finite, got '
@@ -215,8 +217,8 @@ class FingerNode(ManagedNode):
         self.stamps.append(stamp)
         self._advance()
 
-    def _on_deflection(self, data: bytes) -> None:
-        self._on_value('deflection', data)
+    def _on_position(self, data: bytes) -> None:
+        self._on_value('position', data)
 
     def _on_position_reference(self, data: bytes) -> None:
         self._on_value('position_reference', data)
@@ -238,18 +240,20 @@ class FingerNode(ManagedNode):
             self.extra_samples += 1
             return
         stream.push(value)
-        # After every _advance the current sample is answered or no force is queued, so
-        # a value other than a force can only complete a step: try one only then.
-        if self._answered and self._step_ready():
-            self._advance()
+        self._advance()
 
     def _step_ready(self) -> bool:
-        """Every input of the next step is queued."""
+        """Every input of the next step is queued (the references: the previous
+        sample's, none before the first step)."""
         streams = self.streams
-        if not (streams['force'].queue and streams['deflection'].queue):
+        if not (streams['force'].queue and streams['position'].queue):
             return False
+        if self.steps == 0:
+            return True
         for stream in self._awaited_refs:
             if not stream.queue:
+                if self._wait_since is None:
+                    self._wait_since = time.monotonic()
                 return False
         return True
 
@@ -258,12 +262,12 @@ class FingerNode(ManagedNode):
         self._start_checked = True
         wanted = self.params.node['start_subscribers']
         deadline = time.monotonic() + START_WAIT
-        while self.position_pub.get_subscription_count() < wanted and \
+        while self.actuation_pub.get_subscription_count() < wanted and \
                 time.monotonic() < deadline:
             time.sleep(0.002)
 
     def _publish(self, value: float) -> None:
-        self.position_pub.publish(self._pack(value))
+        self.actuation_pub.publish(self._pack(value))
         self.published += 1
 
     def _lifecycle_activate(self) -> str:
@@ -277,29 +281,24 @@ class FingerNode(ManagedNode):
         """Answer and step as far as the queued inputs allow (see the module docstring)."""
         if not self.lifecycle_active:           # inactive: queue, answer nothing
             return
-        force = self.streams['force']
         awaited = self._awaited_refs
-        while not self.finished:
-            if not self._answered:
-                if not force.queue:
-                    return
-                if not self._start_checked:
-                    self._wait_for_subscribers()
-                self._publish(self.finger.position)
-                self._answered = True
-                self._wait_since = time.monotonic()
-            if not self._step_ready():
-                return
-            self._step_with([s.queue.popleft() for s in awaited], awaited)
+        while not self.finished and self._step_ready():
+            if not self._start_checked:
+                self._wait_for_subscribers()
+            values = ([s.queue.popleft() for s in awaited] if self.steps else
+                      [s.latest for s in awaited])
+            self._step_with(values, awaited)
 
     def _step_with(self, values: list, awaited: list) -> None:
+        """Step k on the force and tip of sample k and the references ``values`` (of
+        sample k-1), and answer with psi_f,k."""
         streams = self.streams
         stamp = self.stamps.popleft()
         expected = int(round(self.finger.time * 1e9))
         if stamp != expected:
             self.stamp_mismatch += 1
         F = streams['force'].queue.popleft()
-        dc = streams['deflection'].queue.popleft()
+        tip = streams['position'].queue.popleft()
         p = streams['position_reference'].latest
         r = streams['force_reference'].latest
         for stream, value in zip(awaited, values):
@@ -307,10 +306,9 @@ class FingerNode(ManagedNode):
                 p = value
             else:
                 r = value
-        self.finger.step(p, F, dc, r)
+        self._publish(self.finger.step(tip, p, F, r))
         self._count_step()
         self._last_step = time.monotonic()
-        self._answered = False
         self._wait_since = None
 
     def _count_step(self) -> bool:
@@ -324,13 +322,12 @@ class FingerNode(ManagedNode):
 
     def _check_timeout(self) -> None:
         """A reference that did not come in time: step with the last one (counted)."""
-        if self.finished or self._wait_since is None or not self._answered or \
-                not self.lifecycle_active:
+        if self.finished or self._wait_since is None or not self.lifecycle_active:
             return
         if time.monotonic() - self._wait_since < self.params.node['lockstep_timeout']:
             return
         streams = self.streams
-        if not (streams['force'].queue and streams['deflection'].queue):
+        if not (streams['force'].queue and streams['position'].queue):
             return                              # nothing to step on: the plant is silent
         awaited = self._awaited_refs
         values = []
@@ -364,17 +361,18 @@ class FingerNode(ManagedNode):
             self._wall_start += skip * period
             due = WALL_MAX_CATCH_UP
         s = self.streams
+        psi = None
         for _ in range(max(0, due)):
-            self.finger.step(s['position_reference'].latest, s['force'].latest,
-                             s['deflection'].latest, s['force_reference'].latest)
+            psi = self.finger.step(s['position'].latest, s['position_reference'].latest,
+                                   s['force'].latest, s['force_reference'].latest)
             if self._count_step():
                 break
-        if due > 0:
-            self._publish(self.finger.position)
+        if psi is not None:
+            self._publish(psi)
 
     # --- diagnostics ------------------------------------------------------------------
     def counters(self) -> dict:
-        out = {'steps': self.steps, 'positions_published': self.published,
+        out = {'steps': self.steps, 'actuations_published': self.published,
                'sim_time_s': self.finger.time, 'clock_mode': self.mode,
                'position_m': self.finger.position,
                'voltage_V': self.finger.loop.voltage,
@@ -415,7 +413,7 @@ def _warm_up(finger_params: dict) -> None:
     """Step a scratch finger of the same parameters once: the first call of each numba
     kernel of its plant loads it from the cache (~10 ms), which must not hit the
     lockstep's first sample (the node's own finger is untouched)."""
-    Finger(finger_params).step(0.0, 0.0, 0.0, 0.0)
+    Finger(finger_params).step(0.0, 0.0, 0.0, 0.0)   # (tip, reference, force, set-point)
 
 
 def main(args=None) -> int:

@@ -203,10 +203,11 @@ def test_grasp_in_process_reaches_8mN_without_overshoot(preset, controller_facto
     fig = result.figures()
     # the paper: response time ~10 ms, no overshoot; the finger compresses the object too
     assert fig['response_time_s'] < 0.012, fig
-    # (rigid: ~0.8 % from the exchanged coupling at 10 kHz, see sim/gripper.py)
-    assert fig['overshoot'] < (0.002 if preset == 'flexible' else 0.015), fig
+    # (measured 0.04 % on both since the tips are integrated together; the rigid one
+    # overshot by 0.3-0.8 % while they exchanged their positions once per sample)
+    assert fig['overshoot'] < 0.002, fig
     assert fig['static_error'] < 0.001, fig
-    assert fig['peak_force_grasp_n'] < 8.2e-3
+    assert fig['peak_force_grasp_n'] < 8.02e-3
     # contact: 3 consecutive samples above 50 uN made it, not earlier ones
     k = seq.contact_sample
     above = result.force > 5e-5

@@ -247,7 +247,9 @@ def test_graph_matches_the_controller_to_a_soft_object_as_in_process(tmp_path):
 def test_graph_reproduces_the_in_process_gripper_on_a_loaded_machine(tmp_path):
     """Two CPU-bound processes (as many as this machine has cores) run through the whole
     graph run at the nodes' own priority: the lockstep still loses, repeats and reorders
-    nothing, and the bag equals the in-process gripper sample for sample (issue 10)."""
+    nothing, and the bag equals the in-process gripper sample for sample (issue 10). The
+    object is the rigid one: its grasp overshoots by at most 0.2 % (issue 14; measured
+    0.04 % since the tips are integrated together, 0.33 % while they were exchanged)."""
     import subprocess
     import sys
 
@@ -255,7 +257,7 @@ def test_graph_reproduces_the_in_process_gripper_on_a_loaded_machine(tmp_path):
     burners = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
                for _ in range(max(2, os.cpu_count() or 2))]
     try:
-        setup = _setup(tmp_path, 'loaded')
+        setup = _setup(tmp_path, 'loaded', preset='rigid')
         result = run_graph(setup, log_dir=str(tmp_path / 'logs'))
         still_burning = all(b.poll() is None for b in burners)
     finally:
@@ -268,4 +270,7 @@ def test_graph_reproduces_the_in_process_gripper_on_a_loaded_machine(tmp_path):
     assert result.phase == 'done'
     assert result.counters['voltages_late'] == 0 and result.counters['voltages_missing'] == 0
     assert result.counters['finger_stamp_mismatch'] == 0
-    _check_reproduction(setup, tmp_path)
+    ref, _ = _check_reproduction(setup, tmp_path)
+    fig = ref.figures()
+    # (the short regulate window of SHORT: the final value within 0.2 %)
+    assert fig['overshoot'] <= 0.002 and fig['final'] == pytest.approx(8e-3, rel=2e-3), fig

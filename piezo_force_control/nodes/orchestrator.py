@@ -146,4 +146,5 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    raise SystemExit(main())
+    from ._running import run_process
+    run_process(main)

@@ -35,6 +35,21 @@ def _zoh(A: np.ndarray, B: np.ndarray, period: float) -> tuple[np.ndarray, np.nd
     return e[:n, :n], e[:n, n:]
 
 
+def _two_tips(cantilever: dict, finger: dict, ke: float, ce: float, mass: float,
+              period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The module docstring's system, exactly discretized over ``period`` s: state
+    [s, s', q, q'], inputs [psi_c, psi_f] (the plants' flat parameters give a, b, sp)."""
+    ac = cantilever['dynamics.a'] + mass * cantilever['dynamics.sp']
+    bc, spc = cantilever['dynamics.b'], cantilever['dynamics.sp']
+    af, bf, spf = finger['dynamics.a'], finger['dynamics.b'], finger['dynamics.sp']
+    A = np.array([[0.0, 1.0, 0.0, 0.0],
+                  [(-1 - spc * ke) / ac, (-bc - spc * ce) / ac, -spc * ke / ac, -spc * ce / ac],
+                  [0.0, 0.0, 0.0, 1.0],
+                  [-spf * ke / af, -spf * ce / af, (-1 - spf * ke) / af, (-bf - spf * ce) / af]])
+    B = np.array([[0.0, 0.0], [1.0 / ac, 0.0], [0.0, 0.0], [0.0, 1.0 / af]])
+    return _zoh(A, B, period)
+
+
 def squeeze(stiffness: float, damping: float, mass: float, controller, *,
             setpoint: float = 8e-3, press: float = 0.2e-6, step_at: int = 300,
             steps: int = 1500, load_feedforward: bool = True) -> dict[str, np.ndarray]:
@@ -47,19 +62,9 @@ def squeeze(stiffness: float, damping: float, mass: float, controller, *,
     piezo_c = CantileverPlant({**setup.cantilever_plant_params(), 'object.preset': 'none'})
     finger = Finger(setup.finger_params())
     piezo_f, loop = finger.plant, finger.loop
-    pc, pf = piezo_c.params, piezo_f.params
-    T = piezo_c.sample_period
-    ac = pc['dynamics.a'] + mass * pc['dynamics.sp']
-    bc, spc = pc['dynamics.b'], pc['dynamics.sp']
-    af, bf, spf = pf['dynamics.a'], pf['dynamics.b'], pf['dynamics.sp']
     ke, ce = stiffness, damping
-    # state [s, s', q, q'], inputs [psi_c, psi_f]
-    A = np.array([[0.0, 1.0, 0.0, 0.0],
-                  [(-1 - spc * ke) / ac, (-bc - spc * ce) / ac, -spc * ke / ac, -spc * ce / ac],
-                  [0.0, 0.0, 0.0, 1.0],
-                  [-spf * ke / af, -spf * ce / af, (-1 - spf * ke) / af, (-bf - spf * ce) / af]])
-    B = np.array([[0.0, 0.0], [1.0 / ac, 0.0], [0.0, 0.0], [0.0, 1.0 / af]])
-    phi, gam = _zoh(A, B, T)
+    phi, gam = _two_tips(piezo_c.params, piezo_f.params, ke, ce, mass,
+                         piezo_c.sample_period)
     run_c, run_f = piezo_c.start_run(steps), piezo_f.start_run(steps)
     x = np.zeros(4)
     out = {k: np.empty(steps) for k in ('force', 'finger', 'cantilever', 'voltage')}
@@ -91,15 +96,8 @@ def pressed(stiffness: float, damping: float, voltage_cantilever: np.ndarray,
     # psi over period k is the one the sample after it reports (O_PSI: the period before)
     psi = np.stack([np.append(psi_c.psi[1:], pc.measure().psi),
                     np.append(psi_f.psi[1:], pf.measure().psi)])
-    a, b, sp = (pc.params[f'dynamics.{f}'] for f in ('a', 'b', 'sp'))
-    af, bf, spf = (pf.params[f'dynamics.{f}'] for f in ('a', 'b', 'sp'))
     ke, ce = stiffness, damping
-    A = np.array([[0.0, 1.0, 0.0, 0.0],
-                  [(-1 - sp * ke) / a, (-b - sp * ce) / a, -sp * ke / a, -sp * ce / a],
-                  [0.0, 0.0, 0.0, 1.0],
-                  [-spf * ke / af, -spf * ce / af, (-1 - spf * ke) / af, (-bf - spf * ce) / af]])
-    B = np.array([[0.0, 0.0], [1.0 / a, 0.0], [0.0, 0.0], [0.0, 1.0 / af]])
-    phi, gam = _zoh(A, B, pc.sample_period)
+    phi, gam = _two_tips(pc.params, pf.params, ke, ce, 0.0, pc.sample_period)
     x = np.zeros(4)
     force = np.empty(psi.shape[1])
     for k in range(psi.shape[1]):

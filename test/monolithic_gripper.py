@@ -79,7 +79,7 @@ def squeeze(stiffness: float, damping: float, mass: float, controller, *,
         out['force'][k], out['cantilever'][k], out['finger'][k] = force, x[0], x[2]
         out['voltage'][k] = u
         x = phi @ x + gam @ psi
-    out['t'] = np.arange(steps) * T
+    out['t'] = np.arange(steps) * piezo_c.sample_period
     return out
 
 

@@ -18,7 +18,7 @@ __all__ = ['Topic', 'VOLTAGE', 'FORCE', 'DEFLECTION', 'FORCE_REFERENCE', 'FINGER
            'FINGER_POSITION', 'FINGER_ACTUATION', 'TIP_LOAD', 'GRASP_PHASE', 'GRASP_RESULT', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
            'DATA_TOPICS', 'RECORDED_TOPICS', 'absolute', 'DATA_QOS_DEPTH', 'PHASE_QOS_DEPTH',
            'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV', 'GRASP_SERVICE',
-           'RELEASE_SERVICE', 'ENABLE_SERVICE', 'VOLTAGE_DRIVERS', 'loop_node_name',
+           'RELEASE_SERVICE', 'ENABLE_SERVICE', 'VOLTAGE_DRIVERS', 'FINGER_DRIVERS', 'loop_node_name',
            'driver_node_names']
 
 
@@ -94,6 +94,8 @@ ENABLE_SERVICE = '~/enable'
 #: the nodes that may drive the piezo (``cantilever/voltage``): the controller, and the
 #: identifier after the controller handed the topic over (``~/enable`` false)
 VOLTAGE_DRIVERS = ('controller', 'identifier')
+#: the node whose finger/actuation drives the paired finger's tip (the cantilever's default)
+FINGER_DRIVERS = ('finger',)
 
 
 def loop_node_name(node_name: str) -> str:

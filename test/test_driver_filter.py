@@ -94,3 +94,15 @@ def test_a_driver_resolved_late_is_accepted_from_then_on(monkeypatch):
     graph.publishers[DRIVER_GID] = '_controller_loop'      # the loop helper drives too
     clock['now'] += 1.0
     assert drivers.accepts(DRIVER_GID) and drivers.driver_present()
+
+
+def test_the_paired_fingers_filter_names_its_own_topic():
+    from piezo_force_control import contract
+    graph = _FakeGraph()
+    graph.publishers = {DRIVER_GID: 'finger', INTRUDER_GID: 'intruder'}
+    drivers = DriverFilter(graph, ['finger'], contract.FINGER_ACTUATION, 'the finger',
+                           'actuations')
+    assert drivers.accepts(DRIVER_GID) and not drivers.accepts(INTRUDER_GID)
+    assert graph.logger.warnings == [
+        '/finger/actuation: ignoring actuations from /intruder (gid '
+        '10.11.12.13.14.15.16.17.18.19.1a.1b.1c.1d.1e.1f): only finger may drive the finger']

@@ -136,7 +136,7 @@ import sys, time, rclpy
 from std_msgs.msg import Float64
 rclpy.init()
 node = rclpy.create_node('intruder')
-pub = node.create_publisher(Float64, 'cantilever/voltage', 100)
+pub = node.create_publisher(Float64, sys.argv[2], 100)
 sys.stdout.write('intruding\n'); sys.stdout.flush()
 end = time.monotonic() + float(sys.argv[1])
 while time.monotonic() < end:
@@ -146,11 +146,20 @@ while time.monotonic() < end:
 
 
 @pytest.mark.ros
-def test_an_intruder_on_the_voltage_topic_is_ignored_and_named_by_bringup(ros_env, tmp_path):
-    """Issue 11, one driver: a node publishing 50 V on cantilever/voltage every 2 ms from
-    the start of a bringup run to its end. The cantilever ignores it (the bag's force is
-    the in-process twin's to the bit: the baseline), bringup's error names it (node and
-    GID) and the run exits 1 (ok false) with the bag finalized."""
+@pytest.mark.parametrize('topic, named', [
+    ('cantilever/voltage', r'/cantilever/voltage: \d+ voltages from another publisher '
+     r'ignored \(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '
+     r'controller, identifier may drive the piezo'),
+    ('finger/actuation', r'/finger/actuation: \d+ actuations from another publisher '
+     r'ignored \(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '
+     r'finger may drive the finger')])
+def test_an_intruder_on_a_command_topic_is_ignored_and_named_by_bringup(ros_env, tmp_path,
+                                                                       topic, named):
+    """Issue 11, one driver: a node publishing 50 (V on cantilever/voltage; m of psi_f on
+    the paired finger's finger/actuation) every 2 ms from the start of a bringup run to
+    its end. The cantilever ignores it (the bag's force is the in-process twin's to the
+    bit: the baseline), bringup's error names it (node and GID) and the run exits 1 (ok
+    false) with the bag finalized."""
     import re
 
     import numpy as np
@@ -161,8 +170,9 @@ def test_an_intruder_on_the_voltage_topic_is_ignored_and_named_by_bringup(ros_en
     duration = 0.3
     setup = GripperSetup.default(object_preset='flexible', grasp=False, duration=duration,
                                  bag=str(tmp_path / 'bag'))
-    intruder = subprocess.Popen([sys.executable, '-c', _INTRUDER, '120'], env=ros_env,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    intruder = subprocess.Popen([sys.executable, '-c', _INTRUDER, '120', topic],
+                                env=ros_env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT)
     try:                        # up before the graph, publishing until the run is over
         assert 'intruding' in _read_until(intruder.stdout, 'intruding', 60)
         result = run_graph(setup, domain_id=int(ros_env['ROS_DOMAIN_ID']),
@@ -172,10 +182,7 @@ def test_an_intruder_on_the_voltage_topic_is_ignored_and_named_by_bringup(ros_en
         intruder.wait(10)
     print('bringup error:', result.error)
     assert not result.ok
-    assert re.search(r'/cantilever/voltage: \d+ voltages from another publisher ignored '
-                     r'\(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '
-                     r'controller, identifier may drive the piezo', result.error), \
-        result.error
+    assert re.search(named, result.error), result.error
     assert result.counters.get('finger_stamp_mismatch', 0) == 0, result.counters
     force = read_bag(str(tmp_path / 'bag'), strict=True)['cantilever/force'].values
     twin, _ = run_in_process(setup, steps=force.size)

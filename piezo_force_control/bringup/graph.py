@@ -442,17 +442,23 @@ def envelope_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
 
 def driver_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
                  namespace: str = '') -> str:
-    """'' if only the piezo's drivers published voltages, else the one-line reason naming
-    the other publishers (node, GID) whose voltages the cantilever ignored (its final
+    """'' if only the drivers published on the cantilever's command topics (the piezo's
+    voltage, the paired finger's actuation), else the one-line reason naming the other
+    publishers (node, GID) whose messages the cantilever ignored (its final
     ``/diagnostics`` status, as :func:`lockstep_counters` reads them)."""
     ns = namespace.rstrip('/')
     plant = statuses.get(f'{ns}/cantilever', {}).get('cantilever: plant', {})
-    ignored = int(plant.get('voltage_foreign', '0') or 0)
-    if not ignored:
-        return ''
-    return (f'{contract.absolute(contract.VOLTAGE, namespace)}: {ignored} voltages from '
-            f'another publisher ignored ({plant.get("voltage_foreign_publishers", "")}); only '
-            f'{plant.get("voltage_drivers", "the controller")} may drive the piezo: stop it')
+    reasons = []
+    for prefix, topic, items, default, drives in (
+            ('voltage', contract.VOLTAGE, 'voltages', 'the controller', 'the piezo'),
+            ('finger', contract.FINGER_ACTUATION, 'actuations', 'the finger', 'the finger')):
+        ignored = int(plant.get(f'{prefix}_foreign', '0') or 0)
+        if ignored:
+            reasons.append(
+                f'{contract.absolute(topic, namespace)}: {ignored} {items} from another '
+                f'publisher ignored ({plant.get(f"{prefix}_foreign_publishers", "")}); only '
+                f'{plant.get(f"{prefix}_drivers", default)} may drive {drives}: stop it')
+    return '; '.join(reasons)
 
 
 def _collect(run: _GraphRun, statuses, report) -> GraphResult:

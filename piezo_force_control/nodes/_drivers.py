@@ -1,4 +1,5 @@
-"""Who may drive the piezo: the cantilever's filter of ``cantilever/voltage`` publishers.
+"""Who may drive the piezo (and the paired finger): the cantilever's filter of the
+publishers of ``cantilever/voltage`` (and ``finger/actuation``).
 
 Issue 11: a second publisher on the voltage topic (a stray ``ros2 topic pub``, a second
 controller) must never drive the piezo. The cantilever receives each voltage with its
@@ -47,11 +48,18 @@ class DriverFilter:
         The cantilever (its graph queries, its namespace, its logger).
     drivers : list of str
         Node names, relative to the node's namespace or absolute; ``'*'``: any publisher.
+    topic : contract.Topic
+        The filtered topic (``cantilever/voltage``; ``finger/actuation``).
+    drives, items : str
+        For the log: what its messages drive (``the piezo``, ``the finger``) and what
+        they are (``voltages``, ``actuations``).
     """
 
-    def __init__(self, node, drivers):
+    def __init__(self, node, drivers, topic: contract.Topic = contract.VOLTAGE,
+                 drives: str = 'the piezo', items: str = 'voltages'):
         self.node = node
-        self.topic = node.resolve_topic_name(contract.VOLTAGE.name)
+        self.topic = node.resolve_topic_name(topic.name)
+        self.drives, self.items = drives, items
         self.names: tuple[str, ...] = ()
         self._allowed: frozenset[str] = frozenset()
         self.any = False
@@ -115,8 +123,8 @@ class DriverFilter:
             if resolved:
                 self._logged_by_name.add(gid)
             self.node.get_logger().warning(
-                f'{self.topic}: ignoring voltages from {self.who(gid)}: only '
-                f'{", ".join(self.names)} may drive the piezo')
+                f'{self.topic}: ignoring {self.items} from {self.who(gid)}: only '
+                f'{", ".join(self.names)} may drive {self.drives}')
         return False
 
     def who(self, gid: bytes) -> str:

@@ -187,11 +187,18 @@ class CantileverNode(ManagedNode):
         else:
             self.voltage_sub = AttributedSubscription(self, Float64, contract.VOLTAGE.name,
                                                       DATA_QOS, self._on_attributed_voltage)
-        # the gripper: the finger's tip is simulated here; the finger node drives it
+        # the gripper: the finger's tip is simulated here; only the finger node drives it
         self.paired = self.plant.paired
         finger_topic = contract.FINGER_ACTUATION if self.paired else contract.FINGER_POSITION
-        self.finger_sub = self.create_subscription(Float64, finger_topic.name,
-                                                   self._on_finger, DATA_QOS, raw=True)
+        self.finger_drivers = DriverFilter(self, self.params.node['finger_drivers'],
+                                           contract.FINGER_ACTUATION, 'the finger',
+                                           'actuations')
+        if self.paired and not (self.finger_drivers.any or attribution_available()):
+            self.finger_sub = AttributedSubscription(self, Float64, finger_topic.name,
+                                                     DATA_QOS, self._on_attributed_finger)
+        else:
+            self.finger_sub = self.create_subscription(Float64, finger_topic.name,
+                                                       self._on_finger, DATA_QOS, raw=True)
         self.finger_tip_pub = (self.create_publisher(Float64, contract.FINGER_POSITION.name,
                                                      DATA_QOS) if self.paired else None)
         self.tip_load_sub = self.create_subscription(Float64, contract.TIP_LOAD.name,
@@ -241,6 +248,8 @@ class CantileverNode(ManagedNode):
         number of steps wanted (``duration``) and the piezo's drivers."""
         if hasattr(self, 'drivers'):
             self.drivers.set_drivers(self.params.node['voltage_drivers'])
+        if hasattr(self, 'finger_drivers'):
+            self.finger_drivers.set_drivers(self.params.node['finger_drivers'])
         names = self.params.node['lockstep_inputs']
         for item in self.inputs.values():
             item.awaited = item.name in names
@@ -355,6 +364,10 @@ class CantileverNode(ManagedNode):
     def _on_attributed_voltage(self, data: bytes, gid: bytes, sent_ns: int) -> None:
         if self.drivers.accepts(gid):
             self._on_input(self.inputs['voltage'], float64_from_cdr(data), sent_ns)
+
+    def _on_attributed_finger(self, data: bytes, gid: bytes, sent_ns: int) -> None:
+        if self.finger_drivers.accepts(gid):
+            self._on_finger(data, sent_ns)
 
     def _on_finger(self, data: bytes, info=None) -> None:
         item = self.inputs['finger']
@@ -473,7 +486,10 @@ class CantileverNode(ManagedNode):
                'guard_steps': self.guard_steps, 'guard_first': self.guard_first,
                'voltage_foreign': self.drivers.ignored,
                'voltage_foreign_publishers': self.drivers.describe_foreign(),
-               'voltage_drivers': ', '.join(self.drivers.names)}
+               'voltage_drivers': ', '.join(self.drivers.names),
+               'finger_foreign': self.finger_drivers.ignored,
+               'finger_foreign_publishers': self.finger_drivers.describe_foreign(),
+               'finger_drivers': ', '.join(self.finger_drivers.names)}
         elapsed = time.monotonic() - self._wall_start if self.started else 0.0
         out['real_time_factor'] = self.plant.time / elapsed if elapsed > 0 else 0.0
         for item in self.inputs.values():
@@ -488,7 +504,7 @@ class CantileverNode(ManagedNode):
             f'{self.get_name()}: plant', self.get_fully_qualified_name(), self.counters(),
             ('voltage_rejected', 'voltage_late', 'voltage_missing', 'finger_rejected',
              'finger_late', 'finger_missing', 'skipped_samples', 'guard_steps',
-             'voltage_foreign'),
+             'voltage_foreign', 'finger_foreign'),
             'running' if self.started else 'waiting for a controller', stamp_ns))
 
     def on_shutdown(self) -> None:

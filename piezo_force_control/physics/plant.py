@@ -16,7 +16,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import InputError
-from ..contract import VOLTAGE_DRIVERS
+from ..contract import FINGER_DRIVERS, VOLTAGE_DRIVERS
 from ..params import ParamSpec, load_params_file, non_negative, positive, seed_range
 from . import kernel as K
 from .acquisition import AcquisitionLatency
@@ -94,6 +94,10 @@ NODE_SPECS = (
               'named (node, GID) on /diagnostics; lockstep starts only on a driver\'s '
               'publisher; ["*"]: any publisher, through a plain subscription (measured: '
               '40-80 us less per voltage, composed graph 25-40 % faster)', (_node_names,)),
+    ParamSpec('finger_drivers', list(FINGER_DRIVERS), '',
+              'paired_finger: nodes whose finger/actuation may drive the finger\'s tip '
+              '(as voltage_drivers: any other publisher is ignored and named; ["*"]: any)',
+              (_node_names,)),
     ParamSpec('max_force', 0.05, 'N',
               'the plant\'s own guard: beyond this measured force the amplifier applies '
               '0 V instead of the commanded voltage', (positive,)),

@@ -315,10 +315,11 @@ def test_creep_of_a_four_term_model_is_re_fitted_as_a_refinement():
     assert j['fit_after']['deflection'] > j['fit_before']['deflection'] + 0.4
 
 
-def test_pruning_that_costs_a_significant_fit_keeps_the_forward_selection():
+def test_pruning_that_costs_a_significant_fit_keeps_the_forward_selections_best_step():
     """Pruning may cost less than ``min_gain`` per elimination, but not a practically
-    significant held-out fit in all (MIN_FIT_GAIN points): then the forward selection's
-    blocks stay."""
+    significant held-out fit in all (MIN_FIT_GAIN points) against any step the forward
+    selection passed through: then that step's blocks stay (the best one, not
+    necessarily the last)."""
     from types import SimpleNamespace
     from piezo_force_control.diagnose.engine import _Search
 
@@ -327,18 +328,24 @@ def test_pruning_that_costs_a_significant_fit_keeps_the_forward_selection():
 
     search = object.__new__(_Search)
     search.say = lambda *a: None
-    fwd_results = [SimpleNamespace(effect='object_dynamics'), SimpleNamespace(effect='creep')]
-    fwd = ctx(force=83.3, deflection=83.6)
-    forward = (fwd_results, {'object_dynamics': {'object.stiffness': 1.0}, 'creep': {}}, fwd)
-    # pruned to one block at a much worse fit: the forward selection comes back
-    search.accepted, search.accepted_changes = [fwd_results[1]], {'creep': {}}
+    od, creep = SimpleNamespace(effect='object_dynamics'), SimpleNamespace(effect='creep')
+    first = ctx(force=90.0, deflection=85.0)          # object_dynamics alone: the best
+    last = ctx(force=83.3, deflection=83.6)           # with the creep re-fit after it
+    search.path = [([od], {'object_dynamics': {'object.stiffness': 1.0}}, first),
+                   ([od, creep], {'object_dynamics': {'object.stiffness': 1.0},
+                                  'creep': {}}, last)]
+    # pruned to one block at a much worse fit: the best step comes back
+    search.accepted, search.accepted_changes = [creep], {'creep': {}}
     search.dropped_effects = ['object_dynamics']
     pruned = ctx(force=88.4, deflection=51.6)
-    assert search.kept_if_not_worse(pruned, forward) is fwd
-    assert [r.effect for r in search.accepted] == ['object_dynamics', 'creep']
-    assert search.dropped_effects == []
-    # a prune that costs under 0.4 points stands
-    search.accepted, search.accepted_changes = [fwd_results[0]], {'object_dynamics': {}}
-    close = ctx(force=83.2, deflection=83.4)
-    assert search.kept_if_not_worse(close, forward) is close
+    assert search.kept_if_not_worse(pruned) is first
     assert [r.effect for r in search.accepted] == ['object_dynamics']
+    assert search.dropped_effects == []
+    # a prune that costs under 0.4 points against the best step stands
+    search.accepted, search.accepted_changes = [od], {'object_dynamics': {}}
+    close = ctx(force=89.8, deflection=84.9)
+    assert search.kept_if_not_worse(close) is close
+    assert [r.effect for r in search.accepted] == ['object_dynamics']
+    # no forward step at all: nothing to compare
+    search.path = []
+    assert search.kept_if_not_worse(pruned) is pruned

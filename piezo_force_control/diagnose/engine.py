@@ -44,6 +44,7 @@ each for two that are indistinguishable in this recording.
 """
 from __future__ import annotations
 
+import copy
 import math
 import multiprocessing
 import os
@@ -460,6 +461,8 @@ class _Search:
         self.iterations: list[list[CandidateResult]] = []
         self.dropped_effects: list[str] = []
         self.model_params = replay.params_with({})
+        #: (accepted, changes, context) after each step of the forward selection
+        self.path: list[tuple[list, dict, DiagnosisContext]] = []
 
     def is_refinement(self, effect: str) -> bool:
         """True if the model as given already has this effect's block switched on."""
@@ -523,12 +526,26 @@ class _Search:
                 for r in pair:
                     self._accept(r)
                 ctx = self.context(self.accepted_changes)
+                self._record_step(ctx)
                 continue
             self._accept(_best(ctx, paying))
             if len(self.accepted) > 1:
                 self._refit_earlier()
             ctx = self.context(self.accepted_changes)
+            self._record_step(ctx)
         return ctx
+
+    def _record_step(self, ctx: DiagnosisContext) -> None:
+        """Keep this step of the forward selection (:meth:`kept_if_not_worse`): the
+        accepted results as they are now (a later re-fit replaces a result's parameters,
+        not this copy's), their changes, the context."""
+        snapshot = []
+        for r in self.accepted:
+            copy_ = copy.copy(r)
+            if r.fit is not None:
+                copy_.fit = copy.copy(r.fit)
+            snapshot.append(copy_)
+        self.path.append((snapshot, dict(self.accepted_changes), ctx))
 
     def _applicable(self, ctx: DiagnosisContext) -> tuple[list[str], list[CandidateResult]]:
         """The candidates not yet accepted that apply to ``ctx``, and a skipped result
@@ -602,28 +619,31 @@ class _Search:
             self.accepted[i] = best
         return self.context(self.accepted_changes)
 
-    def kept_if_not_worse(self, ctx: DiagnosisContext,
-                          forward: tuple[list, dict, DiagnosisContext]) -> DiagnosisContext:
-        """The pruned model, unless it fits the held-out part worse than the forward
-        selection's by a practically significant amount (``MIN_FIT_GAIN`` points, mean
-        over the outputs): each elimination costs less than ``min_gain`` of the residual,
-        but leave-one-out swaps and several eliminations can add up (the independent
-        suite's contact_nonlinearity_s0: pruned 92.6 % force fit, forward selection
-        94.0 %); then the forward selection's blocks are kept."""
-        accepted, changes, fwd = forward
-        if not accepted:
+    def kept_if_not_worse(self, ctx: DiagnosisContext) -> DiagnosisContext:
+        """The pruned model, unless a model the forward selection passed through fits the
+        held-out part better by a practically significant amount (``MIN_FIT_GAIN``
+        points, mean over the outputs); then the best of those is kept. Each elimination
+        costs less than ``min_gain`` of the residual, but leave-one-out swaps and several
+        eliminations can add up (the independent suite's contact_nonlinearity_s0: pruned
+        92.6 % force fit, forward selection 94.0 %), and a block accepted late, with the
+        earlier ones re-fitted beside it, can leave the whole worse than an earlier step
+        (contact_nonlinearity_s1: object_dynamics alone 77.1 % mean held-out fit, the
+        four blocks after it 66.3 %, pruned to a re-fit alone 70.0 %)."""
+        if not self.path:
             return ctx
 
         def mean_fit(c):
             return float(np.mean([c.baseline.fit_val[k] for k in c.signals]))
 
-        if mean_fit(fwd) - mean_fit(ctx) <= MIN_FIT_GAIN:
+        accepted, changes, best = max(self.path, key=lambda step: mean_fit(step[2]))
+        if mean_fit(best) - mean_fit(ctx) <= MIN_FIT_GAIN:
             return ctx
-        self.say(0.91, f'pruning cost {mean_fit(fwd) - mean_fit(ctx):.2f} points of held-out '
-                       f'fit: the forward selection is kept')
+        self.say(0.91, f'pruning cost {mean_fit(best) - mean_fit(ctx):.2f} points of held-out '
+                       f'fit: the forward selection\'s best step ({", ".join(changes)}) is '
+                       f'kept')
         self.dropped_effects = [e for e in self.dropped_effects if e not in changes]
         self.accepted, self.accepted_changes = list(accepted), dict(changes)
-        return fwd
+        return best
 
     def prune(self, ctx: DiagnosisContext) -> DiagnosisContext:
         """Elimination, then up to twice leave-one-out and elimination again while it
@@ -665,8 +685,7 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
 
     search = _Search(recording, replay, fixed, names, min_gain, workers, say)
     ctx = search.forward(base_ctx, max_effects)
-    forward = (list(search.accepted), dict(search.accepted_changes), ctx)
-    ctx = search.kept_if_not_worse(search.prune(ctx), forward)
+    ctx = search.kept_if_not_worse(search.prune(ctx))
     accepted, iterations = search.accepted, search.iterations
 
     say(0.92, 'scoring the augmented model on the held-out part')

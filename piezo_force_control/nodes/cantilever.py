@@ -193,7 +193,9 @@ class CantileverNode(ManagedNode):
         self.finger_drivers = DriverFilter(self, self.params.node['finger_drivers'],
                                            contract.FINGER_ACTUATION, 'the finger',
                                            'actuations')
-        if self.paired and not (self.finger_drivers.any or attribution_available()):
+        self._finger_filtered = self.paired and not (self.finger_drivers.any or
+                                                      attribution_available())
+        if self._finger_filtered:
             self.finger_sub = AttributedSubscription(self, Float64, finger_topic.name,
                                                      DATA_QOS, self._on_attributed_finger)
         else:
@@ -260,8 +262,8 @@ class CantileverNode(ManagedNode):
 
     # --- start ------------------------------------------------------------------------
     def _matched(self) -> bool:
-        """A driver's voltage publisher is in the graph and the sample's publishers see
-        their listeners (``start_subscribers`` of the force or the deflection, and the
+        """A driver's voltage publisher (and, paired and awaited, the finger's) is in the
+        graph and the sample's publishers see their listeners (``start_subscribers`` of the force or the deflection, and the
         ``start_deflection_subscribers`` and ``start_clock_subscribers`` of each): the
         first sample reaches everyone, whatever order the nodes started in."""
         node = self.params.node
@@ -277,6 +279,10 @@ class CantileverNode(ManagedNode):
         if self.clock_pub is not None and \
                 self.clock_pub.get_subscription_count() < int(node['start_clock_subscribers']):
             return False
+        if self._finger_filtered and self.inputs['finger'].awaited and \
+                not self.finger_drivers.driver_present():
+            return False      # the finger's publisher resolved to its node first (as the
+            #                   piezo's driver's): else its first answer may look foreign
         return self.drivers.driver_present()
 
     def _lifecycle_activate(self) -> str:

@@ -6,7 +6,6 @@ where rclpy can abort a cleanly ended node). ``main()`` itself stays callable in
 from __future__ import annotations
 
 from importlib import import_module
-from typing import Callable
 
 from ._running import run_process
 
@@ -14,19 +13,33 @@ __all__ = ['cantilever', 'finger', 'controller', 'identifier', 'recorder', 'echo
            'orchestrator']
 
 
-def _executable(module: str) -> Callable[[], None]:
-    """The console script of the node module ``module``: its ``main()`` as a process."""
-    def run() -> None:
-        run_process(import_module(f'{__package__}.{module}').main)
-    run.__name__ = run.__qualname__ = module
-    run.__doc__ = f'``ros2 run piezo_force_control {module}``'
-    return run
+def _run(module: str) -> None:
+    run_process(import_module(f'{__package__}.{module}').main)
 
 
-cantilever = _executable('cantilever')
-finger = _executable('finger')
-controller = _executable('controller')
-identifier = _executable('identifier')
-recorder = _executable('recorder')
-echo = _executable('echo')
-orchestrator = _executable('orchestrator')
+def cantilever() -> None:
+    _run('cantilever')
+
+
+def finger() -> None:
+    _run('finger')
+
+
+def controller() -> None:
+    _run('controller')
+
+
+def identifier() -> None:
+    _run('identifier')
+
+
+def recorder() -> None:
+    _run('recorder')
+
+
+def echo() -> None:
+    _run('echo')
+
+
+def orchestrator() -> None:
+    _run('orchestrator')

@@ -35,8 +35,7 @@ from ..contract import EXECUTOR_ENV, PARENT_PID_ENV
 from ..errors import InputError, one_line
 from ..fastdds import clean_shm, domain_shm_ports, shm_files_of
 
-__all__ = ['EXECUTOR_ENV', 'make_executor', 'run_node', 'run_nodes', 'run_process',
-           'exit_process',
+__all__ = ['EXECUTOR_ENV', 'make_executor', 'run_node', 'run_nodes',
            'request_shutdown', 'diagnostics_array', 'publish_final_diagnostics',
            'close_executor', 'wait_for_matched', 'spin_until', 'spin_rounds']
 
@@ -341,36 +340,6 @@ def run_node(node_factory: Callable[[], Node], args: list[str] | None = None, *,
              executor: str | None = None) -> int:
     """``main()`` of a node executable: :func:`run_nodes` with one node."""
     return run_nodes([node_factory], args, executor=executor)
-
-
-def exit_process(code: int):
-    """End this process with ``code`` once its nodes are cleaned up: the ``atexit``
-    handlers run (the synthesis workers end with them), the streams are flushed, and the
-    interpreter's finalization is skipped. In it rclpy 7.1.6 (Jazzy) can abort a node
-    that has ended cleanly: "terminate called without an active exception", "Fatal
-    Python error: Aborted", SIGABRT instead of exit 0 (seen once in five graph runs of
-    the benchmark, in the controller, after its last log line; ros2/rclpy#1453)."""
-    import atexit
-    try:
-        atexit._run_exitfuncs()
-    finally:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except Exception:  # noqa: BLE001 - a closed pipe
-                pass
-        os._exit(int(code))
-
-
-def run_process(main: Callable[[], Any]):
-    """A node executable's entry (the console script, ``python -m``): ``main()``, then
-    :func:`exit_process` with its return value (or ``SystemExit``'s code). ``main`` itself
-    returns, so a caller in-process keeps its interpreter."""
-    try:
-        code = main()
-    except SystemExit as stop:
-        code = stop.code if isinstance(stop.code, int) else (0 if stop.code is None else 1)
-    exit_process(int(code or 0))
 
 
 # --- graph waits -------------------------------------------------------------------

@@ -57,5 +57,4 @@ def main(args=None) -> int:
 
 
 if __name__ == '__main__':
-    from ._running import run_process
-    run_process(main)
+    raise SystemExit(main())

@@ -24,8 +24,8 @@ from typing import Any, Callable, Mapping, Sequence
 from .. import contract
 from ..errors import InputError
 from ..params import load_params_sections
-from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
-from ..sim.gripper import FINGER_NODE_SPECS, paired_finger_params
+from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS, PairedFinger
+from ..sim.gripper import FINGER_NODE_SPECS
 
 __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
            'LOCKSTEP_TIMEOUT', 'MANAGED_ORDER']
@@ -154,7 +154,7 @@ class GripperSetup:
         out = _merged(self.files.get(node, []), node) if node in self.files else {}
         out.update(self.overrides.get(node, {}))
         if node == 'cantilever':     # the finger's tip is simulated with the cantilever
-            out.update(paired_finger_params(self.params('finger')))
+            out.update(PairedFinger.from_finger(self.params('finger')))
             out.update(self.overrides.get('cantilever', {}))
         return out
 
@@ -248,7 +248,7 @@ class GripperSetup:
             # recorder), deflection (recorder, the controller's object matching), the
             # finger's tip (finger, recorder, matching), /clock (the recorder): the nodes
             # may start in any order
-            over = dict(paired_finger_params(self.params('finger')))
+            over = PairedFinger.from_finger(self.params('finger'))
             over.update({'clock_mode': 'lockstep', 'lockstep_inputs': ['voltage', 'finger'],
                          'start_timeout': 120.0, 'duration': self.sim_duration(),
                          'lockstep_timeout': LOCKSTEP_TIMEOUT,

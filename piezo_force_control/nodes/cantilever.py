@@ -22,8 +22,8 @@ Clock modes (``clock_mode``):
     Sim time. Sample k (time t_k) goes out as /clock, deflection, finger tip (paired),
     force, in that order (/clock first: a recorder logs what follows at t_k; force last:
     a reader that answers the force has the rest of the same sample already); then the
-    node waits for the voltage answering it, u_k (and the finger's psi_f,k), steps the plant over [t_k, t_k + T) and
-    publishes sample k+1. If u_k has not come within
+    node waits for the voltage answering it, u_k (and the finger's psi_f,k), steps the
+    plant over [t_k, t_k + T) and publishes sample k+1. If u_k has not come within
     ``lockstep_timeout`` (wall s), it steps with the last valid voltage ("missing"). A
     voltage sent (DDS source time) before the sample it would answer was published
     answers an earlier sample: it is dropped ("late"). The run starts when a voltage
@@ -181,12 +181,9 @@ class CantileverNode(ManagedNode):
             self.get_logger().warning(
                 f'{contract.VOLTAGE.name}: publishers cannot be told apart here '
                 f'({unattributed}): any publisher drives the piezo')
-        if self.drivers.any or unattributed:   # ['*']: the plain (faster) subscription
-            self.voltage_sub = self.create_subscription(Float64, contract.VOLTAGE.name,
-                                                        self._on_voltage, DATA_QOS, raw=True)
-        else:
-            self.voltage_sub = AttributedSubscription(self, Float64, contract.VOLTAGE.name,
-                                                      DATA_QOS, self._on_attributed_voltage)
+        self.voltage_sub = self._command_subscription(
+            contract.VOLTAGE.name, self.drivers, self._on_voltage,
+            filtered=not (self.drivers.any or unattributed))
         # the gripper: the finger's tip is simulated here; only the finger node drives it
         self.paired = self.plant.paired
         finger_topic = contract.FINGER_ACTUATION if self.paired else contract.FINGER_POSITION
@@ -195,12 +192,8 @@ class CantileverNode(ManagedNode):
                                            'actuations')
         self._finger_filtered = self.paired and not (self.finger_drivers.any or
                                                       attribution_available())
-        if self._finger_filtered:
-            self.finger_sub = AttributedSubscription(self, Float64, finger_topic.name,
-                                                     DATA_QOS, self._on_attributed_finger)
-        else:
-            self.finger_sub = self.create_subscription(Float64, finger_topic.name,
-                                                       self._on_finger, DATA_QOS, raw=True)
+        self.finger_sub = self._command_subscription(finger_topic.name, self.finger_drivers,
+                                                     self._on_finger, self._finger_filtered)
         self.finger_tip_pub = (self.create_publisher(Float64, contract.FINGER_POSITION.name,
                                                      DATA_QOS) if self.paired else None)
         self.tip_load_sub = self.create_subscription(Float64, contract.TIP_LOAD.name,
@@ -215,6 +208,21 @@ class CantileverNode(ManagedNode):
         self.get_logger().info(
             f'cantilever ready: {self.mode}, {self.plant.params["sample_rate"]:g} Hz, '
             f'object {self.plant.params["object.preset"]}, seed {self.plant.seed}')
+
+    def _command_subscription(self, topic: str, drivers: DriverFilter, callback,
+                              filtered: bool):
+        """The subscription of a topic that drives the plant (``callback(data, sent_ns)``):
+        ``filtered``, each message attributed to its publisher's GID and passed on only
+        from ``drivers``; else a plain one (``['*']``, or GIDs unreadable here: any
+        publisher, and faster)."""
+        if not filtered:
+            return self.create_subscription(Float64, topic, callback, DATA_QOS, raw=True)
+        accepts = drivers.accepts
+
+        def attributed(data: bytes, gid: bytes, sent_ns: int) -> None:
+            if accepts(gid):
+                callback(data, sent_ns)
+        return AttributedSubscription(self, Float64, topic, DATA_QOS, attributed)
 
     def _steady_timer(self, period: float, callback):
         """A timer on the steady clock: this node owns /clock, and with use_sim_time its
@@ -263,9 +271,10 @@ class CantileverNode(ManagedNode):
     # --- start ------------------------------------------------------------------------
     def _matched(self) -> bool:
         """A driver's voltage publisher (and, paired and awaited, the finger's) is in the
-        graph and the sample's publishers see their listeners (``start_subscribers`` of the force or the deflection, and the
-        ``start_deflection_subscribers`` and ``start_clock_subscribers`` of each): the
-        first sample reaches everyone, whatever order the nodes started in."""
+        graph and the sample's publishers see their listeners (``start_subscribers`` of
+        the force or the deflection, and the ``start_deflection_subscribers``,
+        ``start_finger_subscribers`` and ``start_clock_subscribers`` of each): the first
+        sample reaches everyone, whatever order the nodes started in."""
         node = self.params.node
         force = self.force_pub.get_subscription_count()
         deflection = self.deflection_pub.get_subscription_count()
@@ -366,14 +375,6 @@ class CantileverNode(ManagedNode):
 
     def _on_voltage(self, data: bytes, info=None) -> None:
         self._on_input(self.inputs['voltage'], float64_from_cdr(data), info)
-
-    def _on_attributed_voltage(self, data: bytes, gid: bytes, sent_ns: int) -> None:
-        if self.drivers.accepts(gid):
-            self._on_input(self.inputs['voltage'], float64_from_cdr(data), sent_ns)
-
-    def _on_attributed_finger(self, data: bytes, gid: bytes, sent_ns: int) -> None:
-        if self.finger_drivers.accepts(gid):
-            self._on_finger(data, sent_ns)
 
     def _on_finger(self, data: bytes, info=None) -> None:
         item = self.inputs['finger']

@@ -9,6 +9,7 @@ from .dynamics import (CantileverDynamics, PAPER_A, PAPER_ALPHA_E, PAPER_ALPHA_O
                        PAPER_SP)
 from .hysteresis import BoucWenHysteresis
 from .micro_object import OBJECT_PRESETS, PRESET_NAMES, MicroObject
+from .paired_finger import PairedFinger
 from .plant import BLOCKS, NODE_SPECS, CantileverPlant, PlantConfig, PlantSample, SimResult
 from .second_mode import SecondMode
 from .sensor import DeflectionSensor, ForceSensor, Sensor
@@ -19,6 +20,7 @@ __all__ = [
     'AcquisitionLatency', 'BLOCKS', 'NODE_SPECS', 'OBJECT_PRESETS', 'PRESET_NAMES', 'PAPER_A', 'PAPER_ALPHA_E', 'PAPER_ALPHA_O',
     'PAPER_B', 'PAPER_SP', 'BoucWenHysteresis', 'CantileverDynamics', 'CantileverPlant',
     'ContactNonlinearity', 'DeflectionSensor', 'ForceSensor', 'LinearCreep', 'MicroObject',
+    'PairedFinger',
     'PhysicsBlock', 'PlantConfig', 'PlantSample', 'SecondMode', 'Sensor', 'SensorDynamics',
     'SimResult', 'ThermalDrift', 'TransportDelay', 'VoltageAmplifier',
 ]

@@ -440,13 +440,10 @@ class CantileverPlant:
         (the paired finger's tip, simulated by the force cantilever): one noise draw, as
         :meth:`step`'s measurement. Only for a plant without second mode or acquisition
         latency (their states would not follow the given deflection)."""
-        c = self.config
         z = self._z
         z[K.Z_MECH] = deflection
         z[K.Z_MECH + 1:K.Z_MECH + 6] = 0.0
-        draw_f, draw_d = self._noise_draws()
-        K.measure(c.p, c.wv, z, draw_f(), draw_d(), self._row, 0)
-        return self.measure()
+        return self._measure_now()
 
     # --- state ------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> PlantSample:
@@ -464,9 +461,7 @@ class CantileverPlant:
             z[K.Z_MECH + 4] = -obj['gap']      # the finger's tip at rest, minus the gap
         self._z = z
         self._dbuf = np.zeros(max(1, int(self.config.p[K.P_DELAY_N])))
-        draw_f, draw_d = self._noise_draws()
-        K.measure(self.config.p, self.config.wv, self._z, draw_f(), draw_d(), self._row, 0)
-        return self.measure()
+        return self._measure_now()
 
     def _noise_draws(self):
         """(force, deflection) noise draw functions: a sensor with ``noise_std`` 0 draws
@@ -480,6 +475,14 @@ class CantileverPlant:
         p = self.config.p
         return (self._noise_f.take(n) if p[K.P_F_NOISE] != 0.0 else np.zeros(n),
                 self._noise_d.take(n) if p[K.P_D_NOISE] != 0.0 else np.zeros(n))
+
+    def _measure_now(self) -> PlantSample:
+        """Take the current time's measurement (the sensors' states, one noise draw each)
+        and return it."""
+        c = self.config
+        draw_f, draw_d = self._noise_draws()
+        K.measure(c.p, c.wv, self._z, draw_f(), draw_d(), self._row, 0)
+        return self.measure()
 
     def measure(self) -> PlantSample:
         """The measurement at the current time (taken once per sample; no new noise)."""
@@ -508,9 +511,7 @@ class CantileverPlant:
         K.advance(c.p, c.phi_f, c.gam_f, c.phi_c, c.gam_c, c.kz, c.ku, c.wv, c.phi_o, c.sub,
                   c.phi_os, self._z, self._dbuf, self._work, float(voltage),
                   float(finger_position), float(tip_force))
-        draw_f, draw_d = self._noise_draws()
-        K.measure(c.p, c.wv, self._z, draw_f(), draw_d(), self._row, 0)
-        return self.measure()
+        return self._measure_now()
 
     def simulate(self, voltage: Sequence[float] | np.ndarray,
                  finger_position: Sequence[float] | np.ndarray | None = None,

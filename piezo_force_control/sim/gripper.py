@@ -49,10 +49,9 @@ from ..errors import InputError
 from ..params import ParamSpec, non_negative, positive
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
 from ..physics import CantileverPlant, SimResult
-from ..physics.paired_finger import PairedFinger
 from ..control.grasp import PHASE_CODES, GraspSequencer, grasp_figures
 
-__all__ = ['Finger', 'FINGER_NODE_SPECS', 'finger_parameter_specs', 'paired_finger_params',
+__all__ = ['Finger', 'FINGER_NODE_SPECS', 'finger_parameter_specs',
            'GripperResult', 'run_gripper', 'PHASE_NAMES']
 
 #: the finger node's own parameters (allowed in the same params-file section)
@@ -84,12 +83,6 @@ def finger_parameter_specs() -> list[ParamSpec]:
     plant = [s for s in CantileverPlant.parameter_specs()
              if not s.name.startswith(_NOT_THE_FINGERS)]
     return plant + position_loop_parameter_specs()
-
-
-def paired_finger_params(finger_params: Mapping[str, Any]) -> dict[str, Any]:
-    """The force cantilever's ``paired_finger.*`` for the finger's flat parameters (its
-    ``dynamics.a``, ``b``, ``sp``): what bringup and the in-process gripper give it."""
-    return PairedFinger.from_finger(finger_params)
 
 
 class Finger:
@@ -143,11 +136,6 @@ class Finger:
                if not k.startswith(_NOT_THE_FINGERS)}
         out.update(self.loop.params)
         return out
-
-    @property
-    def paired_params(self) -> dict[str, Any]:
-        """The force cantilever's ``paired_finger.*`` for this finger."""
-        return paired_finger_params(self.plant.params)
 
     @property
     def sample_period(self) -> float:
@@ -307,7 +295,7 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
                          f'the cantilever\'s {1 / cantilever.sample_period:g} Hz')
     if not cantilever.paired:
         raise InputError('cantilever: paired_finger.enabled: the gripper needs the '
-                         'finger\'s tip simulated with the cantilever (paired_finger_params)')
+                         'finger\'s tip simulated with the cantilever (PairedFinger.from_finger)')
     fr = np.broadcast_to(np.asarray(0.0 if force_reference is None else force_reference,
                                     float), (n,))
     pr = np.broadcast_to(np.asarray(0.0 if finger_reference is None else finger_reference,

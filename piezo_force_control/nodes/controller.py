@@ -80,7 +80,7 @@ from ..control.object_matching import matcher_from_params
 from ..params import ParamSpec, finite, non_negative, one_of, positive
 from ._params import add_param_validator, declare_params
 from ..errors import one_line
-from ._running import run_node, run_nodes
+from ._running import publish_final_diagnostics, run_node, run_nodes
 from ..control.designer import DesignResult, DesignWorker, design_in_process
 from ..control.design_cache import cached_design
 from .controller_loop import ControlLoop
@@ -668,9 +668,7 @@ class ControllerNode(ManagedNode):
     def on_shutdown(self) -> None:
         """Stop the loop, final diagnostics (delivered before exit), a summary line."""
         self._stop_threads()
-        self.publish_diagnostics()
-        from rclpy.duration import Duration
-        self.diagnostics_pub.wait_for_all_acked(timeout=Duration(seconds=0.5))
+        publish_final_diagnostics(self)
         loop = self.loop
         self.get_logger().info(
             f'stopped after {loop.samples} force samples: {loop.answers} voltages '

@@ -61,7 +61,8 @@ from ..params import ParamSpec, non_negative, positive
 from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr, wrench_stamped_from_cdr
 from ._drivers import publishers_of
 from ._params import RemoteParameters
-from ._running import close_executor, make_executor, request_shutdown, run_node, spin_until
+from ._running import (close_executor, make_executor, publish_final_diagnostics,
+                       request_shutdown, run_node, spin_until)
 from ._params import declare_params
 from ..errors import one_line
 
@@ -561,8 +562,8 @@ class IdentifierNode(Node):
         self.diagnostics_pub.publish(array)
 
     def on_shutdown(self) -> None:
-        self.publish_diagnostics()
-        self.diagnostics_pub.wait_for_all_acked(timeout=_duration(0.5))
+        """Final diagnostics, delivered before exit."""
+        publish_final_diagnostics(self)
 
     def destroy_node(self):
         close_executor(self._client_exec, [self._client_node])

@@ -5,12 +5,17 @@ node of a graph gets, and the shared-memory files Fast DDS leaves in ``/dev/shm`
   for a moment does not make the transport drop samples (measured here: a dropped sample
   of a reliable topic is re-sent only after the writer's next heartbeat, and every later
   sample of that writer waits for it; one topic then arrives 0.25-0.6 s late).
+  Its discovery keeps multicast after the first announcement (``avoid_builtin_multicast``
+  false): with Fast DDS's unicast-only default, 7 of 30 node starts were discovered
+  1.2-2.2 s late (the next periodic announcement), none of 30 with it (≤ 0.03 s).
+- :func:`process_profile`: the same profile for this process's own first participant.
 - :func:`clean_shm`, :func:`shm_owned_by`, :func:`leaked_shm`: the port, segment, lock and
   mutex files of participants that died without removing them; only unlocked, unmapped
   files are removed, so a live peer is never disturbed.
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import re
@@ -19,7 +24,7 @@ from typing import Iterable
 
 from .contract import FASTDDS_PROFILE_ENV
 
-__all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML', 'write_fastdds_profile',
+__all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML', 'write_fastdds_profile', 'process_profile',
            'own_profile_wanted', 'SHM_DIR', 'domain_shm_ports', 'shm_files_of',
            'shm_owned_by', 'shm_mapped', 'leaked_shm', 'clean_shm', 'leftover_candidates']
 
@@ -203,7 +208,8 @@ def clean_shm(domain_id: int | None = None, segments: Iterable[str] = (),
 
 
 FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- piezo_force_control: deep shared-memory buffers for kHz-rate topics -->
+<!-- piezo_force_control: deep shared-memory buffers for kHz-rate topics; discovery
+     traffic on multicast too (unicast only: one participant in four was found ~2 s late) -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>
@@ -224,8 +230,19 @@ FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
         <transport_id>pfc_udpv4</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <avoid_builtin_multicast>false</avoid_builtin_multicast>
+        <discovery_config>
+          <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="pfc_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
 """
 
@@ -237,6 +254,23 @@ def write_fastdds_profile(path: str | os.PathLike) -> str:
     with open(path, 'w', encoding='utf-8') as stream:
         stream.write(FASTDDS_PROFILE_XML)
     return path
+
+
+@contextlib.contextmanager
+def process_profile(path: str | os.PathLike):
+    """Within the block, ``FASTRTPS_DEFAULT_PROFILES_FILE`` names ``path`` (unless the user
+    configures Fast DDS, :func:`own_profile_wanted`); restored after. Fast DDS reads it
+    once, at the process's first participant: one created in the block (bringup's probe,
+    when ``piezo-force bringup`` runs) discovers the graph as its nodes do; a later one
+    changes nothing."""
+    if not own_profile_wanted():
+        yield
+        return
+    os.environ[FASTDDS_PROFILE_ENV] = os.fspath(path)
+    try:
+        yield
+    finally:
+        os.environ.pop(FASTDDS_PROFILE_ENV, None)
 
 
 def own_profile_wanted() -> bool:

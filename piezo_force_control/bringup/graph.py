@@ -191,7 +191,9 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     run = _prepare(setup, composed, domain_id, log_dir, timeout, env)
     try:
         from .composed import GraphProbe
-        run.probe = GraphProbe(run.domain_id, setup.ns)
+        from ..fastdds import process_profile
+        with process_profile(run.child_env[contract.FASTDDS_PROFILE_ENV]):
+            run.probe = GraphProbe(run.domain_id, setup.ns)
         (_start_composed if composed else _start_nodes)(run, say)
         _wait_for_connections(run, say)
         if setup.orchestrator is not None:

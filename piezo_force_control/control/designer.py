@@ -236,12 +236,18 @@ class DesignWorker:
         if worker is not None:
             worker.kill()
 
+    #: s a closed worker may take to exit before it is killed: an idle one exits at
+    #: once; one still importing python-control (started with the node, 2-4 s) held
+    #: the controller's exit, and with it the graph's stop, for 2 s
+    CLOSE_GRACE = 0.1
+
     def close(self) -> None:
-        """End the worker: EOF on its stdin, then SIGKILL by PID if it lingers."""
+        """End the worker: EOF on its stdin, then SIGKILL by PID if it lingers (it holds
+        nothing: a design it was writing to the cache is renamed into place whole)."""
         with self._lock:
             worker, self.worker = self.worker, None
             if worker is not None:
-                worker.close()
+                worker.close(self.CLOSE_GRACE)
 
 
 def design_within_time_limit(params: Mapping[str, Any], where: str = '',

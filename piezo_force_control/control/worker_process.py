@@ -157,11 +157,12 @@ class WorkerProcess:
             except OSError:
                 pass
 
-    def close(self) -> None:
-        """Ask the worker to exit (EOF on its stdin); kill it if it lingers."""
+    def close(self, grace: float = 2.0) -> None:
+        """Ask the worker to exit (EOF on its stdin); kill it if it lingers beyond
+        ``grace`` s (a worker still importing its libraries reads the EOF only then)."""
         try:
             self.proc.stdin.close()
-            self.proc.wait(2.0)
+            self.proc.wait(grace)
         except (OSError, subprocess.TimeoutExpired):
             pass
         self.kill()

@@ -46,6 +46,30 @@ def test_position_loop_margins_and_limits():
         PositionLoop(T, {'position_loop.voltage_max': -200.0})
 
 
+@pytest.mark.parametrize('bad, reason', [
+    ({'contact.stiffness': 1e3}, 'the finger has no such block'),
+    ({'object.preset': 'rigid'}, 'the finger has no such block'),
+    ({'second_mode.enabled': True}, 'one mode, sensed at t_k'),
+    ({'acquisition.latency': 5e-5}, 'one mode, sensed at t_k'),
+    ({'position_loop.crossover': 400.0}, 'position_loop.crossover'),
+    ({'dynamics.a': -1.0}, 'dynamics.a'),
+])
+def test_bringup_refuses_a_bad_finger_as_the_finger_does_without_kernels(bad, reason):
+    """``Finger.check`` (bringup's check before any node starts, no plant built) refuses
+    what the finger's constructor refuses, with the same line; a good file gives the
+    finger's sample period."""
+    with pytest.raises(InputError, match=reason) as built:
+        Finger(bad, where='finger.yaml')
+    with pytest.raises(InputError, match=reason) as checked:
+        Finger.check(bad, where='finger.yaml')
+    assert str(checked.value) == str(built.value)
+    with pytest.raises(InputError, match=reason):
+        GripperSetup.default(object_preset='flexible', overrides={'finger': bad})
+    assert Finger.check({'sample_rate': 5000.0}) == Finger({'sample_rate': 5000.0}).sample_period
+    with pytest.raises(InputError, match='must equal the cantilever'):
+        GripperSetup.default(overrides={'finger': {'sample_rate': 5000.0}})
+
+
 class _FreeTip:
     """The finger's tip alone, the test's own: ``a q'' + b q' + q = psi - sp F`` over a
     sample with psi and the load F held (exact ZOH), from the finger's dynamics.*."""

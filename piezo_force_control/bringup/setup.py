@@ -206,19 +206,22 @@ class GripperSetup:
         return GraspSequencer(self.grasp_params(), self.sample_period()).upper_bound_duration()
 
     def validate(self) -> None:
-        """Check the parameters as the nodes will (one InputError line)."""
-        from ..physics import CantileverPlant
+        """Check the parameters as the nodes will (one InputError line), without building
+        kernels (the parameter blocks only: this runs before any node starts)."""
+        from ..physics import PlantConfig
         from ..sim.gripper import Finger
+        # the finger first: the cantilever's paired_finger.* derive from its dynamics.*,
+        # and a bad one must be named in the finger's file, not as a derived value
+        finger_period = Finger.check(self.finger_params(), where=self.files['finger'][-1])
         where = self.files['cantilever'][-1]
-        plant = CantileverPlant(self.cantilever_plant_params(), where=where)
-        finger = Finger(self.finger_params(), where=self.files['finger'][-1])
-        if abs(finger.sample_period - plant.sample_period) > 1e-15:
+        period = PlantConfig(self.cantilever_plant_params(), where).sample_period
+        if abs(finger_period - period) > 1e-15:
             raise InputError(f'{self.files["finger"][-1]}: sample_rate: '
-                             f'{1 / finger.sample_period:g} Hz must equal the cantilever\'s '
-                             f'{1 / plant.sample_period:g} Hz')
+                             f'{1 / finger_period:g} Hz must equal the cantilever\'s '
+                             f'{1 / period:g} Hz')
         if self.grasp:
             from ..control.grasp import GraspSequencer
-            GraspSequencer(self.grasp_params(), plant.sample_period,
+            GraspSequencer(self.grasp_params(), period,
                            where=self.files['controller'][-1])
         if self.duration is not None and not (self.duration > 0 and math.isfinite(
                 self.duration)):

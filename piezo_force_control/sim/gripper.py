@@ -48,7 +48,7 @@ from ..control.position_loop import PositionLoop, position_loop_parameter_specs
 from ..errors import InputError
 from ..params import ParamSpec, non_negative, positive
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
-from ..physics import CantileverPlant, SimResult
+from ..physics import CantileverPlant, PlantConfig, SimResult
 from ..control.grasp import PHASE_CODES, GraspSequencer, grasp_figures
 
 __all__ = ['Finger', 'FINGER_NODE_SPECS', 'finger_parameter_specs',
@@ -101,6 +101,32 @@ class Finger:
 
     def __init__(self, params: Mapping[str, Any] | None = None, seed: int | None = None,
                  where: str = ''):
+        plant_params, loop_params = self._split(params, where)
+        self.plant = CantileverPlant(plant_params, seed=seed, where=where)
+        self._check_tip(self.plant.params, where)
+        self.loop = PositionLoop(self.plant.sample_period, loop_params, where)
+        self.where = where
+        self._sample = self.plant.measure()
+        self.steps = 0
+        self._squeezed = 0                 # samples since the force loop began squeezing
+
+    @classmethod
+    def check(cls, params: Mapping[str, Any] | None = None, where: str = '') -> float:
+        """Refuse ``params`` as the constructor would (one InputError line), without
+        building the plant's kernels: bringup checks the finger's files before it starts
+        the nodes, and the first numba call of a process costs 0.3 s. Returns the sample
+        period, s."""
+        plant_params, loop_params = cls._split(params, where)
+        config = PlantConfig(plant_params, where)
+        cls._check_tip(config.params, where)
+        PositionLoop(config.sample_period, loop_params, where)
+        return config.sample_period
+
+    @staticmethod
+    def _split(params: Mapping[str, Any] | None, where: str
+               ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """(piezo plant parameters without an object, position loop parameters); the node's
+        own names are dropped, an object or contact block is refused."""
         params = dict(params or {})
         node_names = {s.name for s in FINGER_NODE_SPECS} | {s.name for s in
                                                              CANTILEVER_NODE_SPECS}
@@ -113,17 +139,16 @@ class Finger:
         own = {k: v for k, v in params.items() if k not in node_names}
         loop_params = {k: v for k, v in own.items() if k.startswith(LOOP_PREFIX)}
         plant_params = {k: v for k, v in own.items() if not k.startswith(LOOP_PREFIX)}
-        self.plant = CantileverPlant({**plant_params, 'object.preset': 'none'}, seed=seed,
-                                     where=where)
+        return {**plant_params, 'object.preset': 'none'}, loop_params
+
+    @staticmethod
+    def _check_tip(plant_params: Mapping[str, Any], where: str) -> None:
+        """The tip is one simulated mode sensed at t_k: no second mode, no latency."""
+        prefix = f'{where}: ' if where else ''
         for name, off in (('second_mode.enabled', False), ('acquisition.latency', 0.0)):
-            if self.plant.params[name] != off:
+            if plant_params[name] != off:
                 raise InputError(f'{prefix}{name}: the finger\'s tip is simulated by the '
                                  f'force cantilever (one mode, sensed at t_k); must be {off}')
-        self.loop = PositionLoop(self.plant.sample_period, loop_params, where)
-        self.where = where
-        self._sample = self.plant.measure()
-        self.steps = 0
-        self._squeezed = 0                 # samples since the force loop began squeezing
 
     @classmethod
     def parameter_specs(cls) -> list[ParamSpec]:

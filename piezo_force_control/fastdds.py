@@ -5,9 +5,13 @@ node of a graph gets, and the shared-memory files Fast DDS leaves in ``/dev/shm`
   for a moment does not make the transport drop samples (measured here: a dropped sample
   of a reliable topic is re-sent only after the writer's next heartbeat, and every later
   sample of that writer waits for it; one topic then arrives 0.25-0.6 s late).
-  Its discovery keeps multicast after the first announcement (``avoid_builtin_multicast``
-  false): with Fast DDS's unicast-only default, 7 of 30 node starts were discovered
-  1.2-2.2 s late (the next periodic announcement), none of 30 with it (≤ 0.03 s).
+  Two discovery and reliability periods are shortened, each measured here: participants
+  announce themselves every 0.25 s (Fast DDS: 3 s; 7 of 30 node starts were found
+  1.2-2.2 s late, at the next announcement, none of 30 with 0.25 s; a bringup's last
+  connection came 2-3.5 s after its nodes were ready, now 0.4-0.5 s), and the
+  ``/diagnostics`` writers (the topic's own profile) heartbeat every 0.1 s (3 s: a node's
+  final status waited up to the 2 s bound for its acknowledgement, stopping a graph 2 s
+  later); the data topics keep Fast DDS's writer timing.
 - :func:`process_profile`: the same profile for this process's own first participant.
 - :func:`clean_shm`, :func:`shm_owned_by`, :func:`leaked_shm`: the port, segment, lock and
   mutex files of participants that died without removing them; only unlocked, unmapped
@@ -208,8 +212,8 @@ def clean_shm(domain_id: int | None = None, segments: Iterable[str] = (),
 
 
 FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<!-- piezo_force_control: deep shared-memory buffers for kHz-rate topics; discovery
-     traffic on multicast too (unicast only: one participant in four was found ~2 s late) -->
+<!-- piezo_force_control: deep shared-memory buffers for kHz-rate topics; participants
+     announced every 0.25 s; /diagnostics acknowledged within 0.1 s (fastdds.py) -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>
@@ -231,14 +235,13 @@ FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
       <builtin>
-        <avoid_builtin_multicast>false</avoid_builtin_multicast>
         <discovery_config>
           <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>
         </discovery_config>
       </builtin>
     </rtps>
   </participant>
-  <data_writer profile_name="pfc_writer" is_default_profile="true">
+  <data_writer profile_name="/diagnostics">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>100000000</nanosec></heartbeatPeriod>
     </times>

@@ -37,8 +37,8 @@ _MODULE = 'piezo_force_control.control.designer'
 DESIGN_NICE = 10
 #: s the worker gets beyond ``synthesis.time_limit`` (its start-up, reduction, checks)
 DESIGN_MARGIN = 30.0
-#: s a fresh worker may take to start (imports of scipy, python-control, slycot), not
-#: counted in a design's time limit
+#: s a fresh worker may take to start (imports of scipy, python-control, slycot, done at
+#: its first request), not counted in a design's time limit
 STARTUP_LIMIT = 120.0
 
 
@@ -144,14 +144,19 @@ def _serve() -> int:
         pass
     stdin, stdout = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr                    # stray prints must not corrupt the pipe
-    from . import design_controller  # noqa: F401  (warm: imports control, scipy)
+    # The imports wait for the first request: started with the node, this worker's
+    # imports (python-control, scipy.signal, slycot and the synthesis worker's: 2-4 s of
+    # CPU) took 20-25 % of a lockstep graph's rate on 2 cores, niced or not (1 350-1 550
+    # against 1 850-2 060 steps/s, alternated). The client waits for 'ready' before it
+    # starts a design's clock, so the first design's time limit excludes them.
+    request = read_frame(stdin)
+    if request is None:
+        return 0
+    from . import design_controller  # noqa: F401  (imports control, scipy)
     from .timelimit import prestart_worker
     prestart_worker()                          # and the synthesis worker
     write_frame(stdout, ('ready', os.getpid()))
-    while True:
-        request = read_frame(stdin)
-        if request is None:
-            return 0
+    while request is not None:
         params, where, full, allow_unknown = request
         try:
             if full:
@@ -165,10 +170,13 @@ def _serve() -> int:
         except BaseException as exc:  # noqa: BLE001 - report every failure
             reply = ('error', f'{type(exc).__name__}: {exc}'.splitlines()[0])
         write_frame(stdout, reply)
+        request = read_frame(stdin)
+    return 0
 
 
 class DesignWorker:
-    """Client of one design worker process (started at once, in the background).
+    """Client of one design worker process (started at once; it imports its libraries
+    only at its first request, so that a node's start does not share the CPU with them).
 
     :meth:`design` sends the parameters and waits (GIL released) for the result within
     ``synthesis.time_limit`` + :data:`DESIGN_MARGIN` s; on time-out or death the worker is
@@ -212,9 +220,10 @@ class DesignWorker:
                 self.restarts += 1
             worker = self.worker
             try:
+                # sent first: a fresh worker imports its libraries only once asked
+                worker.send((dict(params), where, bool(full), bool(allow_unknown)))
                 worker.wait_ready(time.monotonic() + STARTUP_LIMIT)
                 deadline = time.monotonic() + timeout
-                worker.send((dict(params), where, bool(full), bool(allow_unknown)))
                 status, payload = worker.read(deadline)
             except WorkerTimeout:
                 self._kill()
@@ -237,8 +246,8 @@ class DesignWorker:
             worker.kill()
 
     #: s a closed worker may take to exit before it is killed: an idle one exits at
-    #: once; one still importing python-control (started with the node, 2-4 s) held
-    #: the controller's exit, and with it the graph's stop, for 2 s
+    #: once; one busy importing or designing reads the EOF only after (a worker that
+    #: imported at start held the controller's exit, and the graph's stop, for 2 s)
     CLOSE_GRACE = 0.1
 
     def close(self) -> None:

@@ -201,7 +201,7 @@ class ControllerNode(ManagedNode):
         _warm_up(self.design)
         self.scheme = _scheme()
         self.worker = (_InProcessDesigner() if self.scheme == 'design-in-thread'
-                       else DesignWorker())    # warm for the first retune
+                       else DesignWorker())    # idle until the first retune
         self._retune_lock = threading.Lock()
         self.retunes_accepted = 0
         self.retunes_refused = 0

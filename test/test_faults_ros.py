@@ -46,19 +46,22 @@ def _read_until(stream, text: str, timeout: float) -> str:
 
 @pytest.mark.ros
 def test_ctrl_c_on_the_controller_is_quiet_in_every_process(ros_env, tmp_path):
-    """The controller as ``ros2 run`` starts it, its design worker and synthesis worker
-    alive; SIGINT to the whole process group (the terminal's Ctrl-C): exit 0, and no
-    KeyboardInterrupt traceback from any of the processes."""
+    """The controller as ``ros2 run`` starts it, its design worker (idle until a retune)
+    and a synthesis worker alive (a time limit no run designed before: a fresh design at
+    start, not from the design cache); SIGINT to the whole process group (the terminal's
+    Ctrl-C): exit 0, and no KeyboardInterrupt traceback from any of the processes."""
     from piezo_force_control.bringup.launch import find_executable
     exe = find_executable('controller')
+    fresh = 10.0 + (time.time_ns() % 100_000) * 1e-6        # s, a cache miss
     proc = subprocess.Popen([exe, '--ros-args', '--params-file',
-                             os.path.join(ROOT, 'config', 'controller.yaml')],
+                             os.path.join(ROOT, 'config', 'controller.yaml'),
+                             '-p', f'synthesis.time_limit:={fresh!r}'],
                             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             start_new_session=True)
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and len(_children(proc.pid)) < 2:
-            time.sleep(0.2)          # the designer and its synthesis worker
+            time.sleep(0.2)          # the designer and the start's synthesis worker
         assert len(_children(proc.pid)) >= 2, _children(proc.pid)
         time.sleep(2.0)              # workers past their imports
         workers = _children(proc.pid)

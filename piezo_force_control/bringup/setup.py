@@ -260,9 +260,11 @@ class GripperSetup:
                          'start_subscribers': 2 + rec,
                          'start_deflection_subscribers': rec + self.matching,
                          'start_finger_subscribers': 1 + rec + self.matching,
-                         'start_clock_subscribers': int(rec)})
+                         'start_clock_subscribers': int(rec),
+                         'start_diagnostics_subscribers': 1 + rec})
         elif node == 'finger':
             over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
+                    'start_diagnostics_subscribers': 1 + rec,   # the probe, the recorder
                     'lockstep_timeout': LOCKSTEP_TIMEOUT}
             over['lockstep_inputs'] = (['force', 'position', 'position_reference',
                                         'force_reference'] if self.grasp

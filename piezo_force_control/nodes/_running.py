@@ -89,18 +89,18 @@ def publish_final_diagnostics(node: Node, timeout: float = 2.0) -> None:
     """``node.publish_diagnostics()`` and wait (bounded) until every reader acknowledged
     it: the last status is delivered before the process exits.
 
-    First wait (within the same bound) until the writer is matched to every reader the
-    graph lists on the topic, and, launched by bringup (``PARENT_PID_ENV`` set), to one
-    at least: "all acknowledged" holds at once for a reader not yet matched. On a loaded
-    machine a 0.3 s run ended before this node's writer had matched bringup's probe, and
-    once a run ended with the recorder matched and the probe not: nobody told bringup."""
+    "All acknowledged" holds at once for a reader not matched yet: launched by bringup
+    (``PARENT_PID_ENV`` set), first wait (within the same bound) until a reader is matched
+    at all (a 0.3 s run ended before this node's writer had matched anyone). That the
+    reader is bringup's probe (a run once ended with the recorder matched and the probe
+    not) is the lockstep's start condition: bringup gives the cantilever and the finger
+    ``start_diagnostics_subscribers`` (the probe, a recorder)."""
     from rclpy.duration import Duration
     deadline = time.monotonic() + timeout
-    least = 1 if os.environ.get(PARENT_PID_ENV) else 0
-    topic = node.diagnostics_pub.topic_name
-    while node.diagnostics_pub.get_subscription_count() < \
-            max(least, node.count_subscribers(topic)) and time.monotonic() < deadline:
-        time.sleep(0.01)
+    if os.environ.get(PARENT_PID_ENV):
+        while node.diagnostics_pub.get_subscription_count() < 1 and \
+                time.monotonic() < deadline:
+            time.sleep(0.01)
     node.publish_diagnostics()
     node.diagnostics_pub.wait_for_all_acked(
         timeout=Duration(seconds=max(0.1, deadline - time.monotonic())))

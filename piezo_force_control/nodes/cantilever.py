@@ -273,8 +273,9 @@ class CantileverNode(ManagedNode):
         """A driver's voltage publisher (and, paired and awaited, the finger's) is in the
         graph and the sample's publishers see their listeners (``start_subscribers`` of
         the force or the deflection, and the ``start_deflection_subscribers``,
-        ``start_finger_subscribers`` and ``start_clock_subscribers`` of each): the first
-        sample reaches everyone, whatever order the nodes started in."""
+        ``start_finger_subscribers``, ``start_clock_subscribers`` and
+        ``start_diagnostics_subscribers`` of each): the first sample, and the last status,
+        reach everyone, whatever order the nodes started in."""
         node = self.params.node
         force = self.force_pub.get_subscription_count()
         deflection = self.deflection_pub.get_subscription_count()
@@ -288,6 +289,9 @@ class CantileverNode(ManagedNode):
         if self.clock_pub is not None and \
                 self.clock_pub.get_subscription_count() < int(node['start_clock_subscribers']):
             return False
+        if self.diagnostics_pub.get_subscription_count() < \
+                int(node['start_diagnostics_subscribers']):
+            return False      # a reader matched later may miss the final status
         if self._finger_filtered and self.inputs['finger'].awaited and \
                 not self.finger_drivers.driver_present():
             return False      # the finger's publisher resolved to its node first (as the

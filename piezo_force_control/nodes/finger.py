@@ -260,9 +260,11 @@ class FingerNode(ManagedNode):
     # --- lockstep ---------------------------------------------------------------------
     def _wait_for_subscribers(self) -> None:
         self._start_checked = True
-        wanted = self.params.node['start_subscribers']
+        node = self.params.node
+        wanted, diagnosed = node['start_subscribers'], node['start_diagnostics_subscribers']
         deadline = time.monotonic() + START_WAIT
-        while self.actuation_pub.get_subscription_count() < wanted and \
+        while (self.actuation_pub.get_subscription_count() < wanted or
+               self.diagnostics_pub.get_subscription_count() < diagnosed) and \
                 time.monotonic() < deadline:
             time.sleep(0.002)
 

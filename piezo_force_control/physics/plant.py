@@ -83,6 +83,10 @@ NODE_SPECS = (
     ParamSpec('start_clock_subscribers', 0, '',
               'lockstep: subscribers the /clock publisher must see before the first sample '
               '(a recorder logging at sim time)', (non_negative,)),
+    ParamSpec('start_diagnostics_subscribers', 0, '',
+              'lockstep: readers the /diagnostics publisher must see before the first '
+              'sample (bringup\'s probe and a recorder: the final status reaches them)',
+              (non_negative,)),
     ParamSpec('duration', 0.0, 's', 'simulated time after which the node stops (0: never)',
               (non_negative,)),
     ParamSpec('frame_id', 'force_cantilever_tip', '', 'frame_id of the force messages'),

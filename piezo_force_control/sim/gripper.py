@@ -69,6 +69,10 @@ FINGER_NODE_SPECS = (
     ParamSpec('start_subscribers', 1, '', f'matched {contract.FINGER_ACTUATION} subscribers '
               'awaited (at most 10 s) before the first answer goes out (2 with a recorder)',
               (non_negative,)),
+    ParamSpec('start_diagnostics_subscribers', 0, '', f'matched {contract.DIAGNOSTICS} '
+              'readers awaited (within the same 10 s) before the first answer goes out '
+              '(bringup\'s probe and a recorder: the final status reaches them)',
+              (non_negative,)),
     ParamSpec('duration', 0.0, 's', 'simulated time after which the node stops (0: never)',
               (non_negative,)),
 )

@@ -37,6 +37,7 @@ No rclpy at import time: the graph probe is imported when a graph runs.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -159,7 +160,8 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
               progress: Callable[[str], None] | None = None,
               fault: Callable[[Launcher, dict], None] | None = None,
               on_stop: Callable[[Launcher, dict], None] | None = None,
-              env: Mapping[str, str] | None = None) -> GraphResult:
+              env: Mapping[str, str] | None = None,
+              own_process_profile: bool = False) -> GraphResult:
     """Run the gripper graph once (see the module docstring); never leaves a process.
 
     Parameters
@@ -178,6 +180,11 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     on_stop : callable, optional
         ``on_stop(launcher, processes)`` called when the run ends, before any node is
         stopped (benchmarks read their counters).
+    own_process_profile : bool
+        The probe takes the nodes' Fast DDS profile (announced every 0.25 s, so that the
+        nodes discover it at once) if it is this process's first participant: Fast DDS
+        then keeps that profile for every later participant of the process, so only a
+        command that owns its process asks for it (``piezo-force bringup``, the demo).
 
     The example orchestrator (:mod:`~piezo_force_control.nodes.orchestrator`,
     ``setup.orchestrator``) is started once the graph runs; the run ends when it exits.
@@ -192,7 +199,8 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     try:
         from .composed import GraphProbe
         from ..fastdds import process_profile
-        with process_profile(run.child_env[contract.FASTDDS_PROFILE_ENV]):
+        with (process_profile(run.child_env[contract.FASTDDS_PROFILE_ENV])
+              if own_process_profile else contextlib.nullcontext()):
             run.probe = GraphProbe(run.domain_id, setup.ns)
         (_start_composed if composed else _start_nodes)(run, say)
         _wait_for_connections(run, say)

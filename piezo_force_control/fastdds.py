@@ -28,8 +28,8 @@ from typing import Iterable
 
 from .contract import FASTDDS_PROFILE_ENV
 
-__all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML', 'write_fastdds_profile', 'process_profile',
-           'own_profile_wanted', 'SHM_DIR', 'domain_shm_ports', 'shm_files_of',
+__all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML', 'write_fastdds_profile',
+           'process_profile', 'own_profile_wanted', 'SHM_DIR', 'domain_shm_ports', 'shm_files_of',
            'shm_owned_by', 'shm_mapped', 'leaked_shm', 'clean_shm', 'leftover_candidates']
 
 #: where Fast DDS keeps its shared-memory transport files on Linux

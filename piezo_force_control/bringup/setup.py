@@ -34,8 +34,6 @@ __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
 COMMANDED_DURATION = 3600.0
 #: the nodes of one gripper, in the order their processes are listed
 NODE_ORDER = ('recorder', 'controller', 'finger', 'cantilever')
-#: the nodes of the graph that publish ``/diagnostics`` (the recorder only listens)
-DIAGNOSED_NODES = ('controller', 'finger', 'cantilever')
 #: the lifecycle nodes of a managed gripper, in the order they are configured and
 #: activated: the cantilever last, so its first step finds the others acting
 MANAGED_ORDER = ('controller', 'finger', 'cantilever')
@@ -324,9 +322,9 @@ class GripperSetup:
                 # unsubscribes 1 000 samples into the run, before a probe on a loaded
                 # machine may have seen it; the cantilever's start waits for the rest)
                 self.clock_topic(): (1, rec),
-                # every node's final status reaches bringup's probe (and the recorder):
-                # its reader must be discovered before the run, not found at the stop
-                contract.DIAGNOSTICS.name: (len(DIAGNOSED_NODES), 1 + rec)}
+                # every node but the recorder publishes its status there; the probe (and
+                # the recorder) must be discovered before the run, not at the stop
+                contract.DIAGNOSTICS.name: (len(self.nodes()) - rec, 1 + rec)}
         if grasp:
             want[contract.FINGER_REFERENCE.name] = (1, 1 + rec)
             want[contract.FORCE_REFERENCE.name] = (1, 1 + rec)

@@ -205,10 +205,14 @@ def test_identify_recording_in_memory_and_params_sections():
     assert result.simulator.ok and result.simulator.fit_percent['sine'] > 99
     assert cant['hysteresis.alpha'] == pytest.approx(0.2438, rel=0.02)
     assert cant['dynamics.dp'] == pytest.approx(5.944e-7, rel=0.01)
-    # creep: fixed time constants over the decades (not the truth's 2 s and 20 s), their
-    # gains fitted so that the held step replays as well as the sine
-    assert len(cant['creep.time_constants']) == 4 and cant['creep.enabled']
+    # creep: fixed time constants over the decades, two a decade (not the truth's 2 s and
+    # 20 s), their gains fitted so that the held step replays as well as the sine
+    taus = np.asarray(cant['creep.time_constants'])
+    assert cant['creep.enabled'] and len(taus) == 8
+    assert np.all(taus[1:] / taus[:-1] <= 10 ** 0.65)
     assert result.simulator.fit_percent['step'] > 99
+    # the weight test is replayed too, through the identified sp
+    assert result.simulator.fit_percent['weight'] > 99
     CantileverPlant(cant)      # a valid plant
     assert 90 < result.model_fit['sine'] < 99.9
     # free-tip experiments: the written model has no object between the tips

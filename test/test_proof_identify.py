@@ -78,3 +78,40 @@ def test_no_latency_on_a_device_without_an_acquisition_lag(tmp_path):
     result = identify_recording(load_recording(str(bag)))
     assert not result.latency.ok, result.latency
     assert result.cantilever_params()['acquisition.latency'] == 0.0
+
+
+def _identify_drawn(seed, hysteresis, creep, variant, tmp_path):
+    """identify on a device drawn within +-30 % of the paper's values, the weight test
+    in the recording (its load on the tip-load topic, seen by the force sensor only, or
+    given with --weight-force)."""
+    from proof.reference_device import WEIGHT_FORCE, draw_device
+    spec = draw_device(seed).with_(hysteresis=hysteresis, creep=creep)
+    sig = record(ReferenceDevice(spec), calibration_program())
+    bag = write_bag(tmp_path / 'bag', sig, force=(variant == 'force'),
+                    tip_load=(variant == 'topic'))
+    weight = WEIGHT_FORCE if variant == 'flag' else None
+    return identify_recording(load_recording(str(bag)), weight_force=weight)
+
+
+DRAWN = [(0, 'pi', 'log', 'topic'), (7, 'bouc_wen', 'log', 'force'),
+         (4, 'pi', 'multi_exp', 'flag')]
+DRAWN_SLOW = [(s, ('pi', 'bouc_wen')[s % 2], ('log', 'multi_exp')[(s // 2) % 2],
+               ('topic', 'force', 'flag')[s % 3]) for s in range(10, 16)]
+
+
+@pytest.mark.parametrize('seed, hysteresis, creep, variant', DRAWN + [
+    pytest.param(*d, marks=pytest.mark.slow) for d in DRAWN_SLOW])
+def test_identify_on_drawn_devices_replays_every_segment(seed, hysteresis, creep, variant,
+                                                         tmp_path):
+    """Prandtl-Ishlinskii or Bouc-Wen hysteresis, logarithmic or multi-time-scale creep:
+    the simulator fit replays the sine, the held step and the weight test at 99 % or
+    better (10 ms means), and enables no delay (the devices have none)."""
+    result = _identify_drawn(seed, hysteresis, creep, variant, tmp_path)
+    sim = result.simulator
+    assert sim.ok, sim.reason
+    assert set(sim.fit_percent) == {'sine', 'step', 'weight'}
+    assert min(sim.fit_percent.values()) >= 99.0, sim.fit_percent
+    cant = result.cantilever_params()
+    assert cant['delay.enabled'] is False, sim.reason
+    assert cant['creep.enabled'] and cant['hysteresis.enabled']
+    assert result.estimates['sp'].ok

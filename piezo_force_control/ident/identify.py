@@ -388,7 +388,9 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
         sim = fit_simulator(rec, segs.sine[0] if segs.sine else None, segs.step, base,
                             est['alpha_o'].value if est['alpha_o'].ok else None,
                             est['alpha_e'].value if est['alpha_e'].ok else None,
-                            step_delay=dyn.delay if dyn.ok else None)
+                            step_delay=dyn.delay if dyn.ok else None,
+                            weights=segs.weight if est['sp'].ok else None,
+                            tip_load=load)
     fallback, fallback_reason = {}, ''
     if sim is not None and not sim.ok and segs.sine:
         fallback, fallback_reason = _blocks_without_the_fit(est, segs, rec, base)

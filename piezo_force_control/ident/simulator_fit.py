@@ -8,8 +8,9 @@ cantilever, no sensor noise) and ``scipy.optimize.least_squares`` adjusts
 - ``delay.time`` (s): an input delay (interpolated, so continuous in the fit), as real rigs
   and measurement chains have;
 - creep ``creep.gains`` (m/V) and ``creep.time_constants`` (s): when a step is held for
-  10 s or more, up to four terms spread over the decades from 10 ms to ten times the
-  hold, time constants fixed and its gain fitted (a piezo's creep is close to logarithmic in time);
+  10 s or more, up to eight terms spread over the decades from 10 ms to ten times the
+  hold, two a decade, time constants fixed and their gains fitted (a piezo's creep is close
+  to logarithmic in time);
   one fitted term for a 1 to 10 s hold; none (creep off, its effect folded into the
   Bouc-Wen parameters) without such a hold,
 
@@ -19,7 +20,13 @@ blocks are fitted for). Hysteresis and creep are slow (rate-independent, seconds
 plant runs at ``fit_rate`` (at least 200 Hz, more for short recordings) on the
 block-averaged voltage with a quasi-static D(s); the 20 ms after each voltage jump are
 left out. Stretches start up to ``warmup`` s before their segment so that the hysteresis
-and creep state carry the recorded history.
+and creep state carry the recorded history. A weight test is simulated too, its tip load
+through the identified ``dynamics.sp``, and its fit reported beside the fitted segments
+(not fitted: sp is the weight test's own estimate; the relaxation after the step back to
+0 V that it holds checks the creep law). Each segment's fit is measured on
+:data:`FIT_MEAN_SPAN` means: the slow blocks' time scale, so that the sensor's white
+noise, which they cannot and should not follow, does not set the figure (the grid's own
+figures are in ``details['fit_percent_grid']``).
 Uncertainties (1 sigma) from the Jacobian, inflated for correlated residuals; the Bouc-Wen
 parameters are strongly correlated, so read them with ``correlation`` in the details.
 """
@@ -35,6 +42,7 @@ from scipy.optimize import least_squares
 from ..metrics import nrmse_fit
 from ..physics import CantileverPlant
 from ..recording import Recording
+from ..physics.creep import MAX_TERMS as MAX_CREEP_TERMS
 from ..physics.dynamics import CALIBRATED_DP, PAPER_ALPHA_E, PAPER_ALPHA_O
 from .elastic_gain import correlation_inflation
 from .result import Estimate
@@ -96,9 +104,11 @@ class _Blocks:
 
     voltage: np.ndarray
     measured: np.ndarray
-    mask: np.ndarray
+    mask: np.ndarray            #: the blocks counted in the cost
     names: np.ndarray
     region: np.ndarray          #: index of the region of each block (-1: none)
+    load: np.ndarray            #: tip load over block j, N (0 without a weight test)
+    shown: np.ndarray           #: the blocks only evaluated (the weight test)
 
     weight: np.ndarray | None = None   #: per counted block, see :func:`_weigh_regions`
 
@@ -173,7 +183,9 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                   base_params: Mapping[str, Any] | None = None,
                   alpha_o: float | None = None, alpha_e: float | None = None,
                   fit_rate: float = 200.0, warmup: float = 30.0,
-                  max_nfev: int = 60, step_delay: float | None = None) -> SimulatorFit:
+                  max_nfev: int = 60, step_delay: float | None = None,
+                  weights: list[Segment] | None = None,
+                  tip_load: np.ndarray | None = None) -> SimulatorFit:
     """Fit the Bouc-Wen and creep blocks to the sine and step segments of ``rec``.
 
     The steps: :func:`_plan` (grid, creep terms, stretches and their blocks),
@@ -191,6 +203,9 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
     step_delay : float, optional
         The input delay (s) the D(s) fit measured at the recording's rate; the fitted
         delay is enabled only when it agrees (see :func:`_delay`).
+    weights : list of Segment, optional
+        Weight tests, simulated with ``tip_load`` (N, one value per recording sample)
+        through ``base_params['dynamics.sp']`` and reported as the ``weight`` fit.
 
     The fit has failed (``ok`` false, ``reason`` says why in one line) when a segment
     fits below :data:`MIN_SEGMENT_FIT` % or dp or a creep gain ends at a bound: the
@@ -200,7 +215,9 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
     if sine is None:
         return SimulatorFit({}, {}, {}, 0, False, 'no slow-sine segment: the hysteresis '
                             'parameters need one (the simulator keeps its defaults)')
-    plan = _plan(rec, sine, steps, fit_rate, warmup)
+    with_weight = bool(weights) and tip_load is not None and 'dynamics.sp' in base
+    plan = _plan(rec, sine, steps, fit_rate, warmup, weights[:1] if with_weight else [],
+                 tip_load if with_weight else None)
     if not plan.blocks or sum(int(b.mask.sum()) for b in plan.blocks) < 20:
         return SimulatorFit({}, {}, {}, 0, False, 'segments too short for the simulator fit')
     u_all, y_all = rec.voltage, rec.deflection
@@ -220,7 +237,8 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                             plan.creep_taus)
     sol = _solve(model, start, max_nfev)
     s2, r1, sd, corr = _uncertainty(sol, model.scale)
-    fit_percent = _fit_percent(model, sol.x)
+    fit_percent = _fit_percent(model, sol.x, max(1, round(FIT_MEAN_SPAN / plan.Tf)))
+    fit_grid = _fit_percent(model, sol.x, 1)
     out_params, est, creep_reason = _estimates(model.to_params(sol.x), sol.x, sd,
                                                plan.n_creep, plan.creep_taus)
     out_params.update(limits)
@@ -228,7 +246,9 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
     failure = _failure(fit_percent, sol.x, start)
     ok = not failure
     reason = '; '.join(r for r in (failure, creep_reason, delay_reason) if r)
-    details = {'fit_rate_hz': 1.0 / plan.Tf, 'nfev': int(sol.nfev), 'cost': float(sol.cost),
+    details = {'fit_rate_hz': 1.0 / plan.Tf, 'fit_mean_span_s': FIT_MEAN_SPAN,
+               'fit_percent_grid': fit_grid,
+               'nfev': int(sol.nfev), 'cost': float(sol.cost),
                'residual_rms_m': math.sqrt(s2), 'residual_lag1_corr': r1,
                'parameters': start.names,
                'correlation': np.nan_to_num(corr).round(3).tolist(),
@@ -238,11 +258,13 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
 
 
 def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
-          warmup: float) -> _Plan:
+          warmup: float, weights: list[Segment] = (),
+          tip_load: np.ndarray | None = None) -> _Plan:
     """The fit grid (at least ``fit_rate``, more for short recordings: about 20000
-    fitted samples at most), the creep terms from the longest holds (two for 10 s or
-    more, one for 1-10 s), the stretches (each region with ``warmup`` s of history
-    before it, overlapping ones merged) and their block data."""
+    fitted samples at most), the creep terms from the longest holds (see
+    :func:`_creep_time_constants`; one for 1-10 s), the stretches (each region with
+    ``warmup`` s of history before it, overlapping ones merged; the ``weights`` regions
+    evaluated only) and their block data."""
     span_s = (max(sine.stop, max((s.stop for s in steps), default=0)) - sine.start) * rec.period
     rate = min(1.0 / rec.period, max(fit_rate, 20000.0 / max(span_s, 1e-9)))
     q = max(1, int(round(1.0 / (rate * rec.period))))
@@ -257,28 +279,35 @@ def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
     regions = [(sine.start, sine.stop, 'sine')]
     for s in long_steps:
         regions.append((s.info['step_index'] + skip, s.stop, 'step'))
+    for w in weights:
+        regions.append((w.start + skip, w.stop, 'weight'))
     regions.sort()
     stretches = _stretches(regions, int(warmup / rec.period))
+    load = np.zeros(len(rec)) if tip_load is None else np.nan_to_num(tip_load)
     blocks = [b for st in stretches
-              if (b := _blocks(st, rec.voltage, rec.deflection, q,
+              if (b := _blocks(st, rec.voltage, rec.deflection, load, q,
                                Tf)) is not None]
     return _Plan(q, Tf, long_steps, hold_max, n_creep, creep_taus, skip, stretches, blocks)
 
 
-#: the simulator's creep block holds at most this many terms
-MAX_CREEP_TERMS = 4
+#: creep time constants per decade of time: a logarithmic creep is followed within
+#: 0.1 % of its rise by terms this dense, to ~6 % by one a decade (measured on
+#: log10(1 + t/t0) over 20 ms-12 s, t0 10-50 ms: 99.9 % against 93.8 % NRMSE)
+CREEP_TERMS_PER_DECADE = 2
 
 
 def _creep_time_constants(hold_max: float, Tf: float) -> list[float] | None:
-    """Fixed creep time constants, one per decade (at most :data:`MAX_CREEP_TERMS`,
-    evenly spread in log) from 10 ms (at least 4 fit periods) to ten times the hold, for a hold of 10 s or more (None below: one fitted term).
-    A piezo's creep is close to logarithmic in time (a constant rise per decade); terms
-    spread over the decades follow it, where two fitted ones leave a misfit that the
-    other blocks (the delay, the hysteresis) then absorb."""
+    """Fixed creep time constants, :data:`CREEP_TERMS_PER_DECADE` a decade (at most the
+    kernel's :data:`MAX_CREEP_TERMS`, evenly spread in log) from 10 ms (at least 4 fit
+    periods) to ten times the hold, for a hold of 10 s or more (None below: one fitted
+    term). A piezo's creep is close to logarithmic in time (a constant rise per decade);
+    terms spread over the decades follow it, where sparser ones leave a ripple around
+    the creep curve that the other blocks (the delay, the hysteresis) then absorb."""
     if hold_max < 10.0:
         return None
     t_lo, t_hi = max(0.01, 4 * Tf), 10 * hold_max
-    n = min(MAX_CREEP_TERMS, int(math.ceil(math.log10(t_hi / t_lo) - 1e-9)) + 1)
+    decades = math.log10(t_hi / t_lo)
+    n = min(MAX_CREEP_TERMS, int(math.ceil(CREEP_TERMS_PER_DECADE * decades - 1e-9)) + 1)
     return [float(t) for t in np.geomspace(t_lo, t_hi, n)]
 
 
@@ -296,15 +325,17 @@ def _stretches(regions: list[tuple[int, int, str]], warmup_samples: int) -> list
     return stretches
 
 
-def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, q: int,
-            Tf: float) -> _Blocks | None:
+def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, load_all: np.ndarray,
+            q: int, Tf: float) -> _Blocks | None:
     """The block-averaged data of a stretch (None below 10 blocks); the blocks of its
-    regions count, except the 20 ms after each voltage jump (D(s) transient)."""
+    regions count (a weight test's are shown only), except the 20 ms after each voltage
+    or load jump (D(s) transient)."""
     m = (st.stop - st.start) // q
     if m < 10:
         return None
     v = _block_mean(u_all, st.start, q, m)
     v = np.where(np.isfinite(v), v, 0.0)
+    load = _block_mean(load_all, st.start, q, m)
     yb = _block_mean(y_all, st.start, q, m)
     ymeas = np.full(m, np.nan)
     ymeas[1:] = yb[:-1]
@@ -318,10 +349,14 @@ def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, q: int,
         names[j0:j1] = name
         region[j0:j1] = i
     jumps = np.flatnonzero(np.abs(np.diff(v)) > 0.05 * (np.ptp(v) or 1.0)) + 1
+    if np.ptp(load) > 0:
+        jumps = np.union1d(jumps, np.flatnonzero(np.abs(np.diff(load))
+                                                 > 0.05 * np.ptp(load)) + 1)
     for jj in jumps:
         mask[jj:jj + int(math.ceil(0.02 / Tf)) + 1] = False
     mask &= np.isfinite(ymeas)
-    return _Blocks(v, ymeas, mask, names, region)
+    shown = mask & (names == 'weight')
+    return _Blocks(v, ymeas, mask & ~shown, names, region, load, shown)
 
 
 def _sine_slope(us: np.ndarray, ys: np.ndarray) -> float:
@@ -442,7 +477,7 @@ class _SimulatorModel:
             if shift > 1e-6:
                 j = np.arange(v.size, dtype=float)
                 v = np.interp(j - shift, j, v)
-            outs.append(plant.simulate(v).deflection_true)
+            outs.append(plant.simulate(v, tip_force=block.load).deflection_true)
         return outs
 
     def residuals(self, x) -> np.ndarray:
@@ -487,21 +522,39 @@ def _uncertainty(sol, scale: float):
     return s2, r1, sd, corr
 
 
-def _fit_percent(model: _SimulatorModel, x) -> dict[str, float]:
-    """% NRMSE fit per region kind (sine, step), each region with its best offset."""
+#: s, the span of the means each segment's fit is measured on (the fastest creep term's
+#: time scale): on a 10 s hold whose creep rises 200-500 nm, the sensor's 4 nm white noise
+#: alone holds the grid's NRMSE near 99 % (measured: 98.7 % on the grid, 99.55 % on 10 ms
+#: means, for the same fit of a reference device)
+FIT_MEAN_SPAN = 0.01
+
+
+def _means(x: np.ndarray, k: int) -> np.ndarray:
+    """Means of ``k`` consecutive values (the tail that does not fill one dropped)."""
+    n = (x.size // k) * k
+    return x[:n].reshape(-1, k).mean(axis=1) if k > 1 and n else x
+
+
+def _fit_percent(model: _SimulatorModel, x, k: int = 1) -> dict[str, float]:
+    """% NRMSE fit per region kind (sine, step, weight), each region with its best
+    offset, on means of ``k`` consecutive blocks of each unbroken run of a region."""
     fits: dict[str, list] = {}
     for block, ysim in zip(model.blocks, model.simulate(x)):
-        ymeas, mask = block.measured, block.mask
-        ysim = ysim.copy()
-        for i in np.unique(block.region[mask]):
-            sel = mask & (block.region == i)
-            ysim[sel] += float(np.mean((ymeas - ysim)[sel]))
-        for kind in ('sine', 'step'):
-            sel = mask & (block.names == kind)
-            if np.count_nonzero(sel) > 2:
-                fits.setdefault(kind, []).append((ymeas[sel], ysim[sel]))
-    return {k: nrmse_fit(np.concatenate([a for a, _ in v]),
-                         np.concatenate([b for _, b in v])) for k, v in fits.items()}
+        ymeas, sel_all = block.measured, block.mask | block.shown
+        for i in np.unique(block.region[sel_all]):
+            sel = sel_all & (block.region == i)
+            kind = str(block.names[sel][0])
+            off = float(np.mean((ymeas - ysim)[sel]))
+            # unbroken runs: a mean never spans a left-out transient
+            idx = np.flatnonzero(sel)
+            runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+            for run in runs:
+                a, b = _means(ymeas[run], k), _means(ysim[run] + off, k)
+                if a.size:
+                    fits.setdefault(kind, []).append((a, b))
+    return {kind: nrmse_fit(np.concatenate([a for a, _ in v]),
+                            np.concatenate([b for _, b in v]))
+            for kind, v in fits.items() if sum(a.size for a, _ in v) > 2}
 
 
 def _estimates(params: dict[str, Any], x, sd: np.ndarray,
@@ -548,10 +601,11 @@ MIN_SEGMENT_FIT = 90.0
 
 
 def _failure(fit_percent: dict[str, float], x, start: _Start) -> str:
-    """Why the fit failed, in one line ('' when it did not): a segment below
-    :data:`MIN_SEGMENT_FIT`, or dp or a creep gain at its bound."""
+    """Why the fit failed, in one line ('' when it did not): a fitted segment below
+    :data:`MIN_SEGMENT_FIT`, or dp or a creep gain at its bound (the weight test, shown
+    only, tells of sp, which the fit does not move)."""
     low = [f'{k} {v:.1f} %' for k, v in fit_percent.items()
-           if not (np.isfinite(v) and v >= MIN_SEGMENT_FIT)]
+           if k != 'weight' and not (np.isfinite(v) and v >= MIN_SEGMENT_FIT)]
     pinned = []
     for i, name in enumerate(start.names):
         if name == 'log_dp' or name.startswith('k'):
@@ -573,9 +627,11 @@ def _delay(out_params: dict[str, Any], est: dict[str, Estimate], x, sd: np.ndarr
            base: Mapping[str, Any], step_delay: float | None) -> str:
     """The input delay's estimate into ``est``; into ``out_params`` enabled only when the
     recording shows it: at least half a plant sample, its 95 % interval excluding zero,
-    and, when the D(s) fit measured a delay, agreeing with it (within the interval, or
-    a quarter of it, or one plant sample). A slow fit's misfit (e.g. a creep faster than
-    its terms) can pull the delay off zero; the step's sharp edge cannot be fooled so.
+    and, when the D(s) fit measured a delay, that delay at least one plant sample (a
+    shorter one is the acquisition's lag, written as ``acquisition.latency``) and
+    agreeing with it (within the interval, or a quarter of it, or one plant sample). A
+    slow fit's misfit (e.g. a creep faster than its terms, a hysteresis law not the
+    simulator's) can pull the delay off zero; the step's sharp edge cannot be fooled so.
     Returns the reason it is off ('' when enabled or below half a sample)."""
     delay, sd_d = float(x[4]), float(sd[4])
     est['delay.time'] = Estimate('delay.time', delay, sd_d, 's',
@@ -588,8 +644,8 @@ def _delay(out_params: dict[str, Any], est: dict[str, Estimate], x, sd: np.ndarr
     if delay - half_width <= 0:
         return (f'fitted input delay {delay * 1e3:.3g} ms not enabled: its 95 % interval '
                 f'+-{half_width * 1e3:.3g} ms includes zero')
-    if step_delay is not None and abs(delay - step_delay) > max(
-            half_width, 0.25 * abs(step_delay), plant_period):
+    if step_delay is not None and (step_delay < plant_period or abs(
+            delay - step_delay) > max(half_width, 0.25 * abs(step_delay), plant_period)):
         return (f'fitted input delay {delay * 1e3:.3g} ms not enabled: the D(s) fit '
                 f'measures {step_delay * 1e3:.3g} ms')
     out_params['delay.enabled'] = True

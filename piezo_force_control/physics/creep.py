@@ -9,6 +9,11 @@ from ..errors import InputError
 from ..params import ParamSpec, finite, positive
 from .block import PhysicsBlock
 
+#: the kernel's creep slots: a logarithmic creep (a constant rise per decade of time, as
+#: piezos show) over 4-5 decades needs about two terms a decade to be followed within
+#: 0.1 % of its rise; one a decade leaves a ripple of ~6 %
+MAX_TERMS = 8
+
 
 class LinearCreep(PhysicsBlock):
     """Sum of first-order creep terms acting on the voltage."""
@@ -28,8 +33,8 @@ class LinearCreep(PhysicsBlock):
             prefix = f'{where}: ' if where else ''
             raise InputError(f'{prefix}creep.time_constants: needs one per gain '
                              f'({len(self["gains"])}), got {len(self["time_constants"])}')
-        if len(self['gains']) > 4:
+        if len(self['gains']) > MAX_TERMS:
             prefix = f'{where}: ' if where else ''
-            raise InputError(f'{prefix}creep.gains: at most 4 terms, '
+            raise InputError(f'{prefix}creep.gains: at most {MAX_TERMS} terms, '
                              f'got {len(self["gains"])}')
 

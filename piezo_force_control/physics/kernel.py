@@ -24,6 +24,8 @@ import math
 import numba
 import numpy as np
 
+from .creep import MAX_TERMS as MAX_CREEP_TERMS
+
 # --- p: scalar coefficients ----------------------------------------------------------
 P_T = 0            # sample period, s
 P_DP = 1           # piezo gain dp, m/V
@@ -31,38 +33,39 @@ P_HYST_ON = 2
 P_BW_ALPHA = 3
 P_BW_BETA = 4
 P_BW_GAMMA = 5
-P_CREEP_N = 6      # number of creep terms (<= 4)
-P_CREEP_DECAY = 7  # 4 slots: exp(-T/tau_i)
-P_CREEP_GAIN = 11  # 4 slots: k_i (1 - exp(-T/tau_i))
-P_THERM_ON = 15
-P_THERM_AMP = 16
-P_THERM_TAU = 17
-P_AMP_ON = 18
-P_VMIN = 19
-P_VMAX = 20
-P_AMP_ALPHA = 21   # exp(-2 pi f T)
-P_SLEW_STEP = 22   # slew rate * T, V
-P_OBJ_PRESENT = 23
-P_GAP = 24
-P_KE = 25
-P_CN_ON = 26
-P_CN_EXP = 27
-P_CN_CREF = 28
-P_SD_ON = 29
-P_F_ALPHA = 30
-P_D_ALPHA = 31
-P_F_DRIFT = 32     # N per sample
-P_D_DRIFT = 33     # m per sample
-P_F_NOISE = 34
-P_F_RES = 35
-P_D_NOISE = 36
-P_D_RES = 37
-P_DELAY_N = 38
-P_SP = 39
-P_SUBSTEPS = 40    # sub-steps of the sample in which the object is first touched
-P_LAT_ON = 41      # 1.0: the sensors see the state at t_k - latency (sub[4:8])
-P_PAIRED = 42      # 1.0: the finger's tip is a mode of the state (paired_finger block)
-P_SIZE = 43
+P_CREEP_N = 6      # number of creep terms (<= MAX_CREEP_TERMS)
+P_CREEP_DECAY = 7  # 8 slots: exp(-T/tau_i)
+P_CREEP_GAIN = 15  # 8 slots: k_i (1 - exp(-T/tau_i))
+P_THERM_ON = 23
+P_THERM_AMP = 24
+P_THERM_TAU = 25
+P_AMP_ON = 26
+P_VMIN = 27
+P_VMAX = 28
+P_AMP_ALPHA = 29   # exp(-2 pi f T)
+P_SLEW_STEP = 30   # slew rate * T, V
+P_OBJ_PRESENT = 31
+P_GAP = 32
+P_KE = 33
+P_CN_ON = 34
+P_CN_EXP = 35
+P_CN_CREF = 36
+P_SD_ON = 37
+P_F_ALPHA = 38
+P_D_ALPHA = 39
+P_F_DRIFT = 40     # N per sample
+P_D_DRIFT = 41     # m per sample
+P_F_NOISE = 42
+P_F_RES = 43
+P_D_NOISE = 44
+P_D_RES = 45
+P_DELAY_N = 46
+P_SP = 47
+P_SUBSTEPS = 48    # sub-steps of the sample in which the object is first touched
+P_LAT_ON = 49      # 1.0: the sensors see the state at t_k - latency (sub[4:8])
+P_PAIRED = 50      # 1.0: the finger's tip is a mode of the state (paired_finger block)
+P_SIZE = 51
+assert P_CREEP_GAIN - P_CREEP_DECAY == P_THERM_ON - P_CREEP_GAIN == MAX_CREEP_TERMS
 
 # --- z: state ----------------------------------------------------------------------
 Z_MECH = 0         # 6 slots: x1, v1, x2, v2 (modal deflections and rates), y, y' (the
@@ -71,23 +74,24 @@ Z_C = 6            # object compression, m
 Z_CD = 7           # object compression rate, m/s
 Z_H = 8            # Bouc-Wen state h, V
 Z_UPREV = 9        # voltage applied over the last period, V
-Z_CREEP = 10       # 4 slots, m
-Z_UAMP = 14        # amplifier output state, V
-Z_YF_F = 15        # force sensor filter state, N
-Z_YF_D = 16        # deflection sensor filter state, m
-Z_OFF_F = 17       # force sensor offset, N
-Z_OFF_D = 18       # deflection sensor offset, m
-Z_PSI = 19         # held static deflection psi, m
-Z_FEXT = 20        # held external tip force, N
-Z_QG = 21          # held finger input minus gap (position, or paired: its psi), m
-Z_FNL = 22         # held contact-nonlinearity force, N
-Z_CONTACT = 23     # 1.0 in contact
-Z_FM = 24          # true manipulation force at the current time, N
-Z_TIME = 25        # current time t_k, s
-Z_DELAY_I = 26     # ring-buffer index
-Z_LAT_D = 27       # deflection at t_k - latency, m
-Z_LAT_F = 28       # manipulation force at t_k - latency, N
-Z_SIZE = 29
+Z_CREEP = 10       # 8 slots, m
+Z_UAMP = 18        # amplifier output state, V
+Z_YF_F = 19        # force sensor filter state, N
+Z_YF_D = 20        # deflection sensor filter state, m
+Z_OFF_F = 21       # force sensor offset, N
+Z_OFF_D = 22       # deflection sensor offset, m
+Z_PSI = 23         # held static deflection psi, m
+Z_FEXT = 24        # held external tip force, N
+Z_QG = 25          # held finger input minus gap (position, or paired: its psi), m
+Z_FNL = 26         # held contact-nonlinearity force, N
+Z_CONTACT = 27     # 1.0 in contact
+Z_FM = 28          # true manipulation force at the current time, N
+Z_TIME = 29        # current time t_k, s
+Z_DELAY_I = 30     # ring-buffer index
+Z_LAT_D = 31       # deflection at t_k - latency, m
+Z_LAT_F = 32       # manipulation force at t_k - latency, N
+Z_SIZE = 33
+assert Z_UAMP - Z_CREEP == MAX_CREEP_TERMS
 
 # --- out: one column per sample ----------------------------------------------------------
 O_FORCE = 0        # measured force, N

@@ -7,10 +7,9 @@ import math
 import numpy as np
 from scipy import signal as sps
 
+from ...physics.creep import MAX_TERMS
 from ..candidate import CandidateEffect, CandidateFit, Evidence, bic_delta, static_gains
 from ..context import DiagnosisContext
-
-MAX_TERMS = 4
 #: a model's creep term is re-fitted when its time constant is at most this many times
 #: the recording's duration (its curvature, not only its slope, is in the recording)
 REFIT_SPAN = 2.0
@@ -47,8 +46,8 @@ class Creep(CandidateEffect):
     :data:`REFIT_SPAN` times the recording's duration are re-fitted: a slower one is a
     ramp over the recording, collinear with its neighbour and with an offset drift, and
     its gain is not what the recording can tell (re-fitted together, a 4.6 s and a 100 s
-    term on a 4 s recording went to +1.6 and -19.5 um/V). A model with four terms, as ``identify`` writes them, can
-    still have its creep re-fitted; being the model's own block, either is a refinement
+    term on a 4 s recording went to +1.6 and -19.5 um/V). A model with the kernel's
+    maximum of terms, as ``identify`` writes them over a 10 s hold, can still have its creep re-fitted; being the model's own block, either is a refinement
     (``switch``), never missing physics.
     """
 

@@ -38,6 +38,8 @@ cantilever:
       enabled: false  # switch the thermal_drift block on (slow drift of the piezo gain)
       amplitude: 0.03  # relative gain change at thermal equilibrium
       time_constant: 30.0  # warm-up time constant [s]
+      drive: time  # what heats the actuator: time (a warm-up from power-on) or voltage (self-heating by the drive)
+      reference_voltage: 30.0  # drive: voltage; the voltage whose equilibrium temperature gives the gain change amplitude [V]
     dynamics:  # cantilever D(s), sp, dp
       a: 4.722e-08  # inertial parameter of D(s) = 1/(a s^2 + b s + 1) [s^2]
       b: 1.304e-05  # viscous parameter of D(s) [s]

@@ -53,6 +53,8 @@ finger:
       enabled: false
       amplitude: 0.03
       time_constant: 30.0  # [s]
+      drive: time
+      reference_voltage: 30.0  # [V]
     dynamics:
       a: 4.722e-08  # [s^2]
       b: 1.304e-05  # [s]

@@ -186,6 +186,56 @@ def test_thermal_signature_grows_with_time_and_creep_follows_steps():
     assert ev_c.score > 0.9 > ev_t.score
 
 
+def test_self_heating_is_told_from_a_warm_up_and_from_creep():
+    """A gain heated by the drive (30 V held, then 10 V: it heats, then cools) with the
+    model's static gain 3 % off: the thermal candidate names the drive, re-fits dp with
+    it and finds the time constant and amplitude; a creep re-fit, its gains kept >= 0,
+    explains less."""
+    n30, n10 = int(12 * FS), int(8 * FS)
+    u = np.concatenate([np.zeros(int(0.5 * FS)), np.full(n30, 30.0), np.full(n10, 10.0)])
+    model = free_model(**{'hysteresis.enabled': False})
+    truth = dict(model, **{'thermal_drift.enabled': True, 'thermal_drift.drive': 'voltage',
+                           'thermal_drift.reference_voltage': 30.0,
+                           'thermal_drift.amplitude': 0.04,
+                           'thermal_drift.time_constant': 6.0,
+                           'dynamics.dp': 0.97 * model['dynamics.dp']})
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['thermal_drift']()
+    ev = cand.evidence(ctx)
+    assert ev.hint['drive'] == 'voltage' and ev.score > 0.95
+    assert ev.statistics['static_gain_change'] == pytest.approx(-0.03, abs=0.005)
+    fit = cand.fit(ctx, ev)
+    assert fit.parameters['thermal_drift.drive'] == 'voltage'
+    assert fit.parameters['thermal_drift.time_constant'] == pytest.approx(6.0, rel=0.1)
+    assert fit.parameters['thermal_drift.amplitude'] == pytest.approx(0.04, rel=0.1)
+    assert fit.parameters['dynamics.dp'] == pytest.approx(truth['dynamics.dp'], rel=0.005)
+    creep = CANDIDATES['creep']()
+    ev_c = creep.evidence(ctx)
+    assert ev_c.score < ev.score
+    if ev_c.hint.get('refit'):
+        gains = np.array(model['creep.gains'])[ev_c.hint['terms']] + ev_c.hint['dk']
+        assert np.all(gains >= -1e-15)
+
+
+def test_a_creep_re_fit_keeps_every_gain_non_negative():
+    """Terms two a decade, as identify writes them, are close to collinear: the re-fit
+    of their gains is bounded below by zero (a re-fit free in sign alternated them)."""
+    taus = list(np.geomspace(0.01, 100.0, 8))
+    model = free_model(**{'creep.gains': [1e-9] * 8, 'creep.time_constants': taus,
+                          'hysteresis.enabled': False})
+    truth = dict(model, **{'thermal_drift.enabled': True, 'thermal_drift.amplitude': 0.04,
+                           'thermal_drift.time_constant': 4.0})
+    u = steps(8.0, seed=3, lo=0.0, hi=50.0, hold=(1.0, 3.0))
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['creep']()
+    ev = cand.evidence(ctx)
+    assert ev.hint['refit']
+    gains0 = np.array(model['creep.gains'])
+    assert np.all(gains0[ev.hint['terms']] + ev.hint['dk'] >= -1e-15)
+    fit = cand.fit(ctx, ev)
+    assert min(fit.changes['creep.gains']) >= 0.0
+
+
 def test_hysteresis_signature_is_the_direction_of_motion():
     u = 45 * np.sin(2 * np.pi * 0.5 * np.arange(int(4 * FS)) / FS)
     model = free_model(**{'hysteresis.enabled': False})

@@ -291,3 +291,28 @@ def test_only_the_touch_sample_is_sub_stepped():
     assert np.array_equal(resting[1].force, resting[32].force)
     with pytest.raises(InputError, match='object.touch_substeps'):
         CantileverPlant({'object.touch_substeps': 0})
+
+
+def test_self_heating_heats_while_the_voltage_is_held_and_cools_after():
+    """thermal_drift with drive: voltage: tau theta' = (U / U_ref)^2 - theta from a cold
+    start, gain 1 + A theta; against its closed form over 30 V held, then 10 V."""
+    fs, tau, amp = 10_000.0, 2.0, 0.05
+    n1, n2 = int(3 * fs), int(3 * fs)
+    u = np.r_[np.full(n1, 30.0), np.full(n2, 10.0)]
+    base = {'object.preset': 'none', 'deflection_sensor.noise_std': 0.0,
+            'deflection_sensor.resolution': 0.0, 'hysteresis.enabled': False,
+            'creep.enabled': False, 'acquisition.latency': 0.0}
+    cold = CantileverPlant(base).simulate(u).deflection_true
+    hot = CantileverPlant(dict(base, **{
+        'thermal_drift.enabled': True, 'thermal_drift.drive': 'voltage',
+        'thermal_drift.reference_voltage': 30.0, 'thermal_drift.amplitude': amp,
+        'thermal_drift.time_constant': tau})).simulate(u).deflection_true
+    t = np.arange(u.size) / fs
+    theta1 = 1.0 - np.exp(-t[n1] / tau)
+    theta = np.where(np.arange(u.size) < n1, 1.0 - np.exp(-t / tau),
+                     1 / 9 + (theta1 - 1 / 9) * np.exp(-(t - t[n1]) / tau))
+    settled = (np.arange(u.size) % n1) > 200        # the resonance's ringing left out
+    ratio = hot[settled] / cold[settled]
+    np.testing.assert_allclose(ratio, 1.0 + amp * theta[settled], atol=2e-4)
+    # it cools after the step down: the gain falls back toward 1 + A / 9
+    assert ratio[-1] < ratio[n1 - 300]

@@ -17,6 +17,7 @@ from typing import Any, Mapping
 
 import numpy as np
 from scipy import signal as sps
+from scipy.optimize import lsq_linear
 
 from ..metrics import nrmse_fit
 from .metrics import fit_gain_standard_error, noise_std, split_masks, welch_nperseg
@@ -240,12 +241,13 @@ class DiagnosisContext:
         return self.share_at({k: outputs[k][self.est_index] for k in self.signals})
 
     # ------------------------------------------------------------------ linear fits
-    def linear_fit(self, columns: Mapping[str, np.ndarray], est_only: bool = True
-                   ) -> tuple[np.ndarray, float]:
+    def linear_fit(self, columns: Mapping[str, np.ndarray], est_only: bool = True,
+                   lower: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """Least squares of the current residual on regressors, per-signal offsets free.
 
         ``columns[signal]`` is an (n, m) array (same m for every signal; a signal that is
-        missing gets zeros). Returns the m coefficients and the share of the weighted
+        missing gets zeros); ``lower``, optional, the m coefficients' lower bounds (a
+        physical sign). Returns the m coefficients and the share of the weighted
         estimation residual energy they explain.
         """
         idx = self.est_index if est_only else np.arange(0, self.n, max(1, self.n // 60_000))
@@ -268,7 +270,13 @@ class DiagnosisContext:
             rhs.append(r)
         a = np.vstack(rows)
         b = np.concatenate(rhs)
-        coef, *_ = np.linalg.lstsq(a, b, rcond=None)
+        if lower is None:
+            coef, *_ = np.linalg.lstsq(a, b, rcond=None)
+        else:
+            lo = np.concatenate([np.asarray(lower, float), np.full(ns, -np.inf)])
+            col = np.linalg.norm(a, axis=0)
+            col[col == 0] = 1.0
+            coef = lsq_linear(a / col, b, bounds=(lo * col, np.inf)).x / col
         # the share of the residual energy (offsets fitted in both)
         a0 = a[:, m:]
         c0, *_ = np.linalg.lstsq(a0, b, rcond=None)

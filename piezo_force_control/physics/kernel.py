@@ -64,7 +64,10 @@ P_SP = 47
 P_SUBSTEPS = 48    # sub-steps of the sample in which the object is first touched
 P_LAT_ON = 49      # 1.0: the sensors see the state at t_k - latency (sub[4:8])
 P_PAIRED = 50      # 1.0: the finger's tip is a mode of the state (paired_finger block)
-P_SIZE = 51
+P_THERM_DRIVE = 51  # 1.0: self-heating by the drive (theta in Z_THETA), 0.0: warm-up in t
+P_THERM_DECAY = 52  # exp(-T / tau_thermal)
+P_THERM_VREF = 53   # reference voltage of the self-heating, V
+P_SIZE = 54
 assert P_CREEP_GAIN - P_CREEP_DECAY == P_THERM_ON - P_CREEP_GAIN == MAX_CREEP_TERMS
 
 # --- z: state ----------------------------------------------------------------------
@@ -90,7 +93,8 @@ Z_TIME = 29        # current time t_k, s
 Z_DELAY_I = 30     # ring-buffer index
 Z_LAT_D = 31       # deflection at t_k - latency, m
 Z_LAT_F = 32       # manipulation force at t_k - latency, N
-Z_SIZE = 33
+Z_THETA = 33       # relative temperature of the self-heating, 1
+Z_SIZE = 34
 assert Z_UAMP - Z_CREEP == MAX_CREEP_TERMS
 
 # --- out: one column per sample ----------------------------------------------------------
@@ -335,7 +339,15 @@ def actuate(p, z, dbuf, u_cmd):
         z[Z_CREEP + i] = p[P_CREEP_DECAY + i] * z[Z_CREEP + i] + p[P_CREEP_GAIN + i] * u
     psi = p[P_DP] * (u - h) + creep
     if p[P_THERM_ON] > 0.5:
-        psi *= 1.0 + p[P_THERM_AMP] * (1.0 - math.exp(-z[Z_TIME] / p[P_THERM_TAU]))
+        if p[P_THERM_DRIVE] > 0.5:
+            # self-heating: the temperature at t_k held over the period, then moved on
+            # exactly under the held drive
+            theta = z[Z_THETA]
+            psi *= 1.0 + p[P_THERM_AMP] * theta
+            r = u / p[P_THERM_VREF]
+            z[Z_THETA] = p[P_THERM_DECAY] * theta + (1.0 - p[P_THERM_DECAY]) * r * r
+        else:
+            psi *= 1.0 + p[P_THERM_AMP] * (1.0 - math.exp(-z[Z_TIME] / p[P_THERM_TAU]))
     return psi
 
 

@@ -240,6 +240,9 @@ class PlantConfig:
         p[K.P_THERM_ON] = float(thermal.enabled)
         p[K.P_THERM_AMP] = thermal['amplitude']
         p[K.P_THERM_TAU] = thermal['time_constant']
+        p[K.P_THERM_DRIVE] = float(thermal['drive'] == 'voltage')
+        p[K.P_THERM_DECAY] = math.exp(-T / thermal['time_constant'])
+        p[K.P_THERM_VREF] = thermal['reference_voltage']
         amp = b['amplifier']
         p[K.P_AMP_ON] = float(amp.enabled)
         p[K.P_VMIN], p[K.P_VMAX] = amp['voltage_min'], amp['voltage_max']

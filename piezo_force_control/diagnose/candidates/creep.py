@@ -107,7 +107,7 @@ class Creep(CandidateEffect):
             own = [creep_response(u_pre, taus0[i], ctx.T)[ctx.replay.n_pre:] for i in free]
             cols = {k: np.column_stack([c * gains_map[k] for c in own])
                     for k in ctx.signals}
-            coef, share = ctx.linear_fit(cols)
+            coef, share = ctx.linear_fit(cols, lower=self._refit_floor(gains0, free))
             crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, len(own))
             results.append((crit, share, 'refit', coef))
         if not results:
@@ -154,6 +154,14 @@ class Creep(CandidateEffect):
                               'dp_rel': dp_rel})
 
     @staticmethod
+    def _refit_floor(gains0: list[float], free: list[int]) -> np.ndarray:
+        """m/V, the lowest change of each re-fitted gain: a creep term's gain stays >= 0
+        (the deflection keeps moving the step's way). Without it, terms two a decade,
+        as ``identify`` writes them, are close to collinear and a re-fit alternates
+        their signs (-18, +20, -14, +28 nm/V ...: a warm-up's shape, not creep's)."""
+        return -np.array([max(gains0[i], 0.0) for i in free])
+
+    @staticmethod
     def _refittable(ctx: DiagnosisContext, taus0: list[float]) -> list[int]:
         """Indices of the model's creep terms the recording can re-fit: time constant
         at most :data:`REFIT_SPAN` times its duration."""
@@ -174,7 +182,8 @@ class Creep(CandidateEffect):
                     'creep.time_constants': list(taus0)}
 
         x0 = [d / dp for d in evidence.hint['dk']]
-        x, _, pred = self.least_squares(ctx, changes, x0, [-1.0] * m, [1.0] * m,
+        floor = self._refit_floor(gains0, free) / dp
+        x, _, pred = self.least_squares(ctx, changes, x0, np.maximum(floor, -1.0), [1.0] * m,
                                         [2e-3] * m, max_nfev=6)
         ch = changes(x)
         params = {'creep.gains': ch['creep.gains']}

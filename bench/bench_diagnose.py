@@ -7,6 +7,10 @@
   RMS, or two, or none, under sensor noise, hysteresis and creep), the confusion table
   true effect x named effect (first of the verdict), the rates (named first, held-out fit
   improved, ``none`` on clean recordings) and a Markdown table for the README;
+- ``independent``: the independent proof (:mod:`proof.user_path`: reference devices the
+  package did not write, recorded through the paper's identification experiments, then
+  ``identify`` -> ``diagnose`` through the command line), its confusion table, rates,
+  every case's verdict and held-out fits, and the wall time (goal: 30 minutes);
 - ``performance``: a 60 s recording at 10 kHz diagnosed through the command line (bag in,
   report and JSON out), wall time and the time inside the diagnosis;
 - ``real_data``: the measured recordings of ``/work/shared/data/real`` (see
@@ -26,6 +30,7 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
@@ -199,10 +204,36 @@ def performance(duration_s: float = 60.0, sample_rate: float = 10_000.0) -> dict
             'stderr_tail': proc.stderr.splitlines()[-3:] if proc.returncode else []}
 
 
-def run(full: bool = True, seed: int = 0, real_data: bool = True) -> dict:
+def independent_suite(seed: int = 0) -> dict:
+    """The independent proof's whole suite (``python -m proof.user_path``), in a
+    temporary folder: confusion, rates, the cases' outcomes, its Markdown and seconds."""
+    from proof import user_path
+    with tempfile.TemporaryDirectory(prefix='pfc-proof-') as tmp:
+        result = user_path.run_suite(user_path.full_cases(seed), Path(tmp))
+        markdown = (Path(tmp) / 'confusion.md').read_text()
+    conf = result['confusion']
+    cases = [{'name': c['case']['name'], 'effect': c['case']['effect'],
+              'calibration': c['case']['calibration'], 'test': c['case']['test'],
+              'time_base': c['case']['time_base'], 'first': c['first'], 'named': c['named'],
+              'verdict': c['verdict'], 'fit_before': c['fit_before'],
+              'fit_after': c['fit_after'], 'simulator_fit': c['identified'].get(
+                  'simulator_fit'), 'seconds': c['seconds'], 'error': c['error']}
+             for c in result['cases']]
+    e, c = conf['effect_rate'], conf['clean_none_rate']
+    return {'rates': {'named_first': e, 'none_on_clean': c,
+                      'named_first_percent': 100.0 * e[0] / max(e[1], 1),
+                      'none_on_clean_percent': 100.0 * c[0] / max(c[1], 1)},
+            'confusion': conf['table'], 'cases': cases, 'markdown': markdown,
+            'seconds': result['seconds']}
+
+
+def run(full: bool = True, seed: int = 0, real_data: bool = True,
+        independent: bool = True) -> dict:
     """The whole benchmark (see module docstring); ``full=False`` runs the reduced suite."""
     specs = suite_specs(seed) if full else reduced_specs(seed)
     out = {'suite': run_suite(specs), 'performance': performance()}
+    if independent:
+        out['independent'] = independent_suite(seed)
     if real_data:
         try:
             from real_data_diagnose import run_real  # noqa: E402
@@ -219,14 +250,19 @@ def main(argv=None) -> int:
     parser.add_argument('--reduced', action='store_true')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--no-real-data', action='store_true')
+    parser.add_argument('--no-independent', action='store_true',
+                        help='leave out the independent proof (proof/, ~10 minutes)')
     args = parser.parse_args(argv)
-    result = run(full=not args.reduced, seed=args.seed, real_data=not args.no_real_data)
+    result = run(full=not args.reduced, seed=args.seed, real_data=not args.no_real_data,
+                 independent=not args.no_independent)
     from piezo_force_control.files import write_json
     write_json(args.out, result)
     s = result['suite']
     print(json.dumps(s['rates'], indent=1))
     print(s['markdown'])
     print(json.dumps(result['performance'], indent=1))
+    if 'independent' in result:
+        print(json.dumps(result['independent']['rates'], indent=1))
     return 0
 
 

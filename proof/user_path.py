@@ -51,7 +51,10 @@ EFFECT_TEST = {
     'delay': ('multisine', None),
     'amplifier': ('multisine', None),
     'thermal_drift': ('long_hold', None),
-    'sensor_dynamics': ('multisine', None),
+    # pressed, so that force and deflection are both measured: on a free tip the
+    # deflection alone cannot tell a lag after the plant from one before it (a nearly
+    # linear plant commutes with both; see proof/BASELINE.md, phase 6)
+    'sensor_dynamics': ('object_multisine', None),
     'contact_nonlinearity': ('object_staircase', None),
     'none': ('multisine', None),
 }

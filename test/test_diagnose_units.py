@@ -209,6 +209,12 @@ def test_self_heating_is_told_from_a_warm_up_and_from_creep():
     assert fit.parameters['thermal_drift.time_constant'] == pytest.approx(6.0, rel=0.1)
     assert fit.parameters['thermal_drift.amplitude'] == pytest.approx(0.04, rel=0.1)
     assert fit.parameters['dynamics.dp'] == pytest.approx(truth['dynamics.dp'], rel=0.005)
+    # a constant gain error alone is not a drift: no block
+    off = dict(model, **{'dynamics.dp': 0.95 * model['dynamics.dp']})
+    ctx_gain = context(off, model, u)
+    ev_g = cand.evidence(ctx_gain)
+    assert ev_g.hint['drift_share'] < 0.04
+    assert cand.fit(ctx_gain, ev_g) is None and 'not a drift' in cand.why_not
     creep = CANDIDATES['creep']()
     ev_c = creep.evidence(ctx)
     assert ev_c.score < ev.score

@@ -1,10 +1,10 @@
 """The user's path on the independent reference device: calibration bag -> identify ->
 diagnose on a different recording (proof/user_path.py).
 
-The default run takes one seeded case end to end and asserts what holds today (both
-commands run on the device's bags, a verdict is written, the augmented model never fits
-the held-out part worse); proof/BASELINE.md records what the suite shows. The whole suite
-is slow."""
+The default run takes a clean case and an effect case of the suite end to end (both
+commands run on the device's bags, the verdict, the augmented model never fits the
+held-out part worse); proof/BASELINE.md records what the whole suite shows. The whole
+suite is slow and asserts the goals of issue 13."""
 import json
 
 import pytest
@@ -56,11 +56,39 @@ def test_one_clean_case_end_to_end(tmp_path):
     assert j['verdict'] == ['none'], j['verdict']
 
 
+def test_a_self_heating_device_is_named_thermal_drift(tmp_path):
+    """The suite's thermal case on seed 0 (30 V held 18 s then 10 V; the device heats
+    by its drive, a law the package's default warm-up is not): identify on the paper's
+    experiments, then diagnose names thermal_drift, with the drive, and the held-out fit
+    reaches the device's own."""
+    (case,) = [c for c in up.full_cases(0) if c.name == 'thermal_drift_s0']
+    out = up.run_case(case, tmp_path, {})
+    assert out.error is None, out.error
+    assert out.identified['simulator_ok']
+    assert min(out.identified['simulator_fit'].values()) >= 99.0
+    assert out.first == 'thermal_drift', out.named
+    j = json.loads((tmp_path / case.name / 'diagnose.json').read_text())
+    (found,) = [f for f in j['findings'] if f['effect'] == 'thermal_drift']
+    assert found['parameters']['thermal_drift.drive'] == 'voltage'
+    assert found['parameters']['thermal_drift.amplitude'] == pytest.approx(
+        out.truth['thermal_amplitude'], rel=0.25)
+    assert out.fit_after['deflection'] >= 99.0 > out.fit_before['deflection']
+
+
 @pytest.mark.slow
 def test_whole_suite(tmp_path):
-    """The whole independent suite; asserts only that every case ran (the rates are the
-    baseline in proof/BASELINE.md, the goal in issue 13)."""
+    """The whole independent suite: every case runs, and the goals of issue 13 hold (the
+    concealed effect named first in >= 90 % of the effect cases, the held-out fit
+    improved in each, `none` on >= 95 % of the clean devices)."""
     result = up.run_suite(up.full_cases(0), tmp_path)
     cases = result['cases']
     assert len(cases) == len(up.full_cases(0))
-    assert all(c['identify_ok'] for c in cases)
+    assert all(c['identify_ok'] and c['diagnose_ok'] for c in cases)
+    hit, n = result['confusion']['effect_rate']
+    assert hit >= 0.9 * n, result['confusion']
+    ok, m = result['confusion']['clean_none_rate']
+    assert ok >= 0.95 * m, result['confusion']
+    for c in cases:
+        if c['case']['effect'] != 'none':
+            gains = [c['fit_after'][k] - c['fit_before'][k] for k in c['fit_before']]
+            assert min(gains) > -1e-6 and max(gains) > 0, c['case']['name']

@@ -145,6 +145,33 @@ class Amplifier(CandidateEffect):
                          'short_of_model': sign < 0}
         return out
 
+    #: beyond a proposed voltage limit, the recording's output may follow the voltage at
+    #: most this share of the model's slope there (a clipped amplifier's output is flat)
+    MAX_SLOPE_BEYOND_LIMIT = 0.5
+
+    def _still_follows(self, ctx: DiagnosisContext, limits: dict) -> str:
+        """Why proposed clipping ``limits`` are refuted by the recording ('' if not): where
+        the voltage goes beyond a limit (1 % of the samples at least), an output of the
+        recording still rises with the voltage by more than
+        :data:`MAX_SLOPE_BEYOND_LIMIT` of the model's slope there (on a staircase the
+        levels above the limit differ as the model's do: a hysteresis misfit, not a
+        saturation)."""
+        for key, level in limits.items():
+            beyond = ctx.u >= level if key.endswith('max') else ctx.u <= level
+            if np.count_nonzero(beyond) < max(20, 0.01 * ctx.n):
+                continue
+            u = ctx.u[beyond]
+            if np.ptp(u) <= 0:
+                continue
+            for k in ctx.signals:
+                model = float(np.polyfit(u, ctx.prediction.outputs[k][beyond], 1)[0])
+                rec = float(np.polyfit(u, ctx.y[k][beyond], 1)[0])
+                if model != 0 and rec / model > self.MAX_SLOPE_BEYOND_LIMIT:
+                    return (f'no saturation: beyond the proposed {key.split(".")[-1]} '
+                            f'{level:.4g} V the recorded {k} still follows the voltage '
+                            f'({100 * rec / model:.0f} % of the model\'s slope)')
+        return ''
+
     def evidence(self, ctx: DiagnosisContext) -> Evidence:
         fc, bw_share = self._bandwidth_search(ctx)
         edge = self._edge_statistic(ctx)
@@ -271,6 +298,10 @@ class Amplifier(CandidateEffect):
             if pred is not None and cost < (sat_cost if sat else s0):
                 sat = sat_changes(v)
                 sat_cost, sat_pred = cost, pred
+        refuted = self._still_follows(ctx, sat) if sat else ''
+        if refuted:
+            self.why_not = refuted
+            sat = {}
         if sat:
             text = ', '.join(f'{"+" if k.endswith("max") else "-"}limit {v:.4g} V'
                              for k, v in sat.items())

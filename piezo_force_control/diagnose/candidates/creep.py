@@ -46,9 +46,10 @@ class Creep(CandidateEffect):
     :data:`REFIT_SPAN` times the recording's duration are re-fitted: a slower one is a
     ramp over the recording, collinear with its neighbour and with an offset drift, and
     its gain is not what the recording can tell (re-fitted together, a 4.6 s and a 100 s
-    term on a 4 s recording went to +1.6 and -19.5 um/V). A model with the kernel's
-    maximum of terms, as ``identify`` writes them over a 10 s hold, can still have its creep re-fitted; being the model's own block, either is a refinement
-    (``switch``), never missing physics.
+    term on a 4 s recording went to +1.6 and -19.5 um/V); the re-fitted gains stay
+    >= 0 (:meth:`_refit_floor`). A model with the kernel's maximum of terms, as
+    ``identify`` writes them over a 10 s hold, can still have its creep re-fitted; being
+    the model's own block, either is a refinement (``switch``), never missing physics.
     """
 
     name = 'creep'

@@ -13,6 +13,11 @@ from .creep import creep_response
 
 #: a warm-up is slow: heat diffuses through the actuator in seconds to minutes
 MIN_TAU_S = 1.0
+#: the share of what the block explains (drift and gain error together) that needs the
+#: drift: a drift, not a gain error (measured: 0.69 and 0.91 on independent devices that
+#: heat, 0.10 and 0.18 on the simulator-made suite's slow warm-ups beside a delay;
+#: 0.00-0.015 on short multisines whose residual is a minor-loop gain error)
+MIN_DRIFT_SHARE = 0.04
 
 
 class ThermalDrift(CandidateEffect):
@@ -32,9 +37,12 @@ class ThermalDrift(CandidateEffect):
     best is polished on the simulator. The static gain ``dp`` is re-fitted with it (a
     column ``output`` in the surrogate): the model's gain was identified on a device at
     its own temperature, and a drift that starts from a gain error must not be taken
-    for a slower drift (the fit then runs to its slowest time constant, a ramp). A fit that wants the fastest warm-up allowed (``MIN_TAU_S``) is not a
-    warm-up: a gain error over the first second is a mis-identified static gain or fast
-    creep, and no block is proposed.
+    for a slower drift (the fit then runs to its slowest time constant, a ramp). No
+    block is proposed when less than :data:`MIN_DRIFT_SHARE` of what the block explains
+    needs the drift (a constant gain error explains the rest): that is a gain error (a hysteresis loop's small-signal
+    slope, a mis-identified dp), not a drift. A fit that wants the fastest warm-up
+    allowed (``MIN_TAU_S``) is not a warm-up either: a gain error over the first second is
+    a mis-identified static gain or fast creep, and no block is proposed.
     """
 
     name = 'thermal_drift'
@@ -114,15 +122,22 @@ class ThermalDrift(CandidateEffect):
             den = float(np.dot(y[sl], y[sl]))
             ratio.append(float(np.dot(y[sl], r[sl]) / den) if den > 0 else 0.0)
         how = 'a warm-up gain' if drive == 'time' else 'a gain heated by the drive'
+        cols = {k: ctx.prediction.outputs[k][:, None] for k in ctx.signals}
+        gain_only = ctx.linear_fit(cols)[1] if with_gain else 0.0
         text = (f'residual is proportional to the output and drifts: '
                 f'{k} gain error {100 * ratio[0]:+.2g} % in the first fifth, '
                 f'{100 * ratio[1]:+.2g} % in the last; {how} '
-                f'(tau {tau if tau else 0:.3g} s) explains {100 * share:.0f} %')
+                f'(tau {tau if tau else 0:.3g} s) explains {100 * share:.0f} %'
+                + (f' (a constant gain error alone {100 * gain_only:.0f} %)' if with_gain
+                   else ''))
         return Evidence(score=share, text=text,
                         statistics={'gain_error_start': ratio[0], 'gain_error_end': ratio[1],
                                     'time_constant_s': tau, 'amplitude': amp,
-                                    'drive': drive, 'static_gain_change': gain},
-                        hint={'tau': tau, 'amplitude': amp, 'drive': drive, 'gain': gain})
+                                    'drive': drive, 'static_gain_change': gain,
+                                    'gain_error_share': gain_only},
+                        hint={'tau': tau, 'amplitude': amp, 'drive': drive, 'gain': gain,
+                              'drift_share': ((share - gain_only) / share
+                                              if share > 0 else 0.0)})
 
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
         a0, tau0, on, _ = self._base(ctx)
@@ -131,6 +146,11 @@ class ThermalDrift(CandidateEffect):
             return None
         amp = evidence.hint.get('amplitude', 0.0)
         drive = evidence.hint['drive']
+        if not on and evidence.hint['drift_share'] < MIN_DRIFT_SHARE:
+            self.why_not = (f'a constant gain error, not a drift: the drift adds '
+                            f'{100 * evidence.hint["drift_share"]:.0f} % of what the block '
+                            f'explains (at least {100 * MIN_DRIFT_SHARE:.0f} % needed)')
+            return None
         if on:
             # refine the model's own drift: amplitude adds to the existing scaling
             amp, tau = a0 + amp, tau0

@@ -267,6 +267,31 @@ def test_amplifier_saturation_signature_finds_the_limits():
     assert fit.parameters['amplifier.voltage_min'] == pytest.approx(-42.0, abs=0.3)
 
 
+def test_a_saturation_the_recording_contradicts_is_not_proposed():
+    """A staircase whose high levels the model overshoots (a gain error growing with the
+    level, not a clip): the recording still rises from 40 to 50 V, so no voltage limit
+    is fitted there, and the reason is given (with one level beyond a limit, a clip and
+    a gain error look alike: the staircase has several)."""
+    levels = (10.0, 30.0, 50.0, 20.0, 44.0, 15.0, 47.0, 25.0, 41.0, 35.0)
+    u = np.concatenate([np.zeros(int(0.1 * FS))] + [np.full(int(0.4 * FS), v)
+                                                     for v in levels])
+    model = free_model(**{'hysteresis.enabled': False, 'creep.enabled': False})
+    truth = dict(model, **{'dynamics.dp': 0.9 * model['dynamics.dp']})
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['amplifier']()
+    ev = cand.evidence(ctx)
+    fit = cand.fit(ctx, ev)
+    assert fit is None or 'saturation' not in fit.variant, fit.variant
+    assert 'still follows the voltage' in cand.why_not
+    # a real clip at 40 V on the same staircase is still found
+    clipped = dict(model, **{'amplifier.voltage_max': 40.0})
+    ctx = context(clipped, model, u)
+    cand = CANDIDATES['amplifier']()
+    fit = cand.fit(ctx, cand.evidence(ctx))
+    assert 'saturation' in fit.variant
+    assert fit.parameters['amplifier.voltage_max'] == pytest.approx(40.0, abs=0.5)
+
+
 def test_contact_candidates_are_not_applicable_without_an_object():
     u = steps(1.0)
     ctx = context(free_model(), free_model(), u)

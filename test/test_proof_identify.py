@@ -38,7 +38,9 @@ def test_the_simulator_fit_holds_and_enables_no_delay_the_device_lacks(identifie
     result, _ = identified
     sim = result.simulator
     assert sim.ok, sim.reason
-    assert sim.fit_percent['sine'] > 99 and sim.fit_percent['step'] > 90
+    # every segment replayed at 99 % or better (10 ms means), the weight test included
+    assert set(sim.fit_percent) == {'sine', 'step', 'weight'}
+    assert min(sim.fit_percent.values()) >= 99.0, sim.fit_percent
     cant = result.cantilever_params()
     assert cant['delay.enabled'] is False
     assert 'not enabled' in sim.reason          # the reason is given, in one line
@@ -93,8 +95,9 @@ def _identify_drawn(seed, hysteresis, creep, variant, tmp_path):
     return identify_recording(load_recording(str(bag)), weight_force=weight)
 
 
-DRAWN = [(0, 'pi', 'log', 'topic'), (7, 'bouc_wen', 'log', 'force'),
-         (4, 'pi', 'multi_exp', 'flag')]
+#: the default run; seed 0 (PI, log creep, the weight seen by the force sensor) is the
+#: module's fixture above
+DRAWN = [(7, 'bouc_wen', 'log', 'force'), (4, 'pi', 'multi_exp', 'flag')]
 DRAWN_SLOW = [(s, ('pi', 'bouc_wen')[s % 2], ('log', 'multi_exp')[(s // 2) % 2],
                ('topic', 'force', 'flag')[s % 3]) for s in range(10, 16)]
 

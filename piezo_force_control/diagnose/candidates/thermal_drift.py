@@ -6,18 +6,13 @@ import math
 import numpy as np
 
 from ...physics.thermal_drift import DRIVES
-from ..candidate import CandidateEffect, CandidateFit, Evidence
+from ..candidate import CandidateEffect, CandidateFit, Evidence, bic_delta
 from ..context import DiagnosisContext
 from .creep import creep_response
 
 
 #: a warm-up is slow: heat diffuses through the actuator in seconds to minutes
 MIN_TAU_S = 1.0
-#: the share of what the block explains (drift and gain error together) that needs the
-#: drift: a drift, not a gain error (measured: 0.69 and 0.91 on independent devices that
-#: heat, 0.10 and 0.18 on the simulator-made suite's slow warm-ups beside a delay;
-#: 0.00-0.015 on short multisines whose residual is a minor-loop gain error)
-MIN_DRIFT_SHARE = 0.04
 
 
 class ThermalDrift(CandidateEffect):
@@ -38,9 +33,11 @@ class ThermalDrift(CandidateEffect):
     column ``output`` in the surrogate): the model's gain was identified on a device at
     its own temperature, and a drift that starts from a gain error must not be taken
     for a slower drift (the fit then runs to its slowest time constant, a ramp). No
-    block is proposed when less than :data:`MIN_DRIFT_SHARE` of what the block explains
-    needs the drift (a constant gain error explains the rest): that is a gain error (a hysteresis loop's small-signal
-    slope, a mis-identified dp), not a drift. A fit that wants the fastest warm-up
+    block is proposed when the fitted block's held-out fit beats that of the static gain
+    re-fitted alone by less than the engine's ``MIN_FIT_GAIN``: that is a gain error (a
+    hysteresis loop's small-signal slope, a mis-identified dp), not a drift (on 4 s
+    multisines whose residual is a minor-loop gain error the drift added ~1 % of the
+    residual energy to the gain's 64-92 %). A fit that wants the fastest warm-up
     allowed (``MIN_TAU_S``) is not a warm-up either: a gain error over the first second is
     a mis-identified static gain or fast creep, and no block is proposed.
     """
@@ -84,34 +81,45 @@ class ThermalDrift(CandidateEffect):
         coef, share = ctx.linear_fit(cols)
         return float(coef[0]), (float(coef[1]) if with_gain else 0.0), share
 
-    def evidence(self, ctx: DiagnosisContext) -> Evidence:
+    def _search(self, ctx: DiagnosisContext, drives, with_gain: bool) -> dict | None:
+        """The best drive and time constant on the surrogate, refined in log tau:
+        {'share', 'tau', 'amplitude', 'drive', 'gain'} (None without any share)."""
         duration = max(ctx.n * ctx.T, 10 * ctx.T)
         taus = np.geomspace(max(0.03 * duration, MIN_TAU_S), max(30 * duration, 10 * MIN_TAU_S),
                             14)
-        _, _, on, drive0 = self._base(ctx)
-        drives = (drive0,) if on else DRIVES
-        with_gain = not on
-        best = (0.0, None, 0.0, drives[0], 0.0)
+        best = None
         for drive in drives:
             for tau in taus:
                 amp_i, gain_i, share_i = self._surrogate(ctx, drive, float(tau), with_gain)
-                if share_i > best[0]:
-                    best = (share_i, float(tau), amp_i, drive, gain_i)
-        share, tau, amp, drive, gain = best
-        if tau is not None:
-            # refine the time constant on the surrogate (cheap, accurate for a slow drift)
-            from scipy import optimize
+                if best is None or share_i > best['share']:
+                    best = {'share': share_i, 'tau': float(tau), 'amplitude': amp_i,
+                            'drive': drive, 'gain': gain_i}
+        if best is None or best['share'] <= 0:
+            return None
+        # refine the time constant on the surrogate (cheap, accurate for a slow drift)
+        from scipy import optimize
 
-            lo, hi = math.log(taus[0]), math.log(taus[-1])
-            lt = math.log(tau)
-            opt = optimize.minimize_scalar(
-                lambda log_tau: -self._surrogate(ctx, drive, math.exp(log_tau),
-                                                 with_gain)[2],
-                bounds=(max(lo, lt - 0.6), min(hi, lt + 0.6)), method='bounded',
-                options={'xatol': 0.02})
-            if -opt.fun > share:
-                tau = math.exp(float(opt.x))
-                amp, gain, share = self._surrogate(ctx, drive, tau, with_gain)
+        lo, hi = math.log(taus[0]), math.log(taus[-1])
+        lt = math.log(best['tau'])
+        drive = best['drive']
+        opt = optimize.minimize_scalar(
+            lambda log_tau: -self._surrogate(ctx, drive, math.exp(log_tau), with_gain)[2],
+            bounds=(max(lo, lt - 0.6), min(hi, lt + 0.6)), method='bounded',
+            options={'xatol': 0.02})
+        if -opt.fun > best['share']:
+            tau = math.exp(float(opt.x))
+            amp, gain, share = self._surrogate(ctx, drive, tau, with_gain)
+            best.update(share=share, tau=tau, amplitude=amp, gain=gain)
+        return best
+
+    def evidence(self, ctx: DiagnosisContext) -> Evidence:
+        _, _, on, drive0 = self._base(ctx)
+        drives = (drive0,) if on else DRIVES
+        # two variants: the model's static gain kept, or re-fitted with the drift
+        variants = {'gain kept': self._search(ctx, drives, False)}
+        if not on:
+            variants['gain re-fitted'] = self._search(ctx, drives, True)
+        variants = {name: v for name, v in variants.items() if v is not None}
         # how the residual/output ratio changes from the first to the last fifth
         k = ctx.primary
         y = ctx.prediction.outputs[k]
@@ -121,36 +129,50 @@ class ThermalDrift(CandidateEffect):
         for sl in (slice(0, fifth), slice(ctx.n - fifth, ctx.n)):
             den = float(np.dot(y[sl], y[sl]))
             ratio.append(float(np.dot(y[sl], r[sl]) / den) if den > 0 else 0.0)
-        how = 'a warm-up gain' if drive == 'time' else 'a gain heated by the drive'
-        cols = {k: ctx.prediction.outputs[k][:, None] for k in ctx.signals}
-        gain_only = ctx.linear_fit(cols)[1] if with_gain else 0.0
+        cols = {s: ctx.prediction.outputs[s][:, None] for s in ctx.signals}
+        gain_coef, gain_only = ctx.linear_fit(cols)
+        if not variants:
+            return Evidence(score=0.0, text='no drift of the gain to fit', statistics={},
+                            hint={'variants': {}})
+        best = max(variants.values(), key=lambda v: v['share'])
+        how = 'a warm-up gain' if best['drive'] == 'time' else 'a gain heated by the drive'
         text = (f'residual is proportional to the output and drifts: '
                 f'{k} gain error {100 * ratio[0]:+.2g} % in the first fifth, '
                 f'{100 * ratio[1]:+.2g} % in the last; {how} '
-                f'(tau {tau if tau else 0:.3g} s) explains {100 * share:.0f} %'
-                + (f' (a constant gain error alone {100 * gain_only:.0f} %)' if with_gain
-                   else ''))
-        return Evidence(score=share, text=text,
+                f'(tau {best["tau"]:.3g} s) explains {100 * best["share"]:.0f} % '
+                f'(a constant gain error alone {100 * gain_only:.0f} %)')
+        return Evidence(score=best['share'], text=text,
                         statistics={'gain_error_start': ratio[0], 'gain_error_end': ratio[1],
-                                    'time_constant_s': tau, 'amplitude': amp,
-                                    'drive': drive, 'static_gain_change': gain,
+                                    'time_constant_s': best['tau'],
+                                    'amplitude': best['amplitude'], 'drive': best['drive'],
+                                    'static_gain_change': best['gain'],
                                     'gain_error_share': gain_only},
-                        hint={'tau': tau, 'amplitude': amp, 'drive': drive, 'gain': gain,
-                              'drift_share': ((share - gain_only) / share
-                                              if share > 0 else 0.0)})
+                        hint={'variants': variants, 'gain_only': float(gain_coef[0])})
 
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
+        """Each variant polished on the simulator; the lower information criterion wins
+        among those that are a drift (see the class docstring)."""
+        fits, reasons = [], []
+        s0 = ctx.baseline.sse_est
+        n_est = int(np.count_nonzero(ctx.est)) * len(ctx.signals)
+        for name, hint in evidence.hint.get('variants', {}).items():
+            fit, why = self._fit_variant(ctx, hint, name == 'gain re-fitted',
+                                         evidence.hint['gain_only'], evidence)
+            if fit is None:
+                reasons.append(why)
+            else:
+                fits.append(fit)
+        if not fits:
+            self.why_not = '; '.join(r for r in reasons if r) or 'nothing to fit'
+            return None
+        return min(fits, key=lambda f: bic_delta(f.evaluation.sse_est, s0, n_est,
+                                                 f.n_params))
+
+    def _fit_variant(self, ctx: DiagnosisContext, hint: dict, refit_dp: bool,
+                     gain_only: float, evidence: Evidence
+                     ) -> tuple[CandidateFit | None, str]:
         a0, tau0, on, _ = self._base(ctx)
-        tau = evidence.hint.get('tau')
-        if tau is None:
-            return None
-        amp = evidence.hint.get('amplitude', 0.0)
-        drive = evidence.hint['drive']
-        if not on and evidence.hint['drift_share'] < MIN_DRIFT_SHARE:
-            self.why_not = (f'a constant gain error, not a drift: the drift adds '
-                            f'{100 * evidence.hint["drift_share"]:.0f} % of what the block '
-                            f'explains (at least {100 * MIN_DRIFT_SHARE:.0f} % needed)')
-            return None
+        tau, amp, drive = hint['tau'], hint['amplitude'], hint['drive']
         if on:
             # refine the model's own drift: amplitude adds to the existing scaling
             amp, tau = a0 + amp, tau0
@@ -159,7 +181,6 @@ class ThermalDrift(CandidateEffect):
         if drive == 'voltage' and not on:
             fixed['thermal_drift.reference_voltage'] = self._reference_voltage(ctx)
         dp = float(ctx.replay.params_with(ctx.accepted)['dynamics.dp'])
-        refit_dp = not on
 
         def changes(x):
             ch = {**fixed, 'thermal_drift.amplitude': float(x[0]),
@@ -174,7 +195,7 @@ class ThermalDrift(CandidateEffect):
         lower, upper = [-0.9, lo_tau], [5.0, hi_tau]
         steps = [max(1e-4, 0.02 * abs(amp)), 0.05]
         if refit_dp:
-            x0.append(evidence.hint.get('gain', 0.0))
+            x0.append(hint['gain'])
             lower.append(-0.5)
             upper.append(0.5)
             steps.append(1e-4)
@@ -182,10 +203,31 @@ class ThermalDrift(CandidateEffect):
                                         max_nfev=6)
         ch = changes(x)
         if x[1] <= lo_tau + 0.05:
-            self.why_not = (f'the fitted warm-up is the fastest allowed '
-                            f'({ch["thermal_drift.time_constant"]:.3g} s): a gain error at the '
-                            f'start, not a slow drift')
-            return None
+            return None, (f'the fitted warm-up is the fastest allowed '
+                          f'({ch["thermal_drift.time_constant"]:.3g} s): a gain error at '
+                          f'the start, not a slow drift')
         params = {k: v for k, v in ch.items() if k != 'thermal_drift.enabled'}
-        return self.finish(ctx, ch, params, len(x), variant=f'drive: {drive}',
-                           evidence=evidence, prediction=pred)
+        label = f'drive: {drive}' + (', static gain re-fitted' if refit_dp else '')
+        fit = self.finish(ctx, ch, params, len(x), variant=label, evidence=evidence,
+                          prediction=pred)
+        if refit_dp:
+            why = self._only_a_gain_error(ctx, fit, dp * (1.0 + gain_only))
+            if why:
+                return None, why
+        return fit, ''
+
+    def _only_a_gain_error(self, ctx: DiagnosisContext, fit: CandidateFit,
+                           dp_gain: float) -> str:
+        """Why ``fit`` is a static gain error, not a drift ('' when it is a drift): its
+        mean held-out fit beats that of ``dynamics.dp = dp_gain`` alone by less than
+        ``MIN_FIT_GAIN`` points."""
+        from ..engine import MIN_FIT_GAIN
+        gain_pred = self.predict(ctx, {'dynamics.dp': dp_gain})
+        gain_eval = ctx.evaluate({k: gain_pred.outputs[k] for k in ctx.signals})
+        drift = float(np.mean([fit.evaluation.fit_val[k] for k in ctx.signals]))
+        gain = float(np.mean([gain_eval.fit_val[k] for k in ctx.signals]))
+        if drift - gain >= MIN_FIT_GAIN:
+            return ''
+        return (f'a static gain error, not a drift: the drift adds {drift - gain:+.2f} points '
+                f'of held-out fit to the static gain re-fitted alone ({gain:.2f} %; '
+                f'{MIN_FIT_GAIN} needed)')

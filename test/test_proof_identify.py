@@ -95,11 +95,12 @@ def _identify_drawn(seed, hysteresis, creep, variant, tmp_path):
     return identify_recording(load_recording(str(bag)), weight_force=weight)
 
 
-#: the default run; seed 0 (PI, log creep, the weight seen by the force sensor) is the
-#: module's fixture above
-DRAWN = [(7, 'bouc_wen', 'log', 'force'), (4, 'pi', 'multi_exp', 'flag')]
-DRAWN_SLOW = [(s, ('pi', 'bouc_wen')[s % 2], ('log', 'multi_exp')[(s // 2) % 2],
-               ('topic', 'force', 'flag')[s % 3]) for s in range(10, 16)]
+#: the default run (seed 0, PI with log creep and the weight seen by the force sensor, is
+#: the module's fixture above); the slow run adds multi-exponential creep and the others
+DRAWN = [(7, 'bouc_wen', 'log', 'force')]
+DRAWN_SLOW = [(4, 'pi', 'multi_exp', 'flag')] + [
+    (s, ('pi', 'bouc_wen')[s % 2], ('log', 'multi_exp')[(s // 2) % 2],
+     ('topic', 'force', 'flag')[s % 3]) for s in range(10, 16)]
 
 
 @pytest.mark.parametrize('seed, hysteresis, creep, variant', DRAWN + [

@@ -34,10 +34,18 @@ def test_bags_are_read_with_the_contract_topics(tmp_path):
             assert counts['/cantilever/deflection'] == sig['t'].size
 
 
-def test_one_clean_case_end_to_end(tmp_path):
+@pytest.fixture(scope='module')
+def workdir(tmp_path_factory):
+    """One folder and one calibration cache for the module's cases: the seed-0 device's
+    `topic` calibration is recorded and identified once (as the suite does)."""
+    return tmp_path_factory.mktemp('proof'), {}
+
+
+def test_one_clean_case_end_to_end(workdir):
+    tmp_path, cache = workdir
     case = up.Case('none_multisine_topic_s0', 0, 'none', 'topic', 'multisine',
                    test_duration=2.0)
-    out = up.run_case(case, tmp_path, {})
+    out = up.run_case(case, tmp_path, cache)
     assert out.error is None, out.error
     assert out.identify_ok and out.diagnose_ok
     j = json.loads((tmp_path / case.name / 'diagnose.json').read_text())
@@ -56,13 +64,15 @@ def test_one_clean_case_end_to_end(tmp_path):
     assert j['verdict'] == ['none'], j['verdict']
 
 
-def test_a_self_heating_device_is_named_thermal_drift(tmp_path):
+def test_a_self_heating_device_is_named_thermal_drift(workdir):
     """The suite's thermal case on seed 0 (30 V held 18 s then 10 V; the device heats
     by its drive, a law the package's default warm-up is not): identify on the paper's
     experiments, then diagnose names thermal_drift, with the drive, and the held-out fit
     reaches the device's own."""
+    tmp_path, cache = workdir
     (case,) = [c for c in up.full_cases(0) if c.name == 'thermal_drift_s0']
-    out = up.run_case(case, tmp_path, {})
+    assert case.calibration == 'topic'          # the clean case's calibration, cached
+    out = up.run_case(case, tmp_path, cache)
     assert out.error is None, out.error
     assert out.identified['simulator_ok']
     assert min(out.identified['simulator_fit'].values()) >= 99.0

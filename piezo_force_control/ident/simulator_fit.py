@@ -237,8 +237,9 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                             plan.creep_taus)
     sol = _solve(model, start, max_nfev)
     s2, r1, sd, corr = _uncertainty(sol, model.scale)
-    fit_percent = _fit_percent(model, sol.x, max(1, round(FIT_MEAN_SPAN / plan.Tf)))
-    fit_grid = _fit_percent(model, sol.x, 1)
+    simulated = model.simulate(sol.x)
+    fit_percent = _fit_percent(model.blocks, simulated, max(1, round(FIT_MEAN_SPAN / plan.Tf)))
+    fit_grid = _fit_percent(model.blocks, simulated, 1)
     out_params, est, creep_reason = _estimates(model.to_params(sol.x), sol.x, sd,
                                                plan.n_creep, plan.creep_taus)
     out_params.update(limits)
@@ -535,11 +536,13 @@ def _means(x: np.ndarray, k: int) -> np.ndarray:
     return x[:n].reshape(-1, k).mean(axis=1) if k > 1 and n else x
 
 
-def _fit_percent(model: _SimulatorModel, x, k: int = 1) -> dict[str, float]:
-    """% NRMSE fit per region kind (sine, step, weight), each region with its best
+def _fit_percent(blocks: list[_Blocks], simulated: list[np.ndarray], k: int = 1
+                 ) -> dict[str, float]:
+    """% NRMSE fit per region kind (sine, step, weight) of the ``simulated`` deflection
+    of each stretch (:meth:`_SimulatorModel.simulate`), each region with its best
     offset, on means of ``k`` consecutive blocks of each unbroken run of a region."""
     fits: dict[str, list] = {}
-    for block, ysim in zip(model.blocks, model.simulate(x)):
+    for block, ysim in zip(blocks, simulated):
         ymeas, sel_all = block.measured, block.mask | block.shown
         for i in np.unique(block.region[sel_all]):
             sel = sel_all & (block.region == i)

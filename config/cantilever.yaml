@@ -25,11 +25,14 @@ cantilever:
       voltage_max: 100.0  # highest output voltage (always applied) [V]
       bandwidth: 2000.0  # first-order -3 dB bandwidth [Hz]
       slew_rate: 100000.0  # largest output rate of change [V/s]
-    hysteresis:  # Bouc-Wen rate-independent hysteresis
-      enabled: true  # switch the hysteresis block on (Bouc-Wen rate-independent hysteresis)
+    hysteresis:  # rate-independent hysteresis (Bouc-Wen or Prandtl-Ishlinskii)
+      enabled: true  # switch the hysteresis block on (rate-independent hysteresis (Bouc-Wen or Prandtl-Ishlinskii))
+      law: bouc_wen  # the hysteresis operator: bouc_wen or prandtl_ishlinskii (a weighted sum of play operators)
       alpha: 0.24378013  # Bouc-Wen alpha: initial dh/dU after a reversal
       beta: 0.02  # Bouc-Wen beta (saturation) [1/V]
       gamma: 0.01  # Bouc-Wen gamma (asymmetry of the saturation) [1/V]
+      play_thresholds: [3.125, 9.375, 15.625, 21.875, 28.125, 34.375, 40.625, 46.875]  # Prandtl-Ishlinskii: threshold r_i of each play operator [V]
+      play_weights: [0.01602, 0.0394, 0.06983, 0.05638, 0.03433, 0.03026, 0.00212, 0.05007]  # Prandtl-Ishlinskii: weight w_i of each play operator, h = sum w_i (U - F_ri[U])
     creep:  # linear creep operator
       enabled: true  # switch the creep block on (linear creep operator)
       gains: [1.0e-08, 1.5e-08]  # static gain k_i of each creep term [m/V]

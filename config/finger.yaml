@@ -42,9 +42,12 @@ finger:
       slew_rate: 100000.0  # [V/s]
     hysteresis:
       enabled: true
+      law: bouc_wen
       alpha: 0.24378013
       beta: 0.02  # [1/V]
       gamma: 0.01  # [1/V]
+      play_thresholds: [3.125, 9.375, 15.625, 21.875, 28.125, 34.375, 40.625, 46.875]  # [V]
+      play_weights: [0.01602, 0.0394, 0.06983, 0.05638, 0.03433, 0.03026, 0.00212, 0.05007]
     creep:
       enabled: true
       gains: [1.0e-08, 1.5e-08]  # [m/V]

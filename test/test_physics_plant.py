@@ -230,6 +230,13 @@ def test_delay_shifts_by_whole_samples():
     ({'amplifier.voltage_min': 10.0, 'amplifier.voltage_max': 5.0}, 'amplifier.voltage_min'),
     ({'hysteresis.gamma': 0.5}, 'hysteresis.gamma'),
     ({'creep.gains': [1e-8], 'creep.time_constants': [1.0, 2.0]}, 'creep.time_constants'),
+    ({'hysteresis.law': 'preisach'}, 'hysteresis.law'),
+    ({'hysteresis.play_thresholds': [1.0, 2.0], 'hysteresis.play_weights': [0.1]},
+     'hysteresis.play_weights'),
+    ({'hysteresis.play_weights': [0.1, -0.1, 0, 0, 0, 0, 0, 0]}, 'hysteresis.play_weights'),
+    ({'hysteresis.play_thresholds': [0.0] * 8}, 'hysteresis.play_thresholds'),
+    ({'hysteresis.play_thresholds': [1.0] * 13, 'hysteresis.play_weights': [0.01] * 13},
+     'hysteresis.play_thresholds'),
     ({'dynamics.spp': 1.0}, 'dynamics.spp'),
 ])
 def test_bad_parameters_are_refused_naming_the_field(params, field):

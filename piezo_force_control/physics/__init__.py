@@ -7,7 +7,7 @@ from .creep import LinearCreep
 from .delay import TransportDelay
 from .dynamics import (CantileverDynamics, PAPER_A, PAPER_ALPHA_E, PAPER_ALPHA_O, PAPER_B,
                        PAPER_SP)
-from .hysteresis import BoucWenHysteresis
+from .hysteresis import Hysteresis
 from .micro_object import OBJECT_PRESETS, PRESET_NAMES, MicroObject
 from .paired_finger import PairedFinger
 from .plant import BLOCKS, NODE_SPECS, CantileverPlant, PlantConfig, PlantSample, SimResult
@@ -18,7 +18,7 @@ from .thermal_drift import ThermalDrift
 
 __all__ = [
     'AcquisitionLatency', 'BLOCKS', 'NODE_SPECS', 'OBJECT_PRESETS', 'PRESET_NAMES', 'PAPER_A', 'PAPER_ALPHA_E', 'PAPER_ALPHA_O',
-    'PAPER_B', 'PAPER_SP', 'BoucWenHysteresis', 'CantileverDynamics', 'CantileverPlant',
+    'PAPER_B', 'PAPER_SP', 'Hysteresis', 'CantileverDynamics', 'CantileverPlant',
     'ContactNonlinearity', 'DeflectionSensor', 'ForceSensor', 'LinearCreep', 'MicroObject',
     'PairedFinger',
     'PhysicsBlock', 'PlantConfig', 'PlantSample', 'SecondMode', 'Sensor', 'SensorDynamics',

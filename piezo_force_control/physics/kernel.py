@@ -7,7 +7,8 @@ a time, the batch path in one loop. Coefficients come packed from
 contract between the two.
 
 Per sample period, with the voltage u_k held (zero-order hold) over [t_k, t_k + T):
-delay -> amplifier (limits, bandwidth, slew) -> Bouc-Wen hysteresis (exact in U) ->
+delay -> amplifier (limits, bandwidth, slew) -> hysteresis (Bouc-Wen or
+Prandtl-Ishlinskii, exact in U) ->
 creep (exact) -> thermal gain (:func:`actuate`, the front end) -> cantilever modes +
 micro-object, and with the ``paired_finger`` block the finger's tip (exact ZOH, in contact
 or free) -> unilateral contact switching -> acquisition latency (the state at
@@ -25,6 +26,7 @@ import numba
 import numpy as np
 
 from .creep import MAX_TERMS as MAX_CREEP_TERMS
+from .hysteresis import MAX_PLAY_OPERATORS
 
 # --- p: scalar coefficients ----------------------------------------------------------
 P_T = 0            # sample period, s
@@ -67,15 +69,20 @@ P_PAIRED = 50      # 1.0: the finger's tip is a mode of the state (paired_finger
 P_THERM_DRIVE = 51  # 1.0: self-heating by the drive (theta in Z_THETA), 0.0: warm-up in t
 P_THERM_DECAY = 52  # exp(-T / tau_thermal)
 P_THERM_VREF = 53   # reference voltage of the self-heating, V
-P_SIZE = 54
+P_HYST_PI = 54      # 1.0: Prandtl-Ishlinskii hysteresis (play operators), 0.0: Bouc-Wen
+P_PLAY_N = 55       # number of play operators (<= MAX_PLAY_OPERATORS)
+P_PLAY_R = 56       # 12 slots: thresholds r_i, V
+P_PLAY_W = 68       # 12 slots: weights w_i
+P_SIZE = 80
 assert P_CREEP_GAIN - P_CREEP_DECAY == P_THERM_ON - P_CREEP_GAIN == MAX_CREEP_TERMS
+assert P_PLAY_W - P_PLAY_R == P_SIZE - P_PLAY_W == MAX_PLAY_OPERATORS
 
 # --- z: state ----------------------------------------------------------------------
 Z_MECH = 0         # 6 slots: x1, v1, x2, v2 (modal deflections and rates), y, y' (the
                    # paired finger's tip minus the gap, and its rate; unused unpaired)
 Z_C = 6            # object compression, m
 Z_CD = 7           # object compression rate, m/s
-Z_H = 8            # Bouc-Wen state h, V
+Z_H = 8            # hysteretic state h, V (psi = dp (U - h), either law)
 Z_UPREV = 9        # voltage applied over the last period, V
 Z_CREEP = 10       # 8 slots, m
 Z_UAMP = 18        # amplifier output state, V
@@ -94,8 +101,10 @@ Z_DELAY_I = 30     # ring-buffer index
 Z_LAT_D = 31       # deflection at t_k - latency, m
 Z_LAT_F = 32       # manipulation force at t_k - latency, N
 Z_THETA = 33       # relative temperature of the self-heating, 1
-Z_SIZE = 34
+Z_PLAY = 34        # 12 slots: the play operators' outputs F_ri[U], V
+Z_SIZE = 46
 assert Z_UAMP - Z_CREEP == MAX_CREEP_TERMS
+assert Z_SIZE - Z_PLAY == MAX_PLAY_OPERATORS
 
 # --- out: one column per sample ----------------------------------------------------------
 O_FORCE = 0        # measured force, N
@@ -143,6 +152,19 @@ def bouc_wen_update(h, u0, u1, alpha, beta, gamma):
                 return 0.0
             continue
         return h_new
+    return h
+
+
+@numba.njit(cache=True, inline='always')
+def play_update(p, z, u):
+    """Prandtl-Ishlinskii: move every play operator to the voltage ``u`` (V), exact for
+    any move (rate-independent); returns ``h = sum_i w_i (u - F_ri[u])`` (V)."""
+    h = 0.0
+    for i in range(int(p[P_PLAY_N])):
+        r = p[P_PLAY_R + i]
+        f = min(max(z[Z_PLAY + i], u - r), u + r)
+        z[Z_PLAY + i] = f
+        h += p[P_PLAY_W + i] * (u - f)
     return h
 
 
@@ -327,7 +349,11 @@ def actuate(p, z, dbuf, u_cmd):
     # hysteresis, exact in U
     h = z[Z_H]
     if p[P_HYST_ON] > 0.5:
-        h = bouc_wen_update(h, z[Z_UPREV], u, p[P_BW_ALPHA], p[P_BW_BETA], p[P_BW_GAMMA])
+        if p[P_HYST_PI] > 0.5:
+            h = play_update(p, z, u)
+        else:
+            h = bouc_wen_update(h, z[Z_UPREV], u, p[P_BW_ALPHA], p[P_BW_BETA],
+                                p[P_BW_GAMMA])
         z[Z_H] = h
     else:
         h = 0.0

@@ -26,7 +26,7 @@ from .contact_nonlinearity import ContactNonlinearity
 from .creep import LinearCreep
 from .delay import TransportDelay
 from .dynamics import CantileverDynamics
-from .hysteresis import BoucWenHysteresis
+from .hysteresis import Hysteresis
 from .micro_object import MicroObject
 from .noise import NoiseStream
 from .paired_finger import PairedFinger
@@ -37,7 +37,7 @@ from .thermal_drift import ThermalDrift
 
 #: every block of the plant, in signal order
 BLOCKS: tuple[type[PhysicsBlock], ...] = (
-    TransportDelay, VoltageAmplifier, BoucWenHysteresis, LinearCreep, ThermalDrift,
+    TransportDelay, VoltageAmplifier, Hysteresis, LinearCreep, ThermalDrift,
     CantileverDynamics, SecondMode, MicroObject, PairedFinger, ContactNonlinearity,
     ForceSensor, DeflectionSensor, SensorDynamics, AcquisitionLatency,
 )
@@ -229,6 +229,11 @@ class PlantConfig:
         p[K.P_HYST_ON] = float(hyst.enabled)
         p[K.P_BW_ALPHA], p[K.P_BW_BETA], p[K.P_BW_GAMMA] = (
             hyst['alpha'], hyst['beta'], hyst['gamma'])
+        p[K.P_HYST_PI] = float(hyst.law == 'prandtl_ishlinskii')
+        thresholds, weights = hyst['play_thresholds'], hyst['play_weights']
+        p[K.P_PLAY_N] = len(thresholds)
+        p[K.P_PLAY_R:K.P_PLAY_R + len(thresholds)] = thresholds
+        p[K.P_PLAY_W:K.P_PLAY_W + len(weights)] = weights
         creep = b['creep']
         if creep.enabled:
             p[K.P_CREEP_N] = len(creep['gains'])

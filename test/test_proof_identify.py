@@ -43,7 +43,22 @@ def test_the_simulator_fit_holds_and_enables_no_delay_the_device_lacks(identifie
     assert min(sim.fit_percent.values()) >= 99.0, sim.fit_percent
     cant = result.cantilever_params()
     assert cant['delay.enabled'] is False
-    assert 'not enabled' in sim.reason          # the reason is given, in one line
+    # the step's D(s) fit finds no delay: the slow fit holds it at 0 and says so
+    assert 'input delay held at 0' in sim.reason and '\n' not in sim.reason
+    assert sim.estimates['delay.time'].value == 0.0
+
+
+def test_the_device_hysteresis_law_is_recognized(identified):
+    """The device's play operators (Prandtl-Ishlinskii) fit better in the model's own
+    play-operator law than in Bouc-Wen: the lower BIC picks it, and the params say so."""
+    result, _ = identified
+    sim = result.simulator
+    laws = sim.details['hysteresis_laws']
+    assert laws['prandtl_ishlinskii']['bic'] < laws['bouc_wen']['bic']
+    cant = result.cantilever_params()
+    assert cant['hysteresis.law'] == 'prandtl_ishlinskii' == sim.details['hysteresis_law']
+    assert all(w >= 0 for w in cant['hysteresis.play_weights'])
+    assert 0.05 < sum(cant['hysteresis.play_weights']) < 1.0
 
 
 def _device_lag(channel, oversample, rate):
@@ -109,7 +124,8 @@ def test_identify_on_drawn_devices_replays_every_segment(seed, hysteresis, creep
                                                          tmp_path):
     """Prandtl-Ishlinskii or Bouc-Wen hysteresis, logarithmic or multi-time-scale creep:
     the simulator fit replays the sine, the held step and the weight test at 99 % or
-    better (10 ms means), and enables no delay (the devices have none)."""
+    better (10 ms means), keeps the device's hysteresis law and enables no delay (the
+    devices have none)."""
     result = _identify_drawn(seed, hysteresis, creep, variant, tmp_path)
     sim = result.simulator
     assert sim.ok, sim.reason
@@ -118,4 +134,7 @@ def test_identify_on_drawn_devices_replays_every_segment(seed, hysteresis, creep
     cant = result.cantilever_params()
     assert cant['delay.enabled'] is False, sim.reason
     assert cant['creep.enabled'] and cant['hysteresis.enabled']
+    # the device's own hysteresis law is the one kept
+    assert cant['hysteresis.law'] == {'pi': 'prandtl_ishlinskii',
+                                      'bouc_wen': 'bouc_wen'}[hysteresis]
     assert result.estimates['sp'].ok

@@ -3,7 +3,7 @@
 :func:`identify_recording` runs, in order: segment detection (or the given windows);
 D(s) from the largest usable step (else from a broadband segment); alpha_o, alpha_e from
 the longest slow sine; sp from the weight test (transient of the identified D(s) left
-out); the simulator's Bouc-Wen and creep blocks fitted by simulation; and the nominal
+out); the simulator's hysteresis and creep blocks fitted by simulation; and the nominal
 model's NRMSE fit (Eq. 14 + the tip-load term: ``alpha_o D(s) U + sp D(s) F + offset``).
 Its :class:`Identification` gives the ``cantilever:`` and ``controller:`` params sections
 and the JSON report.
@@ -300,7 +300,7 @@ def identify_recording(rec: Recording, windows: dict | None = None,
     weight_force : float, optional
         Tip load (N) of the weight test when there is no tip-load signal.
     fit_simulator_blocks : bool
-        Also fit the simulator's Bouc-Wen and creep blocks (a few seconds).
+        Also fit the simulator's hysteresis (both laws) and creep blocks (a few seconds).
 
     Raises
     ------
@@ -430,6 +430,7 @@ def _blocks_without_the_fit(est: dict[str, Estimate], segs: SegmentSet, rec: Rec
                                     1.0 / period, base_params={**base, 'creep.enabled': False})
             params.update(bw.as_params())
             params['hysteresis.enabled'] = True
+            params['hysteresis.law'] = 'bouc_wen'
             hysteresis = 'Bouc-Wen calibrated to the identified alpha_o, alpha_e'
         except InputError as exc:
             params['hysteresis.enabled'] = False

@@ -1,10 +1,16 @@
-"""The simulator's own hysteresis (Bouc-Wen) and creep parameters, fitted by simulating it.
+"""The simulator's own hysteresis and creep parameters, fitted by simulating it.
 
 The recorded voltage drives :class:`~piezo_force_control.physics.CantileverPlant` (free
 cantilever, no sensor noise) and ``scipy.optimize.least_squares`` adjusts
 
-- Bouc-Wen ``dynamics.dp`` (m/V), ``hysteresis.alpha``, ``hysteresis.beta`` (1/V),
-  ``hysteresis.gamma`` (1/V, ``|gamma| <= beta``): from the slow-sine segment;
+- the piezo gain ``dynamics.dp`` (m/V) and the hysteresis, from the slow-sine segment,
+  in both of the simulator's laws: Bouc-Wen (``hysteresis.alpha``, ``hysteresis.beta``
+  1/V, ``hysteresis.gamma`` 1/V, ``|gamma| <= beta``) and Prandtl-Ishlinskii
+  (``hysteresis.play_weights`` of :data:`PI_OPERATORS` play operators, thresholds spread
+  evenly over the sine's half range); the law with the lower information criterion is
+  kept (``details['hysteresis_laws']`` has both). A device's minor loops tell the laws
+  apart (a Bouc-Wen loop drifts, play operators close and nest), and the model that
+  follows the calibration loop's shape better follows them better too;
 - ``delay.time`` (s): an input delay (interpolated, so continuous in the fit), as real rigs
   and measurement chains have;
 - creep ``creep.gains`` (m/V) and ``creep.time_constants`` (s): when a step is held for
@@ -12,7 +18,7 @@ cantilever, no sensor noise) and ``scipy.optimize.least_squares`` adjusts
   hold, two a decade, time constants fixed and their gains fitted (a piezo's creep is close
   to logarithmic in time);
   one fitted term for a 1 to 10 s hold; none (creep off, its effect folded into the
-  Bouc-Wen parameters) without such a hold,
+  hysteresis parameters) without such a hold,
 
 so that the simulated deflection matches the measured one (one free sensor offset per
 fitted segment: each experiment has its own zero, and a constant is not what the slow
@@ -173,10 +179,17 @@ class _Start:
     max_delay: float           #: s, the delay's upper bound
     d_lin: float               #: s, the lag of the linear cross-covariance
 
+    def without(self, i: int) -> '_Start':
+        """This start without the fitted value ``i`` (a value held instead)."""
+        keep = [j for j in range(len(self.names)) if j != i]
+        return _Start([self.names[j] for j in keep], self.x0[keep],
+                      [self.lo[j] for j in keep], [self.hi[j] for j in keep],
+                      self.max_delay, self.d_lin)
 
-#: index of the first creep parameter in the fitted vector (log_dp, alpha, log_betaA,
-#: gamma_ratio, delay_s, then k* (m/V, linear: a term may vanish), log_tau*)
-NC = 5
+
+#: the play operators of a Prandtl-Ishlinskii fit, their thresholds spread evenly over
+#: (0, half the sine's range): a loop's shape to about 1/16 of its range
+PI_OPERATORS = 8
 
 
 def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
@@ -186,12 +199,14 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                   max_nfev: int = 60, step_delay: float | None = None,
                   weights: list[Segment] | None = None,
                   tip_load: np.ndarray | None = None) -> SimulatorFit:
-    """Fit the Bouc-Wen and creep blocks to the sine and step segments of ``rec``.
+    """Fit the hysteresis (both laws, see the module) and creep blocks to the sine and
+    step segments of ``rec``.
 
     The steps: :func:`_plan` (grid, creep terms, stretches and their blocks),
     :func:`_start_values` (from the sine loop and the longest hold),
     :func:`_fixed_params` (the rest of the plant), :func:`_solve` (least squares from
-    one or two starts), :func:`_uncertainty`, :func:`_fit_percent` and
+    one or two starts; Bouc-Wen, then :func:`_play_operator_variant`, the law of lower
+    BIC kept, :func:`_law_summary`), :func:`_uncertainty`, :func:`_fit_percent` and
     :func:`_estimates`.
 
     Parameters
@@ -233,22 +248,35 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
               0.5 * float(np.nanmax(us) - np.nanmin(us)), 1e-6)
     scale = float(np.nanstd(ys)) or 1.0
     _weigh_regions(plan.blocks, scale)
+    # the held step's D(s) fit measures the delay at the recording's rate: when it finds
+    # none (under one plant sample), the slow fit holds it at 0 rather than let a delay
+    # take up a misfit of the slow blocks that would then be written without it
+    plant_period = 1.0 / float(base.get('sample_rate', 10000.0))
+    fit_delay = step_delay is None or step_delay >= plant_period
     model = _SimulatorModel(fixed, amp, plan.n_creep, plan.Tf, plan.blocks, scale,
-                            plan.creep_taus)
+                            plan.creep_taus, fit_delay=fit_delay)
+    if not fit_delay:
+        start = start.without(model.i_delay)
     sol = _solve(model, start, max_nfev)
+    pi_model, pi_start = _play_operator_variant(model, start, sol, us)
+    pi_sol = _solve(pi_model, pi_start, max_nfev)
+    laws = {m.law: _law_summary(m, st, so) for m, st, so in
+            ((model, start, sol), (pi_model, pi_start, pi_sol))}
+    if laws[pi_model.law]['bic'] < laws[model.law]['bic']:
+        model, start, sol = pi_model, pi_start, pi_sol
     s2, r1, sd, corr = _uncertainty(sol, model.scale)
     simulated = model.simulate(sol.x)
     fit_percent = _fit_percent(model.blocks, simulated, max(1, round(FIT_MEAN_SPAN / plan.Tf)))
     fit_grid = _fit_percent(model.blocks, simulated, 1)
-    out_params, est, creep_reason = _estimates(model.to_params(sol.x), sol.x, sd,
-                                               plan.n_creep, plan.creep_taus)
+    out_params, est, creep_reason = _estimates(model, sol.x, sd)
     out_params.update(limits)
-    delay_reason = _delay(out_params, est, sol.x, sd, base, step_delay)
+    delay_reason = _delay(out_params, est, model, sol.x, sd, base, step_delay)
     failure = _failure(fit_percent, sol.x, start)
     ok = not failure
     reason = '; '.join(r for r in (failure, creep_reason, delay_reason) if r)
     details = {'fit_rate_hz': 1.0 / plan.Tf, 'fit_mean_span_s': FIT_MEAN_SPAN,
-               'fit_percent_grid': fit_grid,
+               'fit_percent_grid': fit_grid, 'hysteresis_law': model.law,
+               'hysteresis_laws': laws,
                'nfev': int(sol.nfev), 'cost': float(sol.cost),
                'residual_rms_m': math.sqrt(s2), 'residual_lag1_corr': r1,
                'parameters': start.names,
@@ -438,8 +466,12 @@ def _fixed_params(base: Mapping[str, Any], u_all: np.ndarray,
 class _SimulatorModel:
     """The plant on the fit grid as a function of the fitted vector ``x``.
 
-    ``amp`` (V) scales beta (``x[2]`` is log(beta A)); ``scale`` (m) normalizes the
-    residuals; each stretch has its own free sensor offset (its residual's mean).
+    ``x`` is ``log_dp``, the hysteresis law's parameters (Bouc-Wen: ``alpha``,
+    ``log_betaA``, ``gamma_ratio``; Prandtl-Ishlinskii: one weight per threshold of
+    ``play_thresholds``), ``delay_s``, the creep gains ``k*`` (m/V, linear: a term may
+    vanish) and, when not fixed, their ``log_tau*``. ``amp`` (V) scales beta
+    (``log_betaA`` is log(beta A)); ``scale`` (m) normalizes the residuals; each stretch
+    has its own free sensor offset (its residual's mean).
     """
 
     fixed: dict[str, Any]
@@ -449,28 +481,51 @@ class _SimulatorModel:
     blocks: list[_Blocks]
     scale: float
     creep_taus: list[float] | None = None     #: s, fixed (None: fitted, in ``x``)
+    play_thresholds: list[float] | None = None   #: V; None: the Bouc-Wen law
+    fit_delay: bool = True                    #: False: ``delay_s`` is held at 0
+
+    @property
+    def law(self) -> str:
+        return 'bouc_wen' if self.play_thresholds is None else 'prandtl_ishlinskii'
+
+    @property
+    def i_delay(self) -> int:
+        """Index of ``delay_s`` in ``x`` (after log_dp and the hysteresis law's values)."""
+        return 4 if self.play_thresholds is None else 1 + len(self.play_thresholds)
+
+    @property
+    def i_creep(self) -> int:
+        """Index of the first creep gain in ``x`` (after ``delay_s`` when it is fitted)."""
+        return self.i_delay + int(self.fit_delay)
 
     def to_params(self, x) -> dict[str, Any]:
         """The flat plant parameters of ``x``."""
-        n_creep = self.n_creep
+        n_creep, nc = self.n_creep, self.i_creep
         p = dict(self.fixed)
-        beta = math.exp(x[2]) / self.amp
         p.update({'dynamics.dp': math.exp(x[0]), 'hysteresis.enabled': True,
-                  'hysteresis.alpha': float(x[1]), 'hysteresis.beta': beta,
-                  'hysteresis.gamma': float(x[3]) * beta})
+                  'hysteresis.law': self.law})
+        if self.play_thresholds is None:
+            beta = math.exp(x[2]) / self.amp
+            p.update({'hysteresis.alpha': float(x[1]), 'hysteresis.beta': beta,
+                      'hysteresis.gamma': float(x[3]) * beta})
+        else:
+            p.update({'hysteresis.play_thresholds': list(self.play_thresholds),
+                      'hysteresis.play_weights': [float(v) for v in x[1:self.i_delay]]})
         if n_creep:
             p.update({'creep.enabled': True,
-                      'creep.gains': [float(v) for v in x[NC:NC + n_creep]],
+                      'creep.gains': [float(v) for v in x[nc:nc + n_creep]],
                       'creep.time_constants': list(self.creep_taus) if self.creep_taus
-                      else [math.exp(v) for v in x[NC + n_creep:]]})
+                      else [math.exp(v) for v in x[nc + n_creep:]]})
         else:
             p['creep.enabled'] = False
         return p
 
     def simulate(self, x) -> list[np.ndarray]:
-        """The simulated deflection (m) of every stretch, its voltage delayed by ``x[4]``."""
+        """The simulated deflection (m) of every stretch, its voltage delayed by
+        ``x[i_delay]``."""
         p = self.to_params(x)
-        shift = float(x[4]) / self.Tf
+        shift = float(x[self.i_delay]) / self.Tf if self.fit_delay else 0.0
+
         outs = []
         for block in self.blocks:
             v = block.voltage
@@ -495,9 +550,9 @@ def _solve(model: _SimulatorModel, start: _Start, max_nfev: int):
     """Least squares from the start values and, when the linear lag is more than two
     grid periods, from a second start at that delay; the lower cost wins."""
     starts = [start.x0]
-    if start.d_lin > 2 * model.Tf:
+    if model.fit_delay and start.d_lin > 2 * model.Tf:
         x1 = start.x0.copy()
-        x1[4] = min(start.d_lin, start.max_delay * 0.99)
+        x1[model.i_delay] = min(start.d_lin, start.max_delay * 0.99)
         starts.append(x1)
     sol = None
     for x_start in starts:
@@ -506,6 +561,37 @@ def _solve(model: _SimulatorModel, start: _Start, max_nfev: int):
         if sol is None or cand.cost < sol.cost:
             sol = cand
     return sol
+
+
+def _play_operator_variant(model: _SimulatorModel, start: _Start, sol, us: np.ndarray
+                           ) -> tuple[_SimulatorModel, _Start]:
+    """The Prandtl-Ishlinskii twin of the Bouc-Wen ``model``: :data:`PI_OPERATORS`
+    thresholds spread evenly over (0, half the sine's range ``us``, V), started from the
+    Bouc-Wen solution ``sol`` (its dp, delay and creep; the weights share its alpha)."""
+    half = 0.5 * float(np.nanmax(us) - np.nanmin(us)) or 1.0
+    n = PI_OPERATORS
+    thresholds = [half * (i + 0.5) / n for i in range(n)]
+    pi = _SimulatorModel(model.fixed, model.amp, model.n_creep, model.Tf, model.blocks,
+                         model.scale, model.creep_taus, thresholds, model.fit_delay)
+    x_bw = np.asarray(sol.x)
+    w0 = min(max(float(x_bw[1]), 0.05), 0.9) / n
+    tail = slice(model.i_delay, None)            # (delay), creep gains, creep taus
+    x0 = np.concatenate(([x_bw[0]], [w0] * n, x_bw[tail]))
+    lo = [start.lo[0]] + [0.0] * n + start.lo[model.i_delay:]
+    hi = [start.hi[0]] + [1.0] * n + start.hi[model.i_delay:]
+    names = [start.names[0]] + [f'w{i}' for i in range(n)] + start.names[model.i_delay:]
+    x0 = np.clip(x0, np.array(lo) + 1e-9, np.array(hi) - 1e-9)
+    return pi, _Start(names, x0, lo, hi, start.max_delay, start.d_lin)
+
+
+def _law_summary(model: _SimulatorModel, start: _Start, sol) -> dict:
+    """The cost (weighed residuals, see :meth:`_SimulatorModel.residuals`) of a law's
+    solution and its Bayesian information criterion ``N ln(SSE/N) + k ln N``."""
+    r = np.asarray(sol.fun)
+    n, k = r.size, len(start.names)
+    sse = float(r @ r)
+    bic = n * math.log(max(sse, 1e-300) / max(n, 1)) + k * math.log(max(n, 2))
+    return {'cost': 0.5 * sse, 'bic': bic, 'parameters': k, 'nfev': int(sol.nfev)}
 
 
 def _uncertainty(sol, scale: float):
@@ -560,39 +646,49 @@ def _fit_percent(blocks: list[_Blocks], simulated: list[np.ndarray], k: int = 1
             for kind, v in fits.items() if sum(a.size for a, _ in v) > 2}
 
 
-def _estimates(params: dict[str, Any], x, sd: np.ndarray,
-               n_creep: int, creep_taus: list[float] | None = None
+def _estimates(model: _SimulatorModel, x, sd: np.ndarray
                ) -> tuple[dict[str, Any], dict[str, Estimate], str]:
     """The fitted plant parameters, their estimates (1 sigma through the log scales),
     and why creep is off ('' when fitted)."""
+    params = model.to_params(x)
+    n_creep, creep_taus, nc = model.n_creep, model.creep_taus, model.i_creep
+    law_keys = (('hysteresis.alpha', 'hysteresis.beta', 'hysteresis.gamma')
+                if model.law == 'bouc_wen' else
+                ('hysteresis.play_thresholds', 'hysteresis.play_weights'))
     out_params = {k: params[k] for k in ('dynamics.dp', 'hysteresis.enabled',
-                                         'hysteresis.alpha', 'hysteresis.beta',
-                                         'hysteresis.gamma', 'creep.enabled')}
+                                         'hysteresis.law', *law_keys, 'creep.enabled')}
     est: dict[str, Estimate] = {}
-    beta = params['hysteresis.beta']
     dp = params['dynamics.dp']
     est['dynamics.dp'] = Estimate('dynamics.dp', dp, dp * sd[0], 'm/V', 'simulator fit')
-    est['hysteresis.alpha'] = Estimate('hysteresis.alpha', float(x[1]), float(sd[1]), '1',
-                                       'simulator fit')
-    est['hysteresis.beta'] = Estimate('hysteresis.beta', beta, beta * sd[2], '1/V',
-                                      'simulator fit')
-    g_sd = math.hypot(x[3] * beta * sd[2], beta * sd[3])
-    est['hysteresis.gamma'] = Estimate('hysteresis.gamma', params['hysteresis.gamma'], g_sd,
-                                       '1/V', 'simulator fit')
+    if model.law == 'bouc_wen':
+        beta = params['hysteresis.beta']
+        est['hysteresis.alpha'] = Estimate('hysteresis.alpha', float(x[1]), float(sd[1]),
+                                           '1', 'simulator fit')
+        est['hysteresis.beta'] = Estimate('hysteresis.beta', beta, beta * sd[2], '1/V',
+                                          'simulator fit')
+        g_sd = math.hypot(x[3] * beta * sd[2], beta * sd[3])
+        est['hysteresis.gamma'] = Estimate('hysteresis.gamma', params['hysteresis.gamma'],
+                                           g_sd, '1/V', 'simulator fit')
+    else:
+        for i, w in enumerate(params['hysteresis.play_weights']):
+            name = f'hysteresis.play_weights[{i}]'
+            est[name] = Estimate(name, w, float(sd[1 + i]), '1',
+                                 f'simulator fit (play operator of '
+                                 f'{model.play_thresholds[i]:.3g} V)')
     if n_creep:
         out_params['creep.gains'] = params['creep.gains']
         out_params['creep.time_constants'] = params['creep.time_constants']
         for i in range(n_creep):
             k, tau = params['creep.gains'][i], params['creep.time_constants'][i]
-            est[f'creep.gains[{i}]'] = Estimate(f'creep.gains[{i}]', k, float(sd[NC + i]), 'm/V',
-                                                'simulator fit')
+            est[f'creep.gains[{i}]'] = Estimate(f'creep.gains[{i}]', k, float(sd[nc + i]),
+                                                'm/V', 'simulator fit')
             est[f'creep.time_constants[{i}]'] = Estimate(
                 f'creep.time_constants[{i}]', tau,
-                0.0 if creep_taus else tau * sd[NC + n_creep + i], 's',
+                0.0 if creep_taus else tau * sd[nc + n_creep + i], 's',
                 'fixed: one per decade' if creep_taus else 'simulator fit')
         return out_params, est, ''
     creep_reason = ('no step held >= 1 s: creep not identifiable; creep.enabled false, '
-                    'its effect on the loop folded into the Bouc-Wen parameters')
+                    'its effect on the loop folded into the hysteresis parameters')
     est['creep'] = Estimate.null('creep', creep_reason)
     return out_params, est, creep_reason
 
@@ -626,8 +722,8 @@ def _failure(fit_percent: dict[str, float], x, start: _Start) -> str:
     return 'simulator fit failed: ' + ' and '.join(parts)
 
 
-def _delay(out_params: dict[str, Any], est: dict[str, Estimate], x, sd: np.ndarray,
-           base: Mapping[str, Any], step_delay: float | None) -> str:
+def _delay(out_params: dict[str, Any], est: dict[str, Estimate], model: _SimulatorModel,
+           x, sd: np.ndarray, base: Mapping[str, Any], step_delay: float | None) -> str:
     """The input delay's estimate into ``est``; into ``out_params`` enabled only when the
     recording shows it: at least half a plant sample, its 95 % interval excluding zero,
     and, when the D(s) fit measured a delay, that delay at least one plant sample (a
@@ -636,11 +732,16 @@ def _delay(out_params: dict[str, Any], est: dict[str, Estimate], x, sd: np.ndarr
     slow fit's misfit (e.g. a creep faster than its terms, a hysteresis law not the
     simulator's) can pull the delay off zero; the step's sharp edge cannot be fooled so.
     Returns the reason it is off ('' when enabled or below half a sample)."""
-    delay, sd_d = float(x[4]), float(sd[4])
-    est['delay.time'] = Estimate('delay.time', delay, sd_d, 's',
-                                 'simulator fit (input delay)')
     plant_period = 1.0 / float(base.get('sample_rate', 10000.0))
     out_params['delay.enabled'] = False
+    if not model.fit_delay:
+        est['delay.time'] = Estimate('delay.time', 0.0, 0.0, 's',
+                                     'held at 0: the D(s) fit measures none')
+        return (f'input delay held at 0: the D(s) fit measures {step_delay * 1e3:.3g} ms, '
+                f'under one plant sample')
+    delay, sd_d = float(x[model.i_delay]), float(sd[model.i_delay])
+    est['delay.time'] = Estimate('delay.time', delay, sd_d, 's',
+                                 'simulator fit (input delay)')
     if delay < 0.5 * plant_period:
         return ''
     half_width = 1.96 * sd_d if np.isfinite(sd_d) else math.inf

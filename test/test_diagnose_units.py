@@ -429,3 +429,92 @@ def test_pruning_that_costs_a_significant_fit_keeps_the_forward_selections_best_
     # no forward step at all: nothing to compare
     search.path = []
     assert search.kept_if_not_worse(pruned) is pruned
+
+
+def test_elimination_drops_a_block_worth_less_than_a_practical_fit_gain():
+    """A block each forward step paid for can be worth less beside the later ones: when
+    taking it out costs more than ``min_gain`` of the held-out residual but under
+    MIN_FIT_GAIN points of fit, it is not a change worth making and is dropped (the
+    independent suite's clean none_object_multisine_topic_s1: object_dynamics +0.20
+    points beside a creep re-fit)."""
+    from types import SimpleNamespace
+    from piezo_force_control.diagnose.engine import MIN_FIT_GAIN, _Search
+
+    # held-out (residual energy, mean fit %) of each set of blocks left in the model
+    table = {('creep.x', 'object.x'): (1.00, 97.25), ('creep.x',): (1.08, 97.05),
+             ('object.x',): (1.30, 96.60), (): (1.40, 96.50)}
+
+    def ctx_of(keys):
+        sse, fit = table[tuple(sorted(keys))]
+        return SimpleNamespace(signals=['force'],
+                               baseline=SimpleNamespace(sse_val=sse, fit_val={'force': fit}),
+                               evaluate=lambda outputs: SimpleNamespace(
+                                   sse_val=table[outputs][0],
+                                   fit_val={'force': table[outputs][1]}))
+
+    search = object.__new__(_Search)
+    search.min_gain = 0.05
+    search.replay = SimpleNamespace(run=lambda merged: SimpleNamespace(
+        outputs=tuple(sorted(merged))))
+    od, creep = SimpleNamespace(effect='object_dynamics'), SimpleNamespace(effect='creep')
+    search.accepted = [od, creep]
+    search.accepted_changes = {'object_dynamics': {'object.x': 1}, 'creep': {'creep.x': 1}}
+    search.dropped_effects = []
+    search.context = lambda changes: ctx_of([k for c in changes.values() for k in c])
+    # without object_dynamics: 7 % more residual energy (>= min_gain), 0.20 points
+    assert 97.25 - 97.05 < MIN_FIT_GAIN and (1.08 - 1.00) / 1.08 >= search.min_gain
+    after = search.eliminate(ctx_of(['creep.x', 'object.x']))
+    assert search.dropped_effects == ['object_dynamics']
+    assert [r.effect for r in search.accepted] == ['creep']
+    assert after.baseline.fit_val['force'] == 97.05
+    # a block worth both (0.65 points, 23 % of the residual) stays
+    search.accepted = [od, creep]
+    search.accepted_changes = {'object_dynamics': {'object.x': 1}, 'creep': {'creep.x': 1}}
+    search.dropped_effects = []
+    table[('creep.x',)] = (1.30, 96.60)
+    search.eliminate(ctx_of(['creep.x', 'object.x']))
+    assert search.dropped_effects == [] and len(search.accepted) == 2
+
+
+def test_a_play_operator_model_gets_its_weights_re_fitted():
+    """A model with Prandtl-Ishlinskii hysteresis: the candidate re-fits the play
+    operators' weights (linear in them, one simulation each), as a refinement of the
+    model's own block; the loop's nested minor loops come back."""
+    t = np.arange(int(4 * FS)) / FS
+    u = 60 * np.sin(2 * np.pi * 0.5 * t) * (1 - 0.15 * t)     # shrinking: minor loops
+    weights = [0.016, 0.039, 0.070, 0.056, 0.034, 0.030, 0.002, 0.050]
+    truth = free_model(**{'hysteresis.law': 'prandtl_ishlinskii',
+                          'hysteresis.play_weights': weights, 'creep.enabled': False})
+    model = dict(truth, **{'hysteresis.play_weights': [0.5 * w for w in weights]})
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['hysteresis']()
+    ev = cand.evidence(ctx)
+    assert cand.gate(ctx) is not None and ev.score >= cand.gate(ctx)
+    fit = cand.fit(ctx, ev)
+    assert fit.variant == 're-fitted' and fit.n_params == len(weights)
+    assert set(fit.changes) == {'hysteresis.enabled', 'hysteresis.play_weights'}
+    assert np.allclose(fit.changes['hysteresis.play_weights'], weights, rtol=0.05, atol=2e-3)
+    assert fit.evaluation.fit_val['deflection'] > ctx.baseline.fit_val['deflection'] + 5
+
+
+def test_a_creep_the_model_lacks_is_added_spread_over_the_decades():
+    """A creep that rises about as much in each decade of time (a piezo's near
+    logarithmic creep): added to a model without creep as terms two a decade with gains
+    >= 0 (and dp re-fitted), which follow it better than one or two free terms."""
+    taus = [0.03, 0.3, 3.0, 30.0]
+    truth = free_model(**{'creep.gains': [8e-9] * 4, 'creep.time_constants': taus,
+                          'hysteresis.enabled': False})
+    model = dict(truth, **{'creep.enabled': False})
+    u = steps(12.0, seed=4, lo=0.0, hi=50.0, hold=(1.0, 4.0))
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['creep']()
+    ev = cand.evidence(ctx)
+    assert ev.hint['spread'], ev.text
+    assert 'two a decade' in ev.text
+    fit = cand.fit(ctx, ev)
+    assert fit.variant.endswith('terms two a decade')
+    gains, fitted_taus = fit.changes['creep.gains'], fit.changes['creep.time_constants']
+    assert len(gains) == len(fitted_taus) >= 6 and min(gains) >= 0.0
+    assert np.allclose(np.diff(np.log10(fitted_taus)), 0.5, atol=0.1)
+    assert 'dynamics.dp' in fit.changes
+    assert fit.evaluation.fit_val['deflection'] > 99.0

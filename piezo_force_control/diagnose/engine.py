@@ -577,19 +577,28 @@ class _Search:
     # --- backward elimination -----------------------------------------------------
     def eliminate(self, ctx: DiagnosisContext) -> DiagnosisContext:
         """Drop, one at a time, the block whose removal costs least while that is less
-        than ``min_gain`` of the held-out residual; returns the context after."""
+        than ``min_gain`` of the held-out residual or less than ``MIN_FIT_GAIN`` points
+        of held-out fit (mean over the outputs: a block each accepted step paid for can
+        be worth less beside the later ones, and what is not practically significant is
+        not a change worth making); returns the context after."""
+        def mean_fit(ev):
+            return float(np.mean([ev.fit_val[k] for k in ctx.signals]))
+
         while len(self.accepted) > 1:
             full_sse = ctx.baseline.sse_val
+            full_fit = mean_fit(ctx.baseline)
             worst = None
             for r in self.accepted:
                 others = _merge(self._without(r.effect))
-                without = ctx.evaluate(self.replay.run(others).outputs).sse_val
+                ev = ctx.evaluate(self.replay.run(others).outputs)
+                without = ev.sse_val
                 worth = (without - full_sse) / without if without > 0 else 0.0
-                if worst is None or worth < worst[0]:
-                    worst = (worth, r)
-            if worst[0] >= self.min_gain:
+                points = full_fit - mean_fit(ev)
+                if worst is None or (worth, points) < worst[:2]:
+                    worst = (worth, points, r)
+            if worst[0] >= self.min_gain and worst[1] >= MIN_FIT_GAIN:
                 break
-            r = worst[1]
+            r = worst[2]
             self.accepted.remove(r)
             del self.accepted_changes[r.effect]
             self.dropped_effects.append(r.effect)

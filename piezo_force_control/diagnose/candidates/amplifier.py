@@ -24,8 +24,9 @@ class Amplifier(CandidateEffect):
     - saturation: residual only where the voltage is near its extremes, the recording
       short of the model there.
 
-    Slew and saturation are fitted on the simulator when their signature is present;
-    the best variant by information criterion is kept.
+    Slew and saturation are fitted on the simulator when their signature is present,
+    the slew rate also beside the fitted bandwidth (an amplifier that lags limits its
+    rate too); the best variant by information criterion is kept.
     """
 
     name = 'amplifier'
@@ -231,8 +232,41 @@ class Amplifier(CandidateEffect):
                 fits.append(('bandwidth', cost, 1, ch, {'amplifier.bandwidth':
                                                         ch['amplifier.bandwidth']}, pred))
 
-        # slew rate: only when the residual sits at fast edges
+        # bandwidth and slew rate together: an amplifier that lags also limits its rate,
+        # and a fast multisine (no steps, no edges) reaches that limit on its peaks; the
+        # slew rate searched with the fitted bandwidth held, kept when it pays
         edge = evidence.hint['edge']
+        rate = float(np.max(np.abs(np.diff(ctx.u)))) / ctx.T
+        if fits and rate > 0:
+            bw_ch = fits[0][3]
+
+            def both_changes(ls):
+                ch = dict(bw_ch)
+                ch['amplifier.slew_rate'] = float(math.exp(ls))
+                return ch
+
+            ls, cost, pred = self.scalar_search(ctx, both_changes, math.log(rate / 30.0),
+                                                math.log(rate), xatol=0.02, maxiter=10)
+            if pred is not None:
+                # then both together (a rate limit lets the bandwidth be wider)
+                def pair_changes(x):
+                    ch = both_changes(x[1])
+                    ch['amplifier.bandwidth'] = float(math.exp(x[0]))
+                    return ch
+
+                lb = math.log(bw_ch['amplifier.bandwidth'])
+                x, cost2, pred2 = self.least_squares(
+                    ctx, pair_changes, [lb, ls], [lb - 1.0, math.log(rate / 30.0)],
+                    [lb + 1.5, math.log(rate)], [0.01, 0.02], max_nfev=6)
+                if pred2 is not None and cost2 < cost:
+                    cost, pred, ls = cost2, pred2, float(x[1])
+                    bw_ch = dict(bw_ch, **{'amplifier.bandwidth': float(math.exp(x[0]))})
+                ch = both_changes(ls)
+                fits.append(('bandwidth and slew rate', cost, 2, ch,
+                             {'amplifier.bandwidth': ch['amplifier.bandwidth'],
+                              'amplifier.slew_rate': ch['amplifier.slew_rate']}, pred))
+
+        # slew rate: only when the residual sits at fast edges
         if edge['steps'] and edge['max_rate'] > 0 and edge['share'] >= 0.1:
             rmax = edge['max_rate']
 

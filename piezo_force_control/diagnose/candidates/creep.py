@@ -13,6 +13,10 @@ from ..context import DiagnosisContext
 #: a model's creep term is re-fitted when its time constant is at most this many times
 #: the recording's duration (its curvature, not only its slope, is in the recording)
 REFIT_SPAN = 2.0
+#: creep terms per decade of time when added spread over the recording's time scales
+#: (as ``identify`` spreads them over a hold): a piezo's creep is close to logarithmic
+#: in time, which one or two terms follow only roughly
+SPREAD_TERMS_PER_DECADE = 2
 
 
 def creep_response(u: np.ndarray, tau: float, period: float) -> np.ndarray:
@@ -36,6 +40,9 @@ class Creep(CandidateEffect):
     the static piezo gain ``dp`` is refitted with it when the model had no creep (an
     identification without creep puts part of it into ``dp``). Polished on the simulator.
 
+    Added to a model without creep: one or two terms at free time constants, or terms
+    spread two a decade over the recording's time scales with non-negative gains
+    (:data:`SPREAD_TERMS_PER_DECADE`; a logarithmic creep's shape), the lowest BIC.
     When the model has creep, two kinds of change compete (lowest BIC): one term more
     at a new time constant (while the model has fewer than :data:`MAX_TERMS`, the
     kernel's maximum), or a re-fit of the model's own terms: their gains at their time
@@ -76,6 +83,14 @@ class Creep(CandidateEffect):
         hi = max(2 * lo, 1.5 * duration)
         return np.geomspace(lo, hi, 8)
 
+    def _spread_taus(self, ctx: DiagnosisContext) -> np.ndarray:
+        """s, :data:`SPREAD_TERMS_PER_DECADE` time constants a decade (at most the
+        kernel's :data:`MAX_TERMS`) over the range of :meth:`_taus`."""
+        taus = self._taus(ctx)
+        decades = math.log10(taus[-1] / taus[0])
+        n = min(MAX_TERMS, int(math.ceil(SPREAD_TERMS_PER_DECADE * decades - 1e-9)) + 1)
+        return np.geomspace(taus[0], taus[-1], max(n, 2))
+
     def evidence(self, ctx: DiagnosisContext) -> Evidence:
         gains_map = static_gains(ctx)
         gains0, taus0, dp, on = self._model(ctx)
@@ -102,6 +117,17 @@ class Creep(CandidateEffect):
             k_par = len(sub) * 2 + len(base_cols)
             crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, k_par)
             results.append((crit, share, sub, coef))
+        spread = self._spread_taus(ctx) if not on else np.zeros(0)
+        if spread.size:
+            cols_spread = [creep_response(u_pre, tau, ctx.T)[ctx.replay.n_pre:]
+                           for tau in spread]
+            cols = {k: np.column_stack([ctx.prediction.outputs[k] / dp]
+                                       + [c * gains_map[k] for c in cols_spread])
+                    for k in ctx.signals}
+            lower = np.r_[-np.inf, np.zeros(spread.size)]
+            coef, share = ctx.linear_fit(cols, lower=lower)
+            crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, spread.size + 1)
+            results.append((crit, share, 'spread', coef))
         free = self._refittable(ctx, taus0) if on else []
         if free:
             # the model's own terms re-fitted: a gain change per term, dp as identified
@@ -127,7 +153,9 @@ class Creep(CandidateEffect):
                             hint={'refit': True, 'dk': dk, 'terms': free})
         dp_rel = float(coef[0]) if base_cols else 0.0
         ks = [float(c) for c in coef[len(base_cols):]]
-        tau_best = [float(taus[i]) for i in sub]
+        is_spread = sub == 'spread'
+        tau_best = ([float(t) for t in spread] if is_spread else
+                    [float(taus[i]) for i in sub])
         # time since the last step: where the residual energy sits
         reg = ctx.regimes
         k = ctx.primary
@@ -145,14 +173,19 @@ class Creep(CandidateEffect):
         f, prr = spec['f'], spec['residual']
         f_low = max(1.0, float(f[min(2, f.size - 1)]))
         low = float(prr[f <= f_low].sum() / max(prr.sum(), 1e-300))
-        terms = ', '.join(f'{kk * 1e9:.3g} nm/V at {tt:.3g} s' for kk, tt in zip(ks, tau_best))
+        if is_spread:
+            terms = (f'{len(ks)} terms two a decade, {tau_best[0]:.2g}-{tau_best[-1]:.2g} s, '
+                     f'{sum(ks) * 1e9:.3g} nm/V in all')
+        else:
+            terms = ', '.join(f'{kk * 1e9:.3g} nm/V at {tt:.3g} s'
+                              for kk, tt in zip(ks, tau_best))
         text = (f'{steps_txt}{100 * low:.0f} % of the residual power below {f_low:.2g} Hz; '
                 f'creep terms ({terms}) explain {100 * share:.0f} %')
         return Evidence(score=share, text=text,
                         statistics={'time_constants_s': tau_best, 'gains_m_per_v': ks,
                                     'dp_relative_change': dp_rel, 'low_frequency_share': low},
-                        hint={'refit': False, 'taus': tau_best, 'gains': ks,
-                              'dp_rel': dp_rel})
+                        hint={'refit': False, 'spread': is_spread, 'taus': tau_best,
+                              'gains': ks, 'dp_rel': dp_rel})
 
     @staticmethod
     def _refit_floor(gains0: list[float], free: list[int]) -> np.ndarray:
@@ -191,9 +224,30 @@ class Creep(CandidateEffect):
         return self.finish(ctx, ch, params, m, variant=f'{m} terms re-fitted',
                            evidence=evidence, prediction=pred)
 
+    def _fit_spread(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit:
+        """Terms at the spread time constants added (their gains >= 0) with dp."""
+        _, _, dp, _ = self._model(ctx)
+        taus = list(evidence.hint['taus'])
+        m = len(taus)
+
+        def changes(x):
+            return {'creep.enabled': True, 'creep.gains': [float(v) * dp for v in x[:m]],
+                    'creep.time_constants': taus, 'dynamics.dp': float(dp * (1.0 + x[m]))}
+
+        x0 = [max(kk, 0.0) / dp for kk in evidence.hint['gains']] + [evidence.hint['dp_rel']]
+        x, _, pred = self.least_squares(ctx, changes, x0, [0.0] * m + [-0.8],
+                                        [1.0] * m + [0.8], [2e-3] * m + [1e-3], max_nfev=4)
+        ch = changes(x)
+        params = {'creep.gains': ch['creep.gains'], 'creep.time_constants': taus,
+                  'dynamics.dp': ch['dynamics.dp']}
+        return self.finish(ctx, ch, params, m + 1, variant=f'{m} terms two a decade',
+                           evidence=evidence, prediction=pred)
+
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
         if evidence.hint.get('refit'):
             return self._fit_refit(ctx, evidence)
+        if evidence.hint.get('spread'):
+            return self._fit_spread(ctx, evidence)
         if not evidence.hint.get('taus'):
             return None
         gains0, taus0, dp, on = self._model(ctx)

@@ -1,4 +1,4 @@
-"""``hysteresis``: the rate-independent Bouc-Wen loop between voltage and deflection."""
+"""``hysteresis``: the rate-independent loop between voltage and deflection."""
 from __future__ import annotations
 
 import math
@@ -44,14 +44,17 @@ def direction_statistic(ctx: DiagnosisContext, k: str) -> dict:
 
 
 class Hysteresis(CandidateEffect):
-    """Bouc-Wen hysteresis ``psi = dp (U - h)`` (``hysteresis.alpha``, ``beta``, ``gamma``).
+    """Rate-independent hysteresis ``psi = dp (U - h)``: added as Bouc-Wen
+    (``hysteresis.alpha``, ``beta``, ``gamma``), re-fitted in the model's own law.
 
     Signature: at equal voltage the residual differs between rising and falling voltage,
     whatever the rate (a rate-dependent lag such as creep or a filter also splits the
     branches, but by an amount that scales with the rate). ``h`` is proportional to
     ``alpha`` for fixed ``beta``, ``gamma``, so for a grid of loop shapes ``alpha`` and the
     piezo gain ``dp`` are solved linearly from two simulations each, then all four are
-    polished on the simulator. A model that already has hysteresis gets it re-fitted.
+    polished on the simulator. A model that already has hysteresis gets it re-fitted: a
+    Bouc-Wen loop's shape on the simulator, a Prandtl-Ishlinskii one's play-operator
+    weights by bounded linear least squares (``h`` is linear in them; ``w_i >= 0``).
     """
 
     name = 'hysteresis'
@@ -65,7 +68,9 @@ class Hysteresis(CandidateEffect):
         p = ctx.replay.params_with(ctx.accepted)
         return {'on': bool(p['hysteresis.enabled']), 'alpha': float(p['hysteresis.alpha']),
                 'beta': float(p['hysteresis.beta']), 'gamma': float(p['hysteresis.gamma']),
-                'dp': float(p['dynamics.dp'])}
+                'dp': float(p['dynamics.dp']),
+                'law': str(p.get('hysteresis.law', 'bouc_wen')),
+                'play_weights': [float(w) for w in p.get('hysteresis.play_weights', [])]}
 
     def gate(self, ctx: DiagnosisContext) -> float | None:
         return self.min_evidence if self._model(ctx)['on'] else None
@@ -92,8 +97,31 @@ class Hysteresis(CandidateEffect):
         score = float(np.mean([v[key] for v in stats.values()]))
         return Evidence(score=score, text=text, statistics=stats)
 
+    def _refit_play_weights(self, ctx: DiagnosisContext, m: dict,
+                            evidence: Evidence) -> CandidateFit:
+        """The model's Prandtl-Ishlinskii weights re-fitted: one simulation per weight
+        (exact columns: the output is linear in them), bounded least squares, then the
+        simulator's score of the result."""
+        w = np.asarray(m['play_weights'], float)
+        base = ctx.prediction
+        step = 0.01
+        cols = {k: np.empty((ctx.n, w.size)) for k in ctx.signals}
+        for i in range(w.size):
+            wi = w.copy()
+            wi[i] += step
+            pred = ctx.simulate({'hysteresis.play_weights': wi.tolist()})
+            for k in ctx.signals:
+                cols[k][:, i] = (pred.outputs[k] - base.outputs[k]) / step
+        coef, _ = ctx.linear_fit(cols, lower=-w)
+        weights = [float(v) for v in np.maximum(w + coef, 0.0)]
+        ch = {'hysteresis.enabled': True, 'hysteresis.play_weights': weights}
+        return self.finish(ctx, ch, {'hysteresis.play_weights': weights}, w.size,
+                           variant='re-fitted', evidence=evidence)
+
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
         m = self._model(ctx)
+        if m['on'] and m['law'] == 'prandtl_ishlinskii':
+            return self._refit_play_weights(ctx, m, evidence)
         dp = m['dp']
         amp = max(float(np.max(np.abs(ctx.u - np.median(ctx.u)))), 1e-6)
         if m['on']:

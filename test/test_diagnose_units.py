@@ -518,3 +518,22 @@ def test_a_creep_the_model_lacks_is_added_spread_over_the_decades():
     assert np.allclose(np.diff(np.log10(fitted_taus)), 0.5, atol=0.1)
     assert 'dynamics.dp' in fit.changes
     assert fit.evaluation.fit_val['deflection'] > 99.0
+
+
+def test_hysteresis_added_to_a_play_operator_model_that_has_it_off_is_bouc_wen():
+    """identify writes ``law: prandtl_ishlinskii``; with the block switched off (the
+    paper's nominal model) the added loop is a Bouc-Wen one, its law set with it (the law
+    left as it was replayed the model's own play weights instead: a 150 V actuator's
+    hysteresis, +12.9 points, came out +6.6 and lost to creep)."""
+    u = 45 * np.sin(2 * np.pi * 0.5 * np.arange(int(4 * FS)) / FS)
+    truth = free_model(**{'creep.enabled': False})
+    model = dict(truth, **{'hysteresis.enabled': False,
+                           'hysteresis.law': 'prandtl_ishlinskii',
+                           'hysteresis.play_weights': [0.0] * 8})
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['hysteresis']()
+    fit = cand.fit(ctx, cand.evidence(ctx))
+    assert fit.variant == 'added'
+    assert fit.changes['hysteresis.law'] == 'bouc_wen' and fit.changes['hysteresis.enabled']
+    assert 'hysteresis.law' not in fit.parameters
+    assert fit.evaluation.fit_val['deflection'] > 99.0

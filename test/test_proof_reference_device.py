@@ -181,3 +181,66 @@ def test_simulator_agrees_with_the_independent_device(preset):
     assert nrmse_fit(rec['deflection'], sim.deflection_true) >= 99.0
     if obj is not None:
         assert nrmse_fit(rec['force'], sim.force_true) >= 99.0
+
+
+
+def _hertz_pair(ke_device, c_ref, ke_model):
+    """The device with a Hertz object (F = k_h c^1.5, ke its tangent stiffness at c_ref)
+    and the simulator's params with the same force law written as its power law on a
+    linear ``ke_model`` (exponent 1.5, reference compression 2.25 c_ref (ke_model /
+    ke_device)^2)."""
+    obj = MicroObject(ke=ke_device, ce=0.1, me=8e-7, hertz=True, c_ref=c_ref)
+    spec = DeviceSpec(hysteresis='bouc_wen', creep=None, obj=obj, **IDEAL)
+    dev = ReferenceDevice(spec)
+    bw = dev.hyst
+    params = {'dynamics.a': spec.a, 'dynamics.b': spec.b, 'dynamics.sp': spec.sp,
+              'dynamics.dp': bw.dp, 'hysteresis.enabled': True, 'hysteresis.alpha': bw.A,
+              'hysteresis.beta': bw.beta, 'hysteresis.gamma': bw.gamma,
+              'creep.enabled': False, 'force_sensor.noise_std': 0.0,
+              'force_sensor.resolution': 0.0, 'deflection_sensor.noise_std': 0.0,
+              'deflection_sensor.resolution': 0.0, 'object.preset': 'custom',
+              'object.stiffness': ke_model, 'object.damping': obj.ce, 'object.mass': obj.me,
+              'object.gap': 0.0, 'contact_nonlinearity.enabled': True,
+              'contact_nonlinearity.exponent': 1.5,
+              'contact_nonlinearity.reference_compression':
+                  2.25 * c_ref * (ke_model / ke_device) ** 2}
+    return dev, params
+
+
+@pytest.mark.parametrize('ke, c_ref', [(5000.0, 3e-6), (8800.0, 1.5e-6)])
+def test_simulator_hertz_contact_agrees_with_the_independent_device(ke, c_ref):
+    """A Hertz object against the simulator's power-law contact with the same force
+    law, pressed beyond 1.5 c_ref by a slow swing with a 300 Hz tone: NRMSE fit >= 99.5 %."""
+    from piezo_force_control.physics import CantileverPlant
+
+    dev, params = _hertz_pair(ke, c_ref, ke)
+    t = np.arange(int(1.0 * FS)) / FS
+    u = np.clip(t / 0.1, 0, 1) * (45.0 + 25.0 * np.sin(2 * np.pi * 4.0 * t)
+                                  + 5.0 * np.sin(2 * np.pi * 300.0 * t))
+    rec = dev.run(u)
+    sim = CantileverPlant(params).simulate(u)
+    assert float(np.max(sim.deflection_true)) > 1.5 * c_ref
+    assert nrmse_fit(rec['force'], sim.force_true) >= 99.5
+    assert nrmse_fit(rec['deflection'], sim.deflection_true) >= 99.5
+
+
+@pytest.mark.parametrize('ke_model', [8800.0, 5869.0, 2500.0])
+def test_a_stiffening_contact_stays_stable_on_a_softer_linear_stiffness(ke_model):
+    """The same Hertz law written on a linear ke below its tangent stiffness (as a
+    user's model with a linear object has it, and as diagnose tries it), under 50 V
+    steps that ring the contact: the correction force is held at the period's mid
+    compression (implicit), so the simulation stays bounded and follows the device
+    (>= 94 %; the rest is the ringing at the linear ke's frequency between the
+    once-a-sample corrections). Held from the period's start it diverged for every
+    ke below 8800 N/m here (issue 13, contact_nonlinearity_s1)."""
+    from piezo_force_control.physics import CantileverPlant
+
+    dev, params = _hertz_pair(8800.0, 1.5e-6, ke_model)
+    t = np.arange(int(1.0 * FS)) / FS
+    u = np.clip(t / 0.1, 0, 1) * (45.0 + 25.0 * np.sign(np.sin(2 * np.pi * 4.0 * t))
+                                  + 5.0 * np.sin(2 * np.pi * 300.0 * t))
+    rec = dev.run(u)
+    sim = CantileverPlant(params).simulate(u)
+    assert np.all(np.isfinite(sim.force_true))
+    assert nrmse_fit(rec['force'], sim.force_true) >= 94.0
+    assert nrmse_fit(rec['deflection'], sim.deflection_true) >= 94.0

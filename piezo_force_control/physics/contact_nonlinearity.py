@@ -8,9 +8,12 @@ from .block import PhysicsBlock
 class ContactNonlinearity(PhysicsBlock):
     """Elastic force ``ke * c * (c / reference_compression) ** (exponent - 1)``.
 
-    At ``c = reference_compression`` the stiffness equals the object's ke; Hertz contact
-    has ``exponent = 1.5``. The correction to the linear ``ke * c`` is applied as a force
-    held over each sample period (semi-explicit), exact in the linear limit.
+    At ``c = reference_compression`` the secant stiffness equals the object's ke (a
+    Hertz law ``k_h c^1.5`` with tangent stiffness ``k_t`` at ``c_t``: exponent 1.5,
+    reference compression ``2.25 c_t (ke / k_t)^2``). The correction to the linear
+    ``ke * c`` is a force held over each sample period at its value for the period's mid
+    compression (implicit, solved by Newton in the kernel: stable however much the law
+    stiffens beyond ke), exact in the linear limit.
     """
 
     name = 'contact_nonlinearity'

@@ -388,6 +388,55 @@ def actuate_only(p, z, dbuf, u_cmd):
 
 
 @numba.njit(cache=True, inline='always')
+def _contact_correction(p, c):
+    """The power law's force beyond the linear ``ke c`` at compression ``c`` (m), N, and
+    its derivative in c, N/m."""
+    if c <= 0.0:
+        return 0.0, 0.0
+    ke, e = p[P_KE], p[P_CN_EXP]
+    ratio = (c / p[P_CN_CREF]) ** (e - 1.0)
+    return ke * c * (ratio - 1.0), ke * (e * ratio - 1.0)
+
+
+@numba.njit(cache=True, inline='always')
+def _held_contact_correction(p, phi_c, gam_c, wv, work, c0, qg):
+    """The contact correction force held over the period, N: the power law's at the
+    period's mid compression, ``f = F((c0 + c1(f)) / 2)``, with the end compression
+    ``c1`` affine in the held ``f`` through the contact ZOH (implicit: a stiff Hertz
+    contact, whose stiffness grows with the compression, stays stable where a force held
+    from the period's start, ``F(c0)``, rings up and diverges). Newton on the scalar
+    equation, from ``F(c0)``; ``work`` holds the state and the other inputs."""
+    ns = phi_c.shape[0]
+    x0 = 0.0
+    x2 = 0.0
+    x4 = 0.0
+    for j in range(ns):                 # the end state with f = 0 (rows 0, 2 and 4)
+        x0 += phi_c[0, j] * work[j]
+        x2 += phi_c[2, j] * work[j]
+        if ns > 4:
+            x4 += phi_c[4, j] * work[j]
+    for j in range(3):
+        x0 += gam_c[0, j] * work[W_IN + j]
+        x2 += gam_c[2, j] * work[W_IN + j]
+        if ns > 4:
+            x4 += gam_c[4, j] * work[W_IN + j]
+    paired = p[P_PAIRED] > 0.5
+    c_a = wv[0] * x0 + wv[1] * x2 + (x4 if paired else qg)
+    c_b = wv[0] * gam_c[0, 3] + wv[1] * gam_c[2, 3] + (gam_c[4, 3] if paired else 0.0)
+    f, _ = _contact_correction(p, c0)
+    for _ in range(20):
+        cm = 0.5 * (c0 + c_a + c_b * f)
+        g, dg = _contact_correction(p, cm)
+        r = f - g
+        d = 1.0 - 0.5 * c_b * dg
+        f_new = f - r / d if d > 1e-12 else g
+        if abs(f_new - f) <= 1e-12 * (abs(f_new) + 1e-30):
+            return f_new
+        f = f_new
+    return f
+
+
+@numba.njit(cache=True, inline='always')
 def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, dbuf, work,
             u_cmd, q, fext):
     """Advance the state by one sample period with the voltage ``u_cmd`` (V) held.
@@ -400,17 +449,17 @@ def advance(p, phi_f, gam_f, phi_c, gam_c, kz, ku, wv, phi_o, sub, phi_os, z, db
     psi = actuate(p, z, dbuf, u_cmd)
     qg = q - p[P_GAP]
     contact = z[Z_CONTACT] > 0.5
-    # nonlinear contact stiffness: correction force held over the period
-    fnl = 0.0
-    if contact and p[P_CN_ON] > 0.5:
-        c = max(z[Z_C], 0.0)
-        fnl = p[P_KE] * c * ((c / p[P_CN_CREF]) ** (p[P_CN_EXP] - 1.0) - 1.0)
     # work[0:ns]: mechanical state before the step, work[W_IN:]: inputs held over it
     for j in range(phi_f.shape[0]):
         work[j] = z[Z_MECH + j]
     work[W_IN] = psi
     work[W_IN + 1] = fext
     work[W_IN + 2] = qg
+    work[W_IN + 3] = 0.0
+    # nonlinear contact stiffness: correction force held over the period
+    fnl = 0.0
+    if contact and p[P_CN_ON] > 0.5:
+        fnl = _held_contact_correction(p, phi_c, gam_c, wv, work, max(z[Z_C], 0.0), qg)
     work[W_IN + 3] = fnl
     if p[P_LAT_ON] > 0.5:
         _latent(sub, kz, ku, wv, z, work, contact, p[P_OBJ_PRESENT] > 0.5)

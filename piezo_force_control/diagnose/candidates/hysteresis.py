@@ -139,6 +139,7 @@ class Hysteresis(CandidateEffect):
                 beta = bu / amp
                 for ratio in (0.5, -0.5):
                     pred = ctx.simulate({'hysteresis.enabled': True,
+                                         'hysteresis.law': 'bouc_wen',
                                          'hysteresis.alpha': alpha_unit,
                                          'hysteresis.beta': beta,
                                          'hysteresis.gamma': ratio * beta})
@@ -156,7 +157,8 @@ class Hysteresis(CandidateEffect):
 
         def changes(x):
             beta = math.exp(x[2])
-            ch = {'hysteresis.enabled': True, 'hysteresis.alpha': float(x[1]),
+            ch = {'hysteresis.enabled': True, 'hysteresis.law': 'bouc_wen',
+                  'hysteresis.alpha': float(x[1]),
                   'hysteresis.beta': float(beta), 'hysteresis.gamma': float(x[3] * beta)}
             if refit_dp:
                 ch['dynamics.dp'] = float(dp * (1.0 + x[0]))
@@ -176,7 +178,8 @@ class Hysteresis(CandidateEffect):
             x, _, pred = self.least_squares(ctx, changes, x0, lo, hi, steps=steps,
                                             max_nfev=6)
             ch = changes(x)
-        params = {k: v for k, v in ch.items() if k != 'hysteresis.enabled'}
+        params = {k: v for k, v in ch.items() if k not in ('hysteresis.enabled',
+                                                            'hysteresis.law')}
         return self.finish(ctx, ch, params, 3 + int(refit_dp),
                            variant='re-fitted' if m['on'] else 'added',
                            evidence=evidence, prediction=pred)

@@ -537,3 +537,30 @@ def test_hysteresis_added_to_a_play_operator_model_that_has_it_off_is_bouc_wen()
     assert fit.changes['hysteresis.law'] == 'bouc_wen' and fit.changes['hysteresis.enabled']
     assert 'hysteresis.law' not in fit.parameters
     assert fit.evaluation.fit_val['deflection'] > 99.0
+
+
+def test_a_sensor_change_that_worsens_its_own_output_is_left_out():
+    """The deflection sensor's filter is real, the force one the signature proposes is
+    not (the independent suite's sensor_dynamics_s0: a 3.6 kHz force filter beside the
+    true 661 Hz deflection one took the held-out force fit 98.3 -> 97.4 %): the fit
+    keeps each output's change only where it does not worsen that output's held-out
+    fit, the force sensor stays as it was."""
+    u = steps(3.0, lo=-30.0, hi=50.0)
+    model = CantileverPlant({'object.preset': 'flexible'}).params
+    truth = dict(model, **{'sensor_dynamics.enabled': True,
+                           'deflection_sensor.bandwidth': 700.0})
+    truth['force_sensor.noise_std'] = 1e-6
+    rec = recording_of(truth, u)
+    ctx = DiagnosisContext(rec, Replay(model, rec))
+    cand = CANDIDATES['sensor_dynamics']()
+    ev = cand.evidence(ctx)
+    assert ev.statistics['deflection']['variant'] == 'filter'
+    force = ev.hint['options']['force']
+    # a force filter the recording does not have, as a noisy signature can propose it
+    force['results']['filter'] = (force['results']['none'][0], 1, 150.0, 0.0)
+    force['best'] = 'filter'
+    fit = cand.fit(ctx, ev)
+    assert 'force_sensor.bandwidth' not in fit.parameters
+    assert fit.parameters['deflection_sensor.bandwidth'] == pytest.approx(700.0, rel=0.1)
+    assert fit.evaluation.fit_val['force'] >= ctx.baseline.fit_val['force'] - 1e-9
+    assert fit.evaluation.fit_val['deflection'] > ctx.baseline.fit_val['deflection'] + 1

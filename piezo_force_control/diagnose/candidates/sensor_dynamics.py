@@ -146,10 +146,25 @@ class SensorDynamics(CandidateEffect):
         return changes
 
     def fit(self, ctx: DiagnosisContext, evidence: Evidence) -> CandidateFit | None:
-        options = evidence.hint['options']
+        """The chosen filter or drift of each output, simulated; an output whose own
+        held-out fit that change makes worse keeps its sensor as it was (a spurious
+        3.6 kHz force filter beside a true 661 Hz deflection one: force 98.3 -> 97.4 %)."""
+        options = dict(evidence.hint['options'])
         if all(o['best'] == 'none' for o in options.values()):
             return None
-        changes = evidence.hint['changes']
+        fit = self._fit_options(ctx, options, evidence)
+        changed = [k for k, o in options.items() if o['best'] != 'none']
+        worse = [k for k in changed
+                 if fit.evaluation.fit_val[k] < ctx.baseline.fit_val[k]]
+        if worse and len(worse) < len(changed):
+            for k in worse:
+                options[k] = dict(options[k], best='none')
+            fit = self._fit_options(ctx, options, evidence)
+        return fit
+
+    def _fit_options(self, ctx: DiagnosisContext, options: dict,
+                     evidence: Evidence) -> CandidateFit:
+        changes = self._changes(ctx, options)
         n_params = sum(o['results'][o['best']][1] for o in options.values())
         params = {}
         variants = []

@@ -151,13 +151,9 @@ def test_bouc_wen_matches_fine_euler():
     assert np.max(np.abs(y - 6e-7 * (uf - H)[::100])) < 1e-4 * np.ptp(y)
 
 
-@pytest.mark.parametrize('preset', ['none', 'custom'])
-def test_simulator_agrees_with_the_independent_device(preset):
-    """The package's CantileverPlant and the device with matching laws (Bouc-Wen, linear
-    object, no creep, ideal sensors) on the same voltage: NRMSE fit >= 99 %."""
-    from piezo_force_control.physics import CantileverPlant
-
-    obj = MicroObject(ke=5000.0, ce=0.15, me=1e-6) if preset == 'custom' else None
+def _bouc_wen_pair(obj):
+    """The device with matching laws (Bouc-Wen, no creep, ideal sensors, object ``obj``)
+    and the simulator's params of the same laws (no object: the caller sets it)."""
     spec = DeviceSpec(hysteresis='bouc_wen', creep=None, obj=obj, **IDEAL)
     dev = ReferenceDevice(spec)
     bw = dev.hyst
@@ -166,7 +162,19 @@ def test_simulator_agrees_with_the_independent_device(preset):
               'hysteresis.beta': bw.beta, 'hysteresis.gamma': bw.gamma,
               'creep.enabled': False, 'force_sensor.noise_std': 0.0,
               'force_sensor.resolution': 0.0, 'deflection_sensor.noise_std': 0.0,
-              'deflection_sensor.resolution': 0.0, 'object.preset': preset}
+              'deflection_sensor.resolution': 0.0}
+    return dev, params
+
+
+@pytest.mark.parametrize('preset', ['none', 'custom'])
+def test_simulator_agrees_with_the_independent_device(preset):
+    """The package's CantileverPlant and the device with matching laws (Bouc-Wen, linear
+    object, no creep, ideal sensors) on the same voltage: NRMSE fit >= 99 %."""
+    from piezo_force_control.physics import CantileverPlant
+
+    obj = MicroObject(ke=5000.0, ce=0.15, me=1e-6) if preset == 'custom' else None
+    dev, params = _bouc_wen_pair(obj)
+    params['object.preset'] = preset
     if obj is not None:
         params.update({'object.stiffness': obj.ke, 'object.damping': obj.ce,
                        'object.mass': obj.me, 'object.gap': 0.0})
@@ -183,27 +191,19 @@ def test_simulator_agrees_with_the_independent_device(preset):
         assert nrmse_fit(rec['force'], sim.force_true) >= 99.0
 
 
-
 def _hertz_pair(ke_device, c_ref, ke_model):
     """The device with a Hertz object (F = k_h c^1.5, ke its tangent stiffness at c_ref)
     and the simulator's params with the same force law written as its power law on a
     linear ``ke_model`` (exponent 1.5, reference compression 2.25 c_ref (ke_model /
     ke_device)^2)."""
     obj = MicroObject(ke=ke_device, ce=0.1, me=8e-7, hertz=True, c_ref=c_ref)
-    spec = DeviceSpec(hysteresis='bouc_wen', creep=None, obj=obj, **IDEAL)
-    dev = ReferenceDevice(spec)
-    bw = dev.hyst
-    params = {'dynamics.a': spec.a, 'dynamics.b': spec.b, 'dynamics.sp': spec.sp,
-              'dynamics.dp': bw.dp, 'hysteresis.enabled': True, 'hysteresis.alpha': bw.A,
-              'hysteresis.beta': bw.beta, 'hysteresis.gamma': bw.gamma,
-              'creep.enabled': False, 'force_sensor.noise_std': 0.0,
-              'force_sensor.resolution': 0.0, 'deflection_sensor.noise_std': 0.0,
-              'deflection_sensor.resolution': 0.0, 'object.preset': 'custom',
-              'object.stiffness': ke_model, 'object.damping': obj.ce, 'object.mass': obj.me,
-              'object.gap': 0.0, 'contact_nonlinearity.enabled': True,
-              'contact_nonlinearity.exponent': 1.5,
-              'contact_nonlinearity.reference_compression':
-                  2.25 * c_ref * (ke_model / ke_device) ** 2}
+    dev, params = _bouc_wen_pair(obj)
+    params.update({'object.preset': 'custom', 'object.stiffness': ke_model,
+                   'object.damping': obj.ce, 'object.mass': obj.me, 'object.gap': 0.0,
+                   'contact_nonlinearity.enabled': True,
+                   'contact_nonlinearity.exponent': 1.5,
+                   'contact_nonlinearity.reference_compression':
+                       2.25 * c_ref * (ke_model / ke_device) ** 2})
     return dev, params
 
 

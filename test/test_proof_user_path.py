@@ -88,16 +88,15 @@ def test_a_self_heating_device_is_named_thermal_drift(workdir):
 @pytest.mark.slow
 def test_whole_suite(tmp_path):
     """The whole independent suite: every case runs, the held-out fit improves in each
-    effect case and `none` holds on >= 95 % of the clean devices (issue 13's goals), and
-    the concealed effect is named first at least as often as measured on 2026-12-23
-    (17/19; issue 13 asks 90 %, 18/19: the seed-1 device pressing an object is the
-    Bouc-Wen model's limit, proof/BASELINE.md phase 6)."""
+    effect case (on every output) and `none` holds on >= 95 % of the clean devices, and
+    the concealed effect is named first in >= 90 % of the effect cases (issue 13's
+    goals; measured 18/19 on 2026-12-23, proof/BASELINE.md phase 7)."""
     result = up.run_suite(up.full_cases(0), tmp_path)
     cases = result['cases']
     assert len(cases) == len(up.full_cases(0))
     assert all(c['identify_ok'] and c['diagnose_ok'] for c in cases)
     hit, n = result['confusion']['effect_rate']
-    assert hit >= 17 and n == 19, result['confusion']
+    assert hit >= 0.9 * n and n == 19, result['confusion']
     ok, m = result['confusion']['clean_none_rate']
     assert ok >= 0.95 * m, result['confusion']
     for c in cases:

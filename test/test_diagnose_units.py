@@ -564,3 +564,26 @@ def test_a_sensor_change_that_worsens_its_own_output_is_left_out():
     assert fit.parameters['deflection_sensor.bandwidth'] == pytest.approx(700.0, rel=0.1)
     assert fit.evaluation.fit_val['force'] >= ctx.baseline.fit_val['force'] - 1e-9
     assert fit.evaluation.fit_val['deflection'] > ctx.baseline.fit_val['deflection'] + 1
+
+
+def test_an_amplifier_that_lags_and_limits_its_rate_is_fitted_with_both():
+    """A fast multisine (no steps: the slew signature at edges cannot show) through an
+    amplifier of 1 kHz bandwidth limited to 20 kV/s on its peaks: the bandwidth and the
+    slew rate are fitted together and the pair is kept over the bandwidth alone."""
+    rng = np.random.default_rng(2)
+    t = np.arange(int(1.0 * FS)) / FS
+    u = 20.0 + sum(6.0 * np.sin(2 * np.pi * f * t + rng.uniform(0, 6.3))
+                   for f in (37.0, 210.0, 530.0, 1130.0))
+    model = free_model(**{'hysteresis.enabled': False, 'creep.enabled': False})
+    truth = dict(model, **{'amplifier.enabled': True, 'amplifier.bandwidth': 1000.0,
+                           'amplifier.slew_rate': 2.0e4})
+    assert np.max(np.abs(np.diff(u))) * FS > 2.0e4          # the limit is reached
+    ctx = context(truth, model, u)
+    cand = CANDIDATES['amplifier']()
+    fit = cand.fit(ctx, cand.evidence(ctx))
+    assert fit.variant == 'bandwidth and slew rate', fit.variant
+    assert fit.parameters['amplifier.bandwidth'] == pytest.approx(1000.0, rel=0.1)
+    assert fit.parameters['amplifier.slew_rate'] == pytest.approx(2.0e4, rel=0.1)
+    # measured: held-out fit 12.7 -> 98.2 % (933 Hz, 20.2 kV/s)
+    assert fit.evaluation.fit_val['deflection'] > 97.0 > 20.0 > ctx.baseline.fit_val[
+        'deflection']

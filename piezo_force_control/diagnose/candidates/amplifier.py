@@ -10,6 +10,11 @@ from ..candidate import (CandidateEffect, CandidateFit, Evidence, alpha_of, bic_
 from ..context import DiagnosisContext
 
 
+def _with_slew(changes: dict, log_rate: float) -> dict:
+    """``changes`` with the amplifier's slew rate ``exp(log_rate)`` (V/s)."""
+    return dict(changes, **{'amplifier.slew_rate': float(math.exp(log_rate))})
+
+
 class Amplifier(CandidateEffect):
     """The amplifier between the commanded and the applied voltage
     (``amplifier.bandwidth``, ``slew_rate``, ``voltage_min``/``voltage_max``).
@@ -240,28 +245,22 @@ class Amplifier(CandidateEffect):
         if fits and rate > 0:
             bw_ch = fits[0][3]
 
-            def both_changes(ls):
-                ch = dict(bw_ch)
-                ch['amplifier.slew_rate'] = float(math.exp(ls))
-                return ch
+            def pair_changes(x):
+                return _with_slew(dict(bw_ch, **{'amplifier.bandwidth': float(
+                    math.exp(x[0]))}), x[1])
 
-            ls, cost, pred = self.scalar_search(ctx, both_changes, math.log(rate / 30.0),
-                                                math.log(rate), xatol=0.02, maxiter=10)
+            ls, cost, pred = self.scalar_search(ctx, lambda v: _with_slew(bw_ch, v),
+                                                math.log(rate / 30.0), math.log(rate),
+                                                xatol=0.02, maxiter=10)
             if pred is not None:
                 # then both together (a rate limit lets the bandwidth be wider)
-                def pair_changes(x):
-                    ch = both_changes(x[1])
-                    ch['amplifier.bandwidth'] = float(math.exp(x[0]))
-                    return ch
-
-                lb = math.log(bw_ch['amplifier.bandwidth'])
-                x, cost2, pred2 = self.least_squares(
-                    ctx, pair_changes, [lb, ls], [lb - 1.0, math.log(rate / 30.0)],
-                    [lb + 1.5, math.log(rate)], [0.01, 0.02], max_nfev=6)
+                x = [math.log(bw_ch['amplifier.bandwidth']), ls]
+                ch = pair_changes(x)
+                x2, cost2, pred2 = self.least_squares(
+                    ctx, pair_changes, x, [x[0] - 1.0, math.log(rate / 30.0)],
+                    [x[0] + 1.5, math.log(rate)], [0.01, 0.02], max_nfev=6)
                 if pred2 is not None and cost2 < cost:
-                    cost, pred, ls = cost2, pred2, float(x[1])
-                    bw_ch = dict(bw_ch, **{'amplifier.bandwidth': float(math.exp(x[0]))})
-                ch = both_changes(ls)
+                    cost, pred, ch = cost2, pred2, pair_changes(x2)
                 fits.append(('bandwidth and slew rate', cost, 2, ch,
                              {'amplifier.bandwidth': ch['amplifier.bandwidth'],
                               'amplifier.slew_rate': ch['amplifier.slew_rate']}, pred))
@@ -269,16 +268,11 @@ class Amplifier(CandidateEffect):
         # slew rate: only when the residual sits at fast edges
         if edge['steps'] and edge['max_rate'] > 0 and edge['share'] >= 0.1:
             rmax = edge['max_rate']
-
-            def slew_changes(ls):
-                ch = dict(base)
-                ch['amplifier.slew_rate'] = float(math.exp(ls))
-                return ch
-
-            ls, cost, pred = self.scalar_search(ctx, slew_changes, math.log(rmax / 300.0),
-                                                math.log(rmax), xatol=0.02, maxiter=12)
+            ls, cost, pred = self.scalar_search(ctx, lambda v: _with_slew(base, v),
+                                                math.log(rmax / 300.0), math.log(rmax),
+                                                xatol=0.02, maxiter=12)
             if pred is not None:
-                ch = slew_changes(ls)
+                ch = _with_slew(base, ls)
                 fits.append(('slew rate', cost, 1, ch, {'amplifier.slew_rate':
                                                         ch['amplifier.slew_rate']}, pred))
 

@@ -113,7 +113,9 @@ def _identify_drawn(seed, hysteresis, creep, variant, tmp_path):
 #: the default run (seed 0, PI with log creep and the weight seen by the force sensor, is
 #: the module's fixture above); the slow run adds multi-exponential creep and the others
 DRAWN = [(7, 'bouc_wen', 'log', 'force')]
-DRAWN_SLOW = [(4, 'pi', 'multi_exp', 'flag')] + [
+DRAWN_SLOW = [(4, 'pi', 'multi_exp', 'flag'),
+              # held step 98.9 % while the fit skipped a fixed 20 ms of D(s) ringing
+              (3, 'bouc_wen', 'multi_exp', 'topic')] + [
     (s, ('pi', 'bouc_wen')[s % 2], ('log', 'multi_exp')[(s // 2) % 2],
      ('topic', 'force', 'flag')[s % 3]) for s in range(10, 16)]
 
@@ -138,3 +140,22 @@ def test_identify_on_drawn_devices_replays_every_segment(seed, hysteresis, creep
     assert cant['hysteresis.law'] == {'pi': 'prandtl_ishlinskii',
                                       'bouc_wen': 'bouc_wen'}[hysteresis]
     assert result.estimates['sp'].ok
+
+
+def test_the_simulator_fit_skips_the_identified_ringing_after_each_jump():
+    """The slow fit's quasi-static D(s) cannot follow the ringing after a jump: it leaves
+    out five of the identified D(s)'s decay times 2a/b (the paper's: 7.2 ms, so 36 ms),
+    at least 20 ms, at most 0.5 s; 20 ms without a D(s) fit."""
+    from types import SimpleNamespace
+    from piezo_force_control.ident.identify import MIN_TRANSIENT, _transient
+    from piezo_force_control.physics import PAPER_A, PAPER_B
+
+    def dyn(a, b, ok=True):
+        return SimpleNamespace(ok=ok, a=SimpleNamespace(value=a), b=SimpleNamespace(value=b))
+
+    assert _transient(dyn(PAPER_A, PAPER_B)) == pytest.approx(5 * 2 * PAPER_A / PAPER_B)
+    assert 0.035 < _transient(dyn(PAPER_A, PAPER_B)) < 0.037
+    assert _transient(dyn(PAPER_A, 10 * PAPER_B)) == MIN_TRANSIENT == 0.02
+    assert _transient(dyn(PAPER_A, 1e-9)) == 0.5
+    assert _transient(dyn(PAPER_A, PAPER_B, ok=False)) == MIN_TRANSIENT
+    assert _transient(None) == MIN_TRANSIENT

@@ -390,7 +390,7 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                             est['alpha_e'].value if est['alpha_e'].ok else None,
                             step_delay=dyn.delay if dyn.ok else None,
                             weights=segs.weight if est['sp'].ok else None,
-                            tip_load=load)
+                            tip_load=load, transient=_transient(dyn))
     fallback, fallback_reason = {}, ''
     if sim is not None and not sim.ok and segs.sine:
         fallback, fallback_reason = _blocks_without_the_fit(est, segs, rec, base)
@@ -411,6 +411,19 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
     model_fit = _nominal_fit(rec, segs, est, dyn, load if segs.weight else None)
     return Identification(est, segs, rec, dyn, piezo, sim, model_fit, notes, contact,
                           fallback, fallback_reason, latency)
+
+
+#: s, the least left out of the simulator fit after a voltage jump
+MIN_TRANSIENT = 0.02
+
+
+def _transient(dyn) -> float:
+    """s the simulator fit leaves out after each jump: five decay times ``2a/b`` of the
+    identified D(s) (its ringing to under 1 %), at least :data:`MIN_TRANSIENT`, at
+    most 0.5 s."""
+    if dyn is None or not dyn.ok or not dyn.b.value > 0:
+        return MIN_TRANSIENT
+    return float(min(max(MIN_TRANSIENT, 5 * 2 * dyn.a.value / dyn.b.value), 0.5))
 
 
 def _blocks_without_the_fit(est: dict[str, Estimate], segs: SegmentSet, rec: Recording,

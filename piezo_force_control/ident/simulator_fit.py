@@ -24,8 +24,8 @@ so that the simulated deflection matches the measured one (one free sensor offse
 fitted segment: each experiment has its own zero, and a constant is not what the slow
 blocks are fitted for). Hysteresis and creep are slow (rate-independent, seconds), so the
 plant runs at ``fit_rate`` (at least 200 Hz, more for short recordings) on the
-block-averaged voltage with a quasi-static D(s); the 20 ms after each voltage jump are
-left out. Stretches start up to ``warmup`` s before their segment so that the hysteresis
+block-averaged voltage with a quasi-static D(s); the D(s) transient after each voltage
+jump is left out (``transient``: five decay times of the identified D(s), 20 ms at least). Stretches start up to ``warmup`` s before their segment so that the hysteresis
 and creep state carry the recorded history. A weight test is simulated too, its tip load
 through the identified ``dynamics.sp``, and its fit reported beside the fitted segments
 (not fitted: sp is the weight test's own estimate; the relaxation after the step back to
@@ -198,7 +198,8 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                   fit_rate: float = 200.0, warmup: float = 30.0,
                   max_nfev: int = 60, step_delay: float | None = None,
                   weights: list[Segment] | None = None,
-                  tip_load: np.ndarray | None = None) -> SimulatorFit:
+                  tip_load: np.ndarray | None = None,
+                  transient: float = 0.02) -> SimulatorFit:
     """Fit the hysteresis (both laws, see the module) and creep blocks to the sine and
     step segments of ``rec``.
 
@@ -221,6 +222,10 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
     weights : list of Segment, optional
         Weight tests, simulated with ``tip_load`` (N, one value per recording sample)
         through ``base_params['dynamics.sp']`` and reported as the ``weight`` fit.
+    transient : float
+        s left out after each voltage or load jump: the D(s) ringing, which the
+        quasi-static fit cannot follow (a lightly damped cantilever rings for more than
+        20 ms: the paper's decays with 2a/b = 7 ms).
 
     The fit has failed (``ok`` false, ``reason`` says why in one line) when a segment
     fits below :data:`MIN_SEGMENT_FIT` % or dp or a creep gain ends at a bound: the
@@ -232,7 +237,7 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                             'parameters need one (the simulator keeps its defaults)')
     with_weight = bool(weights) and tip_load is not None and 'dynamics.sp' in base
     plan = _plan(rec, sine, steps, fit_rate, warmup, weights[:1] if with_weight else [],
-                 tip_load if with_weight else None)
+                 tip_load if with_weight else None, transient)
     if not plan.blocks or sum(int(b.mask.sum()) for b in plan.blocks) < 20:
         return SimulatorFit({}, {}, {}, 0, False, 'segments too short for the simulator fit')
     u_all, y_all = rec.voltage, rec.deflection
@@ -288,7 +293,7 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
 
 def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
           warmup: float, weights: list[Segment] = (),
-          tip_load: np.ndarray | None = None) -> _Plan:
+          tip_load: np.ndarray | None = None, transient: float = 0.02) -> _Plan:
     """The fit grid (at least ``fit_rate``, more for short recordings: about 20000
     fitted samples at most), the creep terms from the longest holds (see
     :func:`_creep_time_constants`; one for 1-10 s), the stretches (each region with
@@ -304,7 +309,7 @@ def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
     hold_max = max((s.info['hold_samples'] * rec.period for s in long_steps), default=0.0)
     creep_taus = _creep_time_constants(hold_max, Tf)
     n_creep = len(creep_taus) if creep_taus else (1 if hold_max >= 1.0 else 0)
-    skip = int(math.ceil(0.02 / rec.period))
+    skip = int(math.ceil(transient / rec.period))
     regions = [(sine.start, sine.stop, 'sine')]
     for s in long_steps:
         regions.append((s.info['step_index'] + skip, s.stop, 'step'))
@@ -315,7 +320,7 @@ def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
     load = np.zeros(len(rec)) if tip_load is None else np.nan_to_num(tip_load)
     blocks = [b for st in stretches
               if (b := _blocks(st, rec.voltage, rec.deflection, load, q,
-                               Tf)) is not None]
+                               Tf, transient)) is not None]
     return _Plan(q, Tf, long_steps, hold_max, n_creep, creep_taus, skip, stretches, blocks)
 
 
@@ -355,10 +360,10 @@ def _stretches(regions: list[tuple[int, int, str]], warmup_samples: int) -> list
 
 
 def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, load_all: np.ndarray,
-            q: int, Tf: float) -> _Blocks | None:
+            q: int, Tf: float, transient: float = 0.02) -> _Blocks | None:
     """The block-averaged data of a stretch (None below 10 blocks); the blocks of its
-    regions count (a weight test's are shown only), except the 20 ms after each voltage
-    or load jump (D(s) transient)."""
+    regions count (a weight test's are shown only), except the ``transient`` s after
+    each voltage or load jump (the D(s) ringing)."""
     m = (st.stop - st.start) // q
     if m < 10:
         return None
@@ -382,7 +387,7 @@ def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, load_all: np.nda
         jumps = np.union1d(jumps, np.flatnonzero(np.abs(np.diff(load))
                                                  > 0.05 * np.ptp(load)) + 1)
     for jj in jumps:
-        mask[jj:jj + int(math.ceil(0.02 / Tf)) + 1] = False
+        mask[jj:jj + int(math.ceil(transient / Tf)) + 1] = False
     mask &= np.isfinite(ymeas)
     shown = mask & (names == 'weight')
     return _Blocks(v, ymeas, mask & ~shown, names, region, load, shown)

@@ -146,12 +146,14 @@ def test_the_simulator_fit_skips_the_identified_ringing_after_each_jump():
     """The slow fit's quasi-static D(s) cannot follow the ringing after a jump: it leaves
     out five of the identified D(s)'s decay times 2a/b (the paper's: 7.2 ms, so 36 ms),
     at least 20 ms, at most 0.5 s; 20 ms without a D(s) fit."""
-    from types import SimpleNamespace
+    from piezo_force_control.ident.dynamics_model import DynamicsFit
     from piezo_force_control.ident.identify import MIN_TRANSIENT, _transient
+    from piezo_force_control.ident.result import Estimate
     from piezo_force_control.physics import PAPER_A, PAPER_B
 
     def dyn(a, b, ok=True):
-        return SimpleNamespace(ok=ok, a=SimpleNamespace(value=a), b=SimpleNamespace(value=b))
+        b_est = Estimate('b', b, 0.0, 's') if ok else Estimate.null('b', 'not identified', 's')
+        return DynamicsFit(Estimate('a', a, 0.0, 's^2'), b_est)
 
     assert _transient(dyn(PAPER_A, PAPER_B)) == pytest.approx(5 * 2 * PAPER_A / PAPER_B)
     assert 0.035 < _transient(dyn(PAPER_A, PAPER_B)) < 0.037

@@ -300,6 +300,11 @@ def _pair_search(ctx: DiagnosisContext, results: list[CandidateResult], min_gain
     return None if best is None else best[1]
 
 
+def _mean_fit(evaluation, signals) -> float:
+    """The held-out NRMSE fit (%) of an :class:`Evaluation`, mean over ``signals``."""
+    return float(np.mean([evaluation.fit_val[k] for k in signals]))
+
+
 def _rank_key(r: CandidateResult) -> float:
     return r.score['dbic_val'] if r.score is not None else math.inf
 
@@ -581,19 +586,16 @@ class _Search:
         of held-out fit (mean over the outputs: a block each accepted step paid for can
         be worth less beside the later ones, and what is not practically significant is
         not a change worth making); returns the context after."""
-        def mean_fit(ev):
-            return float(np.mean([ev.fit_val[k] for k in ctx.signals]))
-
         while len(self.accepted) > 1:
             full_sse = ctx.baseline.sse_val
-            full_fit = mean_fit(ctx.baseline)
+            full_fit = _mean_fit(ctx.baseline, ctx.signals)
             worst = None
             for r in self.accepted:
                 others = _merge(self._without(r.effect))
                 ev = ctx.evaluate(self.replay.run(others).outputs)
                 without = ev.sse_val
                 worth = (without - full_sse) / without if without > 0 else 0.0
-                points = full_fit - mean_fit(ev)
+                points = full_fit - _mean_fit(ev, ctx.signals)
                 if worst is None or (worth, points) < worst[:2]:
                     worst = (worth, points, r)
             if worst[0] >= self.min_gain and worst[1] >= MIN_FIT_GAIN:
@@ -642,7 +644,7 @@ class _Search:
             return ctx
 
         def mean_fit(c):
-            return float(np.mean([c.baseline.fit_val[k] for k in c.signals]))
+            return _mean_fit(c.baseline, c.signals)
 
         accepted, changes, best = max(self.path, key=lambda step: mean_fit(step[2]))
         if mean_fit(best) - mean_fit(ctx) <= MIN_FIT_GAIN:

@@ -123,6 +123,14 @@ class DynamicsFit:
     def ok(self) -> bool:
         return self.a.ok and self.b.ok
 
+    @property
+    def decay_time(self) -> float | None:
+        """s, the time constant ``2a/b`` of the ringing's envelope (None unless a and b
+        are identified and b > 0)."""
+        if not self.ok or not self.b.value > 0:
+            return None
+        return 2.0 * self.a.value / self.b.value
+
     def as_dict(self) -> dict:
         out = {'method': self.method, 'gain_m_per_v': self.gain, 'delay_s': self.delay,
                'natural_frequency_hz': self.natural_frequency,

@@ -29,7 +29,7 @@ from .elastic_gain import estimate_elastic_gain
 from .piezo_gain import PiezoGainResult, estimate_piezo_gain
 from .result import DEFAULT_MAX_RELATIVE_UNCERTAINTY, Estimate
 from .segments import SegmentSet, detect_segments
-from .simulator_fit import SimulatorFit, fit_simulator
+from .simulator_fit import MIN_TRANSIENT, SimulatorFit, fit_simulator
 
 #: shortest acquisition latency taken, as a share of the sample period: 1 % (1 us at
 #: 10 kHz) shifts the phase at 1 kHz by 0.36 deg (a 0.6 % error of that tone)
@@ -359,9 +359,9 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
     load = segs.tip_load
     if segs.weight:
         seg = segs.weight[0]
-        settle = 0.02
-        if dyn.ok:
-            settle = max(settle, 8 * 2 * dyn.a.value / dyn.b.value)
+        settle = MIN_TRANSIENT
+        if dyn.decay_time is not None:
+            settle = max(settle, 8 * dyn.decay_time)
         if seg.info.get('load_problem'):
             est['sp'] = Estimate.null('sp', f'weight test: {seg.info["load_problem"]}', 'm/N')
         else:
@@ -413,17 +413,13 @@ def _identify(rec, windows, weight_force, fit_simulator_blocks, max_relative_unc
                           fallback, fallback_reason, latency)
 
 
-#: s, the least left out of the simulator fit after a voltage jump
-MIN_TRANSIENT = 0.02
-
-
 def _transient(dyn) -> float:
     """s the simulator fit leaves out after each jump: five decay times ``2a/b`` of the
     identified D(s) (its ringing to under 1 %), at least :data:`MIN_TRANSIENT`, at
     most 0.5 s."""
-    if dyn is None or not dyn.ok or not dyn.b.value > 0:
+    if dyn is None or dyn.decay_time is None:
         return MIN_TRANSIENT
-    return float(min(max(MIN_TRANSIENT, 5 * 2 * dyn.a.value / dyn.b.value), 0.5))
+    return float(min(max(MIN_TRANSIENT, 5 * dyn.decay_time), 0.5))
 
 
 def _blocks_without_the_fit(est: dict[str, Estimate], segs: SegmentSet, rec: Recording,

@@ -25,7 +25,9 @@ fitted segment: each experiment has its own zero, and a constant is not what the
 blocks are fitted for). Hysteresis and creep are slow (rate-independent, seconds), so the
 plant runs at ``fit_rate`` (at least 200 Hz, more for short recordings) on the
 block-averaged voltage with a quasi-static D(s); the D(s) transient after each voltage
-jump is left out (``transient``: five decay times of the identified D(s), 20 ms at least). Stretches start up to ``warmup`` s before their segment so that the hysteresis
+jump is left out (``transient``: five decay times of the identified D(s), at least
+:data:`MIN_TRANSIENT`). Stretches start up to ``warmup`` s before their segment so that
+the hysteresis
 and creep state carry the recorded history. A weight test is simulated too, its tip load
 through the identified ``dynamics.sp``, and its fit reported beside the fitted segments
 (not fitted: sp is the weight test's own estimate; the relaxation after the step back to
@@ -39,7 +41,7 @@ parameters are strongly correlated, so read them with ``correlation`` in the det
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -48,13 +50,15 @@ from scipy.optimize import least_squares
 from ..metrics import nrmse_fit
 from ..physics import CantileverPlant
 from ..recording import Recording
-from ..physics.creep import MAX_TERMS as MAX_CREEP_TERMS
+from ..physics.creep import spread_time_constants
 from ..physics.dynamics import CALIBRATED_DP, PAPER_ALPHA_E, PAPER_ALPHA_O
 from .elastic_gain import correlation_inflation
 from .result import Estimate
 from .segments import Segment
 
 DEFAULT_ALPHA = 0.24378013     # the simulator's calibrated default (config/cantilever.yaml)
+#: s, the least left out of the fit after each voltage or load jump (the D(s) ringing)
+MIN_TRANSIENT = 0.02
 
 
 @dataclass
@@ -199,7 +203,7 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
                   max_nfev: int = 60, step_delay: float | None = None,
                   weights: list[Segment] | None = None,
                   tip_load: np.ndarray | None = None,
-                  transient: float = 0.02) -> SimulatorFit:
+                  transient: float = MIN_TRANSIENT) -> SimulatorFit:
     """Fit the hysteresis (both laws, see the module) and creep blocks to the sine and
     step segments of ``rec``.
 
@@ -293,7 +297,7 @@ def fit_simulator(rec: Recording, sine: Segment | None, steps: list[Segment],
 
 def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
           warmup: float, weights: list[Segment] = (),
-          tip_load: np.ndarray | None = None, transient: float = 0.02) -> _Plan:
+          tip_load: np.ndarray | None = None, transient: float = MIN_TRANSIENT) -> _Plan:
     """The fit grid (at least ``fit_rate``, more for short recordings: about 20000
     fitted samples at most), the creep terms from the longest holds (see
     :func:`_creep_time_constants`; one for 1-10 s), the stretches (each region with
@@ -324,25 +328,16 @@ def _plan(rec: Recording, sine: Segment, steps: list[Segment], fit_rate: float,
     return _Plan(q, Tf, long_steps, hold_max, n_creep, creep_taus, skip, stretches, blocks)
 
 
-#: creep time constants per decade of time: a logarithmic creep is followed within
-#: 0.1 % of its rise by terms this dense, to ~6 % by one a decade (measured on
-#: log10(1 + t/t0) over 20 ms-12 s, t0 10-50 ms: 99.9 % against 93.8 % NRMSE)
-CREEP_TERMS_PER_DECADE = 2
-
-
 def _creep_time_constants(hold_max: float, Tf: float) -> list[float] | None:
-    """Fixed creep time constants, :data:`CREEP_TERMS_PER_DECADE` a decade (at most the
-    kernel's :data:`MAX_CREEP_TERMS`, evenly spread in log) from 10 ms (at least 4 fit
+    """Fixed creep time constants, two a decade
+    (:func:`~piezo_force_control.physics.creep.spread_time_constants`) from 10 ms (at least 4 fit
     periods) to ten times the hold, for a hold of 10 s or more (None below: one fitted
     term). A piezo's creep is close to logarithmic in time (a constant rise per decade);
     terms spread over the decades follow it, where sparser ones leave a ripple around
     the creep curve that the other blocks (the delay, the hysteresis) then absorb."""
     if hold_max < 10.0:
         return None
-    t_lo, t_hi = max(0.01, 4 * Tf), 10 * hold_max
-    decades = math.log10(t_hi / t_lo)
-    n = min(MAX_CREEP_TERMS, int(math.ceil(CREEP_TERMS_PER_DECADE * decades - 1e-9)) + 1)
-    return [float(t) for t in np.geomspace(t_lo, t_hi, n)]
+    return spread_time_constants(max(0.01, 4 * Tf), 10 * hold_max)
 
 
 def _stretches(regions: list[tuple[int, int, str]], warmup_samples: int) -> list[_Stretch]:
@@ -360,7 +355,7 @@ def _stretches(regions: list[tuple[int, int, str]], warmup_samples: int) -> list
 
 
 def _blocks(st: _Stretch, u_all: np.ndarray, y_all: np.ndarray, load_all: np.ndarray,
-            q: int, Tf: float, transient: float = 0.02) -> _Blocks | None:
+            q: int, Tf: float, transient: float = MIN_TRANSIENT) -> _Blocks | None:
     """The block-averaged data of a stretch (None below 10 blocks); the blocks of its
     regions count (a weight test's are shown only), except the ``transient`` s after
     each voltage or load jump (the D(s) ringing)."""
@@ -530,7 +525,6 @@ class _SimulatorModel:
         ``x[i_delay]``."""
         p = self.to_params(x)
         shift = float(x[self.i_delay]) / self.Tf if self.fit_delay else 0.0
-
         outs = []
         for block in self.blocks:
             v = block.voltage
@@ -576,8 +570,7 @@ def _play_operator_variant(model: _SimulatorModel, start: _Start, sol, us: np.nd
     half = 0.5 * float(np.nanmax(us) - np.nanmin(us)) or 1.0
     n = PI_OPERATORS
     thresholds = [half * (i + 0.5) / n for i in range(n)]
-    pi = _SimulatorModel(model.fixed, model.amp, model.n_creep, model.Tf, model.blocks,
-                         model.scale, model.creep_taus, thresholds, model.fit_delay)
+    pi = replace(model, play_thresholds=thresholds)
     x_bw = np.asarray(sol.x)
     w0 = min(max(float(x_bw[1]), 0.05), 0.9) / n
     tail = slice(model.i_delay, None)            # (delay), creep gains, creep taus

@@ -5,6 +5,10 @@ of the step over tens of seconds. It is linear, so it is discretized exactly.
 """
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from ..errors import InputError
 from ..params import ParamSpec, finite, positive
 from .block import PhysicsBlock
@@ -13,6 +17,19 @@ from .block import PhysicsBlock
 #: piezos show) over 4-5 decades needs about two terms a decade to be followed within
 #: 0.1 % of its rise; one a decade leaves a ripple of ~6 %
 MAX_TERMS = 8
+#: creep time constants per decade of time: a logarithmic creep is followed within
+#: 0.1 % of its rise by terms this dense, to ~6 % by one a decade (measured on
+#: log10(1 + t/t0) over 20 ms-12 s, t0 10-50 ms: 99.9 % against 93.8 % NRMSE)
+TERMS_PER_DECADE = 2
+
+
+def spread_time_constants(t_lo: float, t_hi: float) -> list[float]:
+    """s, creep time constants from ``t_lo`` to ``t_hi``, :data:`TERMS_PER_DECADE` a
+    decade (at most :data:`MAX_TERMS`, evenly spread in log): the terms ``identify``
+    fits over a hold and ``diagnose`` adds to a model without creep."""
+    decades = math.log10(t_hi / t_lo)
+    n = min(MAX_TERMS, int(math.ceil(TERMS_PER_DECADE * decades - 1e-9)) + 1)
+    return [float(t) for t in np.geomspace(t_lo, t_hi, n)]
 
 
 class LinearCreep(PhysicsBlock):

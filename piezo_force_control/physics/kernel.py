@@ -405,23 +405,12 @@ def _held_contact_correction(p, phi_c, gam_c, wv, work, c0, qg):
     ``c1`` affine in the held ``f`` through the contact ZOH (implicit: a stiff Hertz
     contact, whose stiffness grows with the compression, stays stable where a force held
     from the period's start, ``F(c0)``, rings up and diverges). Newton on the scalar
-    equation, from ``F(c0)``; ``work`` holds the state and the other inputs."""
-    ns = phi_c.shape[0]
-    x0 = 0.0
-    x2 = 0.0
-    x4 = 0.0
-    for j in range(ns):                 # the end state with f = 0 (rows 0, 2 and 4)
-        x0 += phi_c[0, j] * work[j]
-        x2 += phi_c[2, j] * work[j]
-        if ns > 4:
-            x4 += phi_c[4, j] * work[j]
-    for j in range(3):
-        x0 += gam_c[0, j] * work[W_IN + j]
-        x2 += gam_c[2, j] * work[W_IN + j]
-        if ns > 4:
-            x4 += gam_c[4, j] * work[W_IN + j]
+    equation, from ``F(c0)``; ``work`` holds the state and the other inputs, the
+    correction's slot at 0."""
+    # the end state with f = 0 (``work[W_IN + 3]`` is 0): rows 0, 2 and, paired, 4
     paired = p[P_PAIRED] > 0.5
-    c_a = wv[0] * x0 + wv[1] * x2 + (x4 if paired else qg)
+    c_a = (wv[0] * _zoh_row(phi_c, gam_c, work, 0) + wv[1] * _zoh_row(phi_c, gam_c, work, 2)
+           + (_zoh_row(phi_c, gam_c, work, 4) if paired else qg))
     c_b = wv[0] * gam_c[0, 3] + wv[1] * gam_c[2, 3] + (gam_c[4, 3] if paired else 0.0)
     f, _ = _contact_correction(p, c0)
     for _ in range(20):

@@ -7,16 +7,12 @@ import math
 import numpy as np
 from scipy import signal as sps
 
-from ...physics.creep import MAX_TERMS
+from ...physics.creep import MAX_TERMS, spread_time_constants
 from ..candidate import CandidateEffect, CandidateFit, Evidence, bic_delta, static_gains
 from ..context import DiagnosisContext
 #: a model's creep term is re-fitted when its time constant is at most this many times
 #: the recording's duration (its curvature, not only its slope, is in the recording)
 REFIT_SPAN = 2.0
-#: creep terms per decade of time when added spread over the recording's time scales
-#: (as ``identify`` spreads them over a hold): a piezo's creep is close to logarithmic
-#: in time, which one or two terms follow only roughly
-SPREAD_TERMS_PER_DECADE = 2
 
 
 def creep_response(u: np.ndarray, tau: float, period: float) -> np.ndarray:
@@ -42,7 +38,8 @@ class Creep(CandidateEffect):
 
     Added to a model without creep: one or two terms at free time constants, or terms
     spread two a decade over the recording's time scales with non-negative gains
-    (:data:`SPREAD_TERMS_PER_DECADE`; a logarithmic creep's shape), the lowest BIC.
+    (:func:`~piezo_force_control.physics.creep.spread_time_constants`, as ``identify``
+    spreads them over a hold; a logarithmic creep's shape), the lowest BIC.
     When the model has creep, two kinds of change compete (lowest BIC): one term more
     at a new time constant (while the model has fewer than :data:`MAX_TERMS`, the
     kernel's maximum), or a re-fit of the model's own terms: their gains at their time
@@ -84,12 +81,10 @@ class Creep(CandidateEffect):
         return np.geomspace(lo, hi, 8)
 
     def _spread_taus(self, ctx: DiagnosisContext) -> np.ndarray:
-        """s, :data:`SPREAD_TERMS_PER_DECADE` time constants a decade (at most the
-        kernel's :data:`MAX_TERMS`) over the range of :meth:`_taus`."""
+        """s, time constants two a decade over the range of :meth:`_taus` (whose
+        ends are at least a factor 2 apart: two terms at least)."""
         taus = self._taus(ctx)
-        decades = math.log10(taus[-1] / taus[0])
-        n = min(MAX_TERMS, int(math.ceil(SPREAD_TERMS_PER_DECADE * decades - 1e-9)) + 1)
-        return np.geomspace(taus[0], taus[-1], max(n, 2))
+        return np.asarray(spread_time_constants(taus[0], taus[-1]))
 
     def evidence(self, ctx: DiagnosisContext) -> Evidence:
         gains_map = static_gains(ctx)

@@ -746,8 +746,9 @@ def _delay(out_params: dict[str, Any], est: dict[str, Estimate], model: _Simulat
     if delay - half_width <= 0:
         return (f'fitted input delay {delay * 1e3:.3g} ms not enabled: its 95 % interval '
                 f'+-{half_width * 1e3:.3g} ms includes zero')
-    if step_delay is not None and (step_delay < plant_period or abs(
-            delay - step_delay) > max(half_width, 0.25 * abs(step_delay), plant_period)):
+    # (a D(s) delay under one plant sample held the fitted one at 0, above)
+    if step_delay is not None and abs(delay - step_delay) > max(
+            half_width, 0.25 * abs(step_delay), plant_period):
         return (f'fitted input delay {delay * 1e3:.3g} ms not enabled: the D(s) fit '
                 f'measures {step_delay * 1e3:.3g} ms')
     out_params['delay.enabled'] = True

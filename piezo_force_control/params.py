@@ -8,6 +8,8 @@ simulator, controller) works on such flat ``{name: value}`` dicts, described by
 """
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import os
 from dataclasses import dataclass, field
@@ -47,6 +49,18 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     return tree
 
 
+#: libyaml's parser when PyYAML has it (10-20x faster than the pure-Python one; the same
+#: safe constructor and resolver)
+_SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_yaml(text: str) -> Any:
+    """The YAML document of ``text``, parsed once per distinct text (bringup reads the
+    same params files for every node's merged parameters: 68 parses, 0.5-1 s, before)."""
+    return yaml.load(text, Loader=_SAFE_LOADER)
+
+
 def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     """Read a params file into ``{node_name: {dotted.name: value}}``.
 
@@ -58,7 +72,8 @@ def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     path = os.fspath(path)
     try:
         with open(path, encoding='utf-8-sig') as stream:      # -sig: a BOM is dropped
-            document = yaml.safe_load(stream)
+            text = stream.read()
+        document = _parse_yaml(text)
     except IsADirectoryError:
         raise InputError(f'{path}: is a directory, expected a params file') from None
     except OSError as exc:
@@ -70,6 +85,7 @@ def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
         mark = getattr(exc, 'problem_mark', None)
         where = f' (line {mark.line + 1})' if mark is not None else ''
         raise InputError(f'{path}: not valid YAML{where}') from None
+    document = copy.deepcopy(document)        # the cached parse stays as it was read
     if not isinstance(document, Mapping) or not document:
         raise InputError(f'{path}: expected "NODE: ros__parameters: ..." at the top level')
     sections = {}

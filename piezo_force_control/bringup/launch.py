@@ -370,8 +370,7 @@ class ManagedProcess:
         self.stderr_path = os.path.join(log_dir, f'{name}.stderr.log')
         self.stop_requested = False
         self.stopped_with: str | None = None
-        #: Fast DDS shared-memory files it owned (noted while it ran; see shm_owned_by)
-        self.shm_files: set[str] = set()
+        self._shm_files: set[str] = set()
         with open(self.stdout_path, 'wb') as out, open(self.stderr_path, 'wb') as err:
             try:
                 self.popen = subprocess.Popen(
@@ -388,12 +387,23 @@ class ManagedProcess:
     def returncode(self) -> int | None:
         return self.popen.returncode
 
+    @property
+    def shm_files(self) -> set[str]:
+        """The Fast DDS shared-memory files it owned (see
+        :func:`~piezo_force_control.fastdds.shm_owned_by`): noted by the launcher's
+        watcher while it runs, and looked up afresh when read while it runs."""
+        if self.popen.poll() is None:
+            self.note_shm(shm_owned_by([self.pid])[self.pid])
+        return self._shm_files
+
+    def note_shm(self, names: set[str]) -> None:
+        self._shm_files |= names
+
     def poll(self) -> int | None:
-        """The exit code, or None while it runs (records its SHM files while alive)."""
-        code = self.popen.poll()
-        if code is None:
-            self.shm_files |= shm_owned_by([self.pid])[self.pid]
-        return code
+        """The exit code, or None while it runs (its SHM files are noted by the
+        launcher's watcher, every 0.25 s: a scan here cost bringup's watch loop, which
+        polls every 20 ms, 5 % of a core beside the lockstep)."""
+        return self.popen.poll()
 
     def alive(self) -> bool:
         return self.poll() is None
@@ -533,10 +543,15 @@ class Launcher:
     def _watch(self) -> None:
         """Note the SHM files each live child maps (a crashed child cannot say later)."""
         while not self._done.wait(0.25):
-            live = [p for p in list(self.processes) if p.popen.returncode is None]
-            owned = shm_owned_by(p.pid for p in live)
-            for process in live:
-                process.shm_files |= owned.get(process.pid, set())
+            self._note_shm(list(self.processes))
+
+    @staticmethod
+    def _note_shm(processes: list[ManagedProcess]) -> None:
+        """Add the SHM files each live process of ``processes`` owns now to its record."""
+        live = [p for p in processes if p.popen.returncode is None]
+        owned = shm_owned_by(p.pid for p in live)
+        for process in live:
+            process.note_shm(owned.get(process.pid, set()))
 
     # starting ---------------------------------------------------------------------
     def _unique(self, name: str) -> str:
@@ -620,6 +635,7 @@ class Launcher:
         return [process.result() for process in processes]
 
     def _stop(self, processes: list[ManagedProcess], timeout: float) -> None:
+        self._note_shm(processes)        # what came since the watcher's last look
         for process in processes:
             process.stop_requested = True
             if process.poll() is None:

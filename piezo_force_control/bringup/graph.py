@@ -7,14 +7,17 @@ nodes as separate processes (or, ``composed=True``, the same node classes in one
 process) in one ``ROS_DOMAIN_ID``, with logs in a folder, in these steps:
 
 1. :func:`_prepare`: the domain, the log folder, the Fast DDS profile, the merged params
-   files; the graph probe (:class:`~piezo_force_control.bringup.composed.GraphProbe`, a
-   node of this process) is made before any node, so it hears every node's
-   ``/diagnostics`` and ``grasp/phase`` from the start;
-2. :func:`_start_nodes`: every node at once; each first message waits for its readers
-   (the cantilever's first sample for a driver's voltage publisher and its listeners,
-   the controller's and the finger's answers for their publishers' matches), so the
-   start-ups overlap and no order is needed. :func:`_start_composed` instead starts the
-   one process;
+   files;
+2. :func:`_start_nodes`: every node at once (``fork_nodes``: forked from this process,
+   :meth:`~piezo_force_control.bringup.launch.Launcher.forking`); each first message
+   waits for its readers (the cantilever's first sample for a driver's voltage publisher
+   and its listeners, the controller's and the finger's answers for their publishers'
+   matches), so the start-ups overlap and no order is needed. :func:`_start_composed`
+   instead starts the one process. Then the graph probe
+   (:class:`~piezo_force_control.bringup.composed.GraphProbe`, a node of this process,
+   made after the forks: a DDS participant's threads would forbid them); the lockstep
+   starts only once the probe hears every node's ``/diagnostics``, and ``grasp/phase``
+   is transient local, so it misses nothing;
 3. :func:`_wait_for_connections`: every connection (publisher and subscriber counts per
    topic); then the orchestrator if the setup has one (it configures and activates
    managed nodes itself), else, managed nodes, :func:`_activate_managed` (the probe
@@ -113,6 +116,8 @@ class GraphResult:
     shm_files: list[str] = field(default_factory=list)
     shm_removed: list[str] = field(default_factory=list)
     pids: dict[str, int] = field(default_factory=dict)
+    #: the processes started by forking bringup's (``fork_nodes``), not exec'd
+    forked: list[str] = field(default_factory=list)
 
     @property
     def steps_per_s(self) -> float:
@@ -161,7 +166,7 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
               fault: Callable[[Launcher, dict], None] | None = None,
               on_stop: Callable[[Launcher, dict], None] | None = None,
               env: Mapping[str, str] | None = None,
-              own_process_profile: bool = False) -> GraphResult:
+              own_process_profile: bool = False, fork_nodes: bool = False) -> GraphResult:
     """Run the gripper graph once (see the module docstring); never leaves a process.
 
     Parameters
@@ -185,6 +190,10 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
         nodes discover it at once) if it is this process's first participant: Fast DDS
         then keeps that profile for every later participant of the process, so only a
         command that owns its process asks for it (``piezo-force bringup``, the demo).
+    fork_nodes : bool
+        Start the node processes by forking this one (:meth:`Launcher.forking`: each
+        starts with this process's imports), where it has one thread; else, and for
+        the composed process and the orchestrator, as ``ros2 run`` does.
 
     The example orchestrator (:mod:`~piezo_force_control.nodes.orchestrator`,
     ``setup.orchestrator``) is started once the graph runs; the run ends when it exits.
@@ -197,12 +206,13 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
     say = progress or (lambda message: None)
     run = _prepare(setup, composed, domain_id, log_dir, timeout, env)
     try:
+        with (run.launcher.forking() if fork_nodes else contextlib.nullcontext()):
+            (_start_composed if composed else _start_nodes)(run, say)
         from .composed import GraphProbe
         from ..fastdds import process_profile
         with (process_profile(run.child_env[contract.FASTDDS_PROFILE_ENV])
               if own_process_profile else contextlib.nullcontext()):
             run.probe = GraphProbe(run.domain_id, setup.ns)
-        (_start_composed if composed else _start_nodes)(run, say)
         _wait_for_connections(run, say)
         if setup.orchestrator is not None:
             say('starting orchestrator' + (' (it configures and activates '
@@ -268,7 +278,7 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
     spec = {'nodes': [{'kind': n, 'args': setup.ros_args(n)} for n in setup.nodes()],
             # commanded: 'done' is one grasp's end, the next may come (the run ends when
             # bringup stops it)
-            'phase_topic': (run.probe.topic(contract.GRASP_PHASE.name)
+            'phase_topic': (setup.topic(contract.GRASP_PHASE.name)
                             if setup.grasp and not setup.commanded else None)}
     spec_path = os.path.join(run.log_dir, 'composed.json')
     with open(spec_path, 'w', encoding='utf-8') as stream:
@@ -516,7 +526,8 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
         returncodes=report.returncodes, connections=run.connections, counters=counters,
         shm_files=sorted(set().union(*(p.shm_files for p in launcher.processes))),
         shm_removed=list(report.shm_removed),
-        pids={p.name: p.pid for p in launcher.processes})
+        pids={p.name: p.pid for p in launcher.processes},
+        forked=[p.name for p in launcher.processes if p.forked])
 
 
 def _one_line(result) -> str:

@@ -24,6 +24,7 @@ across concurrent processes on this machine (a lock file per domain id).
 from __future__ import annotations
 
 import atexit
+import contextlib
 import errno
 import fcntl
 import json
@@ -41,6 +42,7 @@ from typing import Any, Iterable, Mapping, Sequence
 from ..contract import PARENT_PID_ENV
 from ..errors import InputError
 from ..fastdds import clean_shm, domain_in_use, leftover_candidates, shm_owned_by
+from .forked import ForkedProcess, can_fork, entry_point
 
 __all__ = ['PACKAGE', 'BOOTSTRAP_ENV', 'VALID_DOMAIN_IDS', 'find_executable',
            'ros_arguments', 'child_environment', 'DomainLease', 'allocate_domain_id',
@@ -363,9 +365,11 @@ class ManagedProcess:
     """One process started by a :class:`Launcher` (its own session and process group)."""
 
     def __init__(self, name: str, argv: list[str], env: Mapping[str, str], log_dir: str,
-                 cwd: str | None = None):
+                 cwd: str | None = None, entry: str | None = None):
         self.name = name
         self.argv = list(argv)
+        #: started by forking this process and calling ``entry`` (see :mod:`.forked`)
+        self.forked = entry is not None
         self.stdout_path = os.path.join(log_dir, f'{name}.stdout.log')
         self.stderr_path = os.path.join(log_dir, f'{name}.stderr.log')
         self.stop_requested = False
@@ -373,9 +377,13 @@ class ManagedProcess:
         self._shm_files: set[str] = set()
         with open(self.stdout_path, 'wb') as out, open(self.stderr_path, 'wb') as err:
             try:
-                self.popen = subprocess.Popen(
-                    self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                    env=dict(env), cwd=cwd, start_new_session=True, close_fds=True)
+                if entry is not None:
+                    self.popen = ForkedProcess(entry, self.argv, env, out.fileno(),
+                                               err.fileno(), cwd)
+                else:
+                    self.popen = subprocess.Popen(
+                        self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err,
+                        env=dict(env), cwd=cwd, start_new_session=True, close_fds=True)
             except OSError as exc:
                 raise LaunchError(f'{name}: cannot start {self.argv[0]}: '
                                   f'{exc.strerror}') from None
@@ -534,6 +542,7 @@ class Launcher:
         self.shm_removed: list[str] = clean_shm(self.domain_id, leftover_candidates(),
                                                 min_age=1.0)
         self._names: dict[str, int] = {}
+        self._forking = False
         self._report: LaunchReport | None = None
         self._lock = threading.RLock()
         self._done = threading.Event()
@@ -575,12 +584,16 @@ class Launcher:
         argv = [path, *arguments, *ros_arguments(
             node_name=node_name, namespace=namespace, params_file=params_file,
             parameters=parameters, remappings=remappings, extra=ros_args)]
-        return self.start_command(argv, name=name or executable, env=env)
+        entry = (entry_point(executable, self.package)
+                 if self._forking and can_fork() else None)
+        return self.start_command(argv, name=name or executable, env=env, entry=entry)
 
     def start_command(self, argv: Sequence[str], *, name: str,
                       env: Mapping[str, str] | None = None,
-                      cwd: str | None = None) -> ManagedProcess:
-        """Start any command (e.g. ``[sys.executable, '-m', ...]``) under this launcher."""
+                      cwd: str | None = None, entry: str | None = None) -> ManagedProcess:
+        """Start any command (e.g. ``[sys.executable, '-m', ...]``) under this launcher;
+        with ``entry`` (``'module:function'``, the command's own entry point) by forking
+        this process and calling it (:mod:`.forked`), ``argv`` then only its ``sys.argv``."""
         with self._lock:
             if self._report is not None:
                 raise LaunchError('launcher already stopped')
@@ -588,13 +601,34 @@ class Launcher:
             child_env.update(env or {})
             child_env.pop(BOOTSTRAP_ENV, None)
             process = ManagedProcess(self._unique(name), list(argv), child_env,
-                                     self.log_dir, cwd)
+                                     self.log_dir, cwd, entry=entry)
             self.processes.append(process)
-            if self._watcher is None:
-                self._watcher = threading.Thread(target=self._watch, daemon=True,
-                                                 name='launcher-shm-watch')
-                self._watcher.start()
+            if not self._forking:
+                self._start_watcher()
             return process
+
+    @contextlib.contextmanager
+    def forking(self):
+        """Within this block :meth:`start` forks this process for each package executable
+        that has an entry point, while the process has one thread (:mod:`.forked`: the
+        child starts with this process's imports, 0.9-1.1 s of CPU less per node), and
+        execs it otherwise. The launcher's own watcher thread starts when the block ends
+        (a thread would forbid the next fork)."""
+        with self._lock:
+            self._forking = True
+        try:
+            yield self
+        finally:
+            with self._lock:
+                self._forking = False
+                if self.processes:
+                    self._start_watcher()
+
+    def _start_watcher(self) -> None:
+        if self._watcher is None:
+            self._watcher = threading.Thread(target=self._watch, daemon=True,
+                                             name='launcher-shm-watch')
+            self._watcher.start()
 
     # watching ---------------------------------------------------------------------
     def exited(self) -> list[ProcessResult]:

@@ -234,6 +234,10 @@ class GripperSetup:
         ns = self.namespace.strip('/')
         return f'/{ns}' if ns else ''
 
+    def topic(self, name: str) -> str:
+        """``name`` resolved in the gripper's namespace (an absolute name stays)."""
+        return name if name.startswith('/') else f'{self.ns}/{name}'
+
     def clock_topic(self) -> str:
         clock = contract.CLOCK.name
         return f'{self.ns}{clock}' if self.ns else clock

@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'[bringup] {message}', file=sys.stderr, flush=True)
 
     result = run_graph(setup, composed=args.composed, domain_id=domain,
-                       log_dir=args.log_dir, progress=say, own_process_profile=True)
+                       log_dir=args.log_dir, progress=say, own_process_profile=True,
+                       fork_nodes=True)
     summary = result.as_dict()
     if args.json:
         write_json(args.json, summary)

@@ -171,7 +171,7 @@ def run_graph_part(out: str, first: int, total: int) -> tuple[list, dict]:
         bag = os.path.join(out, 'bags', f'grasp_{preset}')
         setup = GripperSetup.default(object_preset=preset, bag=bag)
         graph = run_graph(setup, log_dir=os.path.join(out, 'logs', f'grasp_{preset}'),
-                          own_process_profile=True,
+                          own_process_profile=True, fork_nodes=True,
                           progress=lambda m: _say(f'[demo]     {m}'))
         if not graph.ok:
             raise _GraphFailed(f'{preset} grasp: {graph.error} (logs in {graph.log_dir})')

@@ -11,12 +11,16 @@ Measured (``run() -> dict``), alternately so that all see the same machine load:
   one-process ping-pong), and the real-time factor at the 10 kHz loop;
 - the recorder: messages written per second during the grasp run, and its CPU share
   (utime + stime of its process over the run's wall time; composed: not separable);
+- the message-pattern ceilings (:mod:`bench.bench_skeleton`): the graph's exchange with
+  no physics and no controller, in processes and composed, without and with a listener
+  in the recorder's place, and the graph's ratio to the skeleton of its kind (what the
+  node code costs on top of the contract's messages);
 - ``piezo-force bringup --no-record`` as a user runs it (to the first lockstep sample, to
   its exit) and, without ``--quick``, ``piezo-force demo`` once (wall s, set up).
 
 One lockstep step of the graph is one force sample answered by the controller (voltage,
-finger reference, force reference) and the finger (position), i.e. at least one round
-trip like the ping-pong's, with 7 messages instead of 2.
+finger reference, force reference) and the finger (its actuation), i.e. at least one round
+trip like the ping-pong's, with 8 messages instead of 2.
 """
 from __future__ import annotations
 
@@ -38,6 +42,12 @@ SCRIPT = {'grasp.start_delay': 0.002, 'grasp.settle_time': 0.01,
           'grasp.analysis.frequencies': [10.0, 40.0, 160.0], 'grasp.analysis.duration': 0.3,
           'grasp.analysis.run_in': 0.05, 'grasp.release_time': 0.005,
           'grasp.open_settle': 0.002, 'grasp.open_speed': 5e-3, 'grasp.approach_speed': 5e-4}
+
+
+#: the message-pattern ceilings (:mod:`bench.bench_skeleton`): ``name: (composed,
+#: listener)``, each beside the graph run of its kind (the listener: the recorder's role)
+SKELETONS = {'skeleton_processes': (False, False), 'skeleton_processes_listener': (False, True),
+             'skeleton_composed': (True, False), 'skeleton_composed_listener': (True, True)}
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -132,13 +142,15 @@ def demo_command(work: str) -> dict:
 def run(quick: bool = False) -> dict:
     """Ceilings and graph rates, alternated ``repeats`` times; medians compared."""
     from bench.bench_ros import one_process, two_process
+    from bench.bench_skeleton import QUICK_STEPS, STEPS, skeleton_rate
     round_trips = 1000 if quick else 3000
+    skeleton_steps = QUICK_STEPS if quick else STEPS
     repeats = 1 if quick else 2
     work = tempfile.mkdtemp(prefix='bench_graph_')
     runs: dict[str, list] = {k: [] for k in ('ceiling_two_process', 'ceiling_one_process',
                                              'processes', 'processes_recorder',
                                              'composed', 'composed_recorder',
-                                             'bringup_command')}
+                                             'bringup_command', *SKELETONS)}
     for i in range(repeats):
         runs['bringup_command'].append(bringup_command(work, f'cmd_{i}'))
         runs['ceiling_two_process'].append(two_process('events', round_trips, work))
@@ -147,6 +159,9 @@ def run(quick: bool = False) -> dict:
         runs['ceiling_one_process'].append(one_process('events', round_trips))
         runs['composed'].append(graph_rate(work, True, False, f'comp_{i}'))
         runs['composed_recorder'].append(graph_rate(work, True, True, f'comp_rec_{i}'))
+        for name, (composed, listener) in SKELETONS.items():
+            runs[name].append(skeleton_rate(work, composed, listener, f'{name}_{i}',
+                                            skeleton_steps))
 
     def median(name: str, key: str) -> float:
         values = [r[key] for r in runs[name] if r.get(key) is not None]
@@ -163,6 +178,16 @@ def run(quick: bool = False) -> dict:
         results[f'{name}_steps_per_s'] = rate
         results[f'{name}_ratio_to_ceiling'] = rate / ceiling
         results[f'{name}_real_time_factor_10khz'] = rate / 10_000.0
+    for graph, skeleton in (('processes', 'skeleton_processes'),
+                            ('processes_recorder', 'skeleton_processes_listener'),
+                            ('composed', 'skeleton_composed'),
+                            ('composed_recorder', 'skeleton_composed_listener')):
+        rate = median(skeleton, 'steps_per_s')
+        results[f'{skeleton}_steps_per_s'] = rate
+        results[f'{skeleton}_cpu_us_per_step'] = median(skeleton, 'cpu_us_per_step')
+        results[f'{skeleton}_ratio_to_ceiling'] = rate / (one if 'composed' in skeleton
+                                                          else two)
+        results[f'{graph}_ratio_to_skeleton'] = median(graph, 'steps_per_s') / rate
     results['composed_ratio_to_two_process_ceiling'] = median('composed', 'steps_per_s') / two
     results['bringup_to_first_sample_s'] = median('bringup_command', 'to_first_sample_s')
     results['bringup_total_s'] = median('bringup_command', 'total_s')
@@ -171,8 +196,9 @@ def run(quick: bool = False) -> dict:
         results['demo_total_s'] = demo_command(work)['total_s']
     results['recorder_msgs_per_s'] = median('processes_recorder', 'recorder_msgs_per_s')
     results['recorder_cpu_share'] = median('processes_recorder', 'recorder_cpu_share')
-    results['goal'] = ('lockstep rate / ping-pong ceiling >= 0.8; composed real-time factor '
-                       'at 10 kHz >= 1')
+    results['goal'] = ('issue 10: bringup to the first sample <= 1.5 s, its whole run <= 4 s, '
+                       'the demo <= 25 s; processes with the recorder >= 0.6 of the two-process '
+                       'ping-pong ceiling; composed with the recorder >= 1x real time at 10 kHz')
     shutil.rmtree(work, ignore_errors=True)
     return results
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 __all__ = ['Topic', 'VOLTAGE', 'FORCE', 'DEFLECTION', 'FORCE_REFERENCE', 'FINGER_REFERENCE',
            'FINGER_POSITION', 'FINGER_ACTUATION', 'TIP_LOAD', 'GRASP_PHASE', 'GRASP_RESULT', 'CLOCK', 'DIAGNOSTICS', 'TOPICS',
-           'DATA_TOPICS', 'RECORDED_TOPICS', 'absolute', 'DATA_QOS_DEPTH', 'PHASE_QOS_DEPTH',
-           'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV', 'GRASP_SERVICE',
+           'DATA_TOPICS', 'RECORDED_TOPICS', 'absolute', 'DATA_QOS_DEPTH', 'OUTPUT_QOS_DEPTH', 'PHASE_QOS_DEPTH',
+           'PARENT_PID_ENV', 'EXECUTOR_ENV', 'FASTDDS_PROFILE_ENV', 'NO_FORK_ENV', 'GRASP_SERVICE',
            'RELEASE_SERVICE', 'ENABLE_SERVICE', 'VOLTAGE_DRIVERS', 'FINGER_DRIVERS', 'loop_node_name',
            'driver_node_names']
 
@@ -82,6 +82,11 @@ def absolute(topic: Topic | str, namespace: str = '') -> str:
 
 #: QoS of the lockstep data topics: reliable, keep last this many, volatile (every node)
 DATA_QOS_DEPTH = 100
+#: writer history of every lockstep output (the cantilever's force, deflection, finger
+#: tip and /clock, the finger's actuation, the controller's voltage and references): a
+#: recorder or monitor lagging by up to this many samples (1 s at 10 kHz) loses nothing,
+#: and, keep last, a slow reader never blocks the loop
+OUTPUT_QOS_DEPTH = 10000
 #: QoS of ``grasp/phase``: reliable, transient local, keep last this many
 PHASE_QOS_DEPTH = 10
 
@@ -116,3 +121,5 @@ PARENT_PID_ENV = 'PIEZO_FORCE_PARENT_PID'
 EXECUTOR_ENV = 'PIEZO_FORCE_EXECUTOR'
 #: Fast DDS reads its XML profile (the deeper shared-memory buffers bringup writes) here
 FASTDDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+#: ``1``: bringup and the demo exec their nodes as ``ros2 run`` does, never fork them
+NO_FORK_ENV = 'PIEZO_FORCE_NO_FORK'

@@ -149,19 +149,24 @@ def test_entry_points_are_the_console_scripts_of_setup_py():
 
 
 @pytest.mark.ros
-def test_bringup_forks_its_nodes_and_the_run_is_the_same(tmp_path):
+@pytest.mark.parametrize('no_fork', ['', '1'])
+def test_bringup_forks_its_nodes_and_the_run_is_the_same(tmp_path, no_fork):
     """``piezo-force bringup`` forks cantilever, finger and controller (a fresh process,
-    one thread until its probe): the lockstep is intact and the nodes log as before."""
+    one thread until its probe), or with PIEZO_FORCE_NO_FORK=1 execs them: the lockstep
+    is intact and the nodes log as before either way."""
     from piezo_force_control.bringup.launch import DomainLease
+    from piezo_force_control.contract import NO_FORK_ENV
     with DomainLease() as lease:
         proc = subprocess.run(
             [sys.executable, '-m', 'piezo_force_control.cli', 'bringup', '--no-record',
              '--duration', '0.02', '--domain-id', str(lease.id), '--log-dir',
              str(tmp_path / 'logs'), '--json', str(tmp_path / 'run.json')],
-            capture_output=True, text=True, timeout=180)
+            capture_output=True, text=True, timeout=180,
+            env=dict(os.environ, **{NO_FORK_ENV: no_fork}))
     assert proc.returncode == 0, proc.stderr[-2000:]
     run = json.loads((tmp_path / 'run.json').read_text())
-    assert set(run['forked']) == {'cantilever', 'finger', 'controller'}, run['forked']
+    assert set(run['forked']) == (set() if no_fork else {'cantilever', 'finger',
+                                                          'controller'}), run['forked']
     assert run['counters']['cantilever_steps'] == 200
     assert all(run['counters'][k] == 0 for k in ('voltages_late', 'voltages_missing',
                                                    'finger_answers_missing'))

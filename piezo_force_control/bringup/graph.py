@@ -307,6 +307,8 @@ def _start_nodes(run: _GraphRun, say: Callable[[str], None]) -> None:
     are matched."""
     setup, launcher = run.setup, run.launcher
     nodes = list(setup.nodes())
+    if launcher.will_fork:     # numba set up once, here, not in each node at once
+        setup.warm_up_kernels()
     say(f'starting {", ".join(nodes)} (domain {run.domain_id}'
         f'{", namespace " + setup.ns if setup.ns else ""})')
     for node in nodes:

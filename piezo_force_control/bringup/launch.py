@@ -39,7 +39,7 @@ import weakref
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
-from ..contract import PARENT_PID_ENV
+from ..contract import NO_FORK_ENV, PARENT_PID_ENV
 from ..errors import InputError
 from ..fastdds import clean_shm, domain_in_use, leftover_candidates, shm_owned_by
 from .forked import ForkedProcess, can_fork, entry_point
@@ -584,8 +584,7 @@ class Launcher:
         argv = [path, *arguments, *ros_arguments(
             node_name=node_name, namespace=namespace, params_file=params_file,
             parameters=parameters, remappings=remappings, extra=ros_args)]
-        entry = (entry_point(executable, self.package)
-                 if self._forking and can_fork() else None)
+        entry = entry_point(executable, self.package) if self.will_fork else None
         return self.start_command(argv, name=name or executable, env=env, entry=entry)
 
     def start_command(self, argv: Sequence[str], *, name: str,
@@ -613,9 +612,10 @@ class Launcher:
         that has an entry point, while the process has one thread (:mod:`.forked`: the
         child starts with this process's imports, 0.9-1.1 s of CPU less per node), and
         execs it otherwise. The launcher's own watcher thread starts when the block ends
-        (a thread would forbid the next fork)."""
+        (a thread would forbid the next fork). ``PIEZO_FORCE_NO_FORK=1`` in the
+        environment (:data:`~piezo_force_control.contract.NO_FORK_ENV`) switches it off."""
         with self._lock:
-            self._forking = True
+            self._forking = os.environ.get(NO_FORK_ENV, '').strip() not in ('1', 'true')
         try:
             yield self
         finally:
@@ -623,6 +623,12 @@ class Launcher:
                 self._forking = False
                 if self.processes:
                     self._start_watcher()
+
+    @property
+    def will_fork(self) -> bool:
+        """:meth:`start` forks the next package executable (in :meth:`forking`, while
+        this process has one thread)."""
+        return self._forking and can_fork()
 
     def _start_watcher(self) -> None:
         if self._watcher is None:

@@ -24,8 +24,9 @@ from typing import Any, Callable, Mapping, Sequence
 from .. import contract
 from ..errors import InputError
 from ..params import load_params_sections
-from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS, PairedFinger
-from ..sim.gripper import FINGER_NODE_SPECS
+from ..physics import (NODE_SPECS as CANTILEVER_NODE_SPECS, CantileverPlant, PairedFinger,
+                       PlantConfig)
+from ..sim.gripper import FINGER_NODE_SPECS, Finger
 
 __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
            'LOCKSTEP_TIMEOUT', 'MANAGED_ORDER']
@@ -44,7 +45,7 @@ LOCKSTEP_TIMEOUT = 10.0
 #: the controller node's own parameters that are not controller-design parameters
 _CONTROLLER_NODE_NAMES = ('clock_mode', 'sensor_timeout', 'diagnostics_rate', 'enabled',
                           'reference', 'reference_file', 'start_subscribers',
-                          'start_force_subscribers')
+                          'start_force_subscribers', 'start_grace')
 
 
 def config_path(name: str) -> str:
@@ -206,8 +207,6 @@ class GripperSetup:
     def validate(self) -> None:
         """Check the parameters as the nodes will (one InputError line), without building
         kernels (the parameter blocks only: this runs before any node starts)."""
-        from ..physics import PlantConfig
-        from ..sim.gripper import Finger
         # the finger first: the cantilever's paired_finger.* derive from its dynamics.*,
         # and a bad one must be named in the finger's file, not as a derived value
         finger_period = Finger.check(self.finger_params(), where=self.files['finger'][-1])
@@ -234,6 +233,13 @@ class GripperSetup:
         ns = self.namespace.strip('/')
         return f'/{ns}' if ns else ''
 
+    def warm_up_kernels(self) -> None:
+        """Load the cantilever's and the finger's compiled kernels in this process (the
+        first numba use of a process: ~0.6 s of CPU): before bringup forks its nodes,
+        once, instead of in each node at once on two cores."""
+        CantileverPlant.warm_up(self.cantilever_plant_params())
+        Finger.warm_up(self.finger_params())
+
     def topic(self, name: str) -> str:
         """``name`` resolved in the gripper's namespace (an absolute name stays)."""
         return name if name.startswith('/') else f'{self.ns}/{name}'
@@ -253,8 +259,8 @@ class GripperSetup:
         if node == 'cantilever':
             # the first sample waits for its listeners: force (controller, finger,
             # recorder), deflection (recorder, the controller's object matching), the
-            # finger's tip (finger, recorder, matching), /clock (the recorder): the nodes
-            # may start in any order
+            # finger's tip (finger, recorder, matching), /clock (recorder, controller):
+            # the nodes may start in any order
             over = PairedFinger.from_finger(self.params('finger'))
             over.update({'clock_mode': 'lockstep', 'lockstep_inputs': ['voltage', 'finger'],
                          'start_timeout': 120.0, 'duration': self.sim_duration(),
@@ -262,7 +268,9 @@ class GripperSetup:
                          'start_subscribers': 2 + rec,
                          'start_deflection_subscribers': rec + self.matching,
                          'start_finger_subscribers': 1 + rec + self.matching,
-                         'start_clock_subscribers': int(rec),
+                         # the recorder, and the controller's /clock watch (subscribed
+                         # from its start until samples flow)
+                         'start_clock_subscribers': int(rec) + 1,
                          'start_diagnostics_subscribers': 1 + rec})
         elif node == 'finger':
             over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
@@ -272,8 +280,9 @@ class GripperSetup:
                                         'force_reference'] if self.grasp
                                        else ['force', 'position'])
         elif node == 'controller':
+            # (no start grace: the cantilever's first sample awaits every listener)
             over = {'clock_mode': 'lockstep', 'start_subscribers': 1 + rec,
-                    'start_force_subscribers': 2 + rec}
+                    'start_force_subscribers': 2 + rec, 'start_grace': 0.0}
         elif node == 'orchestrator':
             over = dict(self.orchestrator or {})
         if self.managed and node in MANAGED_ORDER:
@@ -357,8 +366,7 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
     name, value) applied at their samples). ``script(k, sequencer)``, called before each
     sample instead, commands the grasps as an orchestrator would (in-process). Returns
     (result, sequencer or None)."""
-    from ..physics import CantileverPlant
-    from ..sim.gripper import Finger, run_gripper
+    from ..sim.gripper import run_gripper
     from ..control.grasp import GraspSequencer
     plant = CantileverPlant(setup.cantilever_plant_params())
     finger = Finger(setup.finger_params())
@@ -398,8 +406,7 @@ def grasp_on_object(stiffness: float, damping: float, mass: float, *, bank=None,
     from ..control.designer import design_in_process
     from ..control.grasp import GraspSequencer
     from ..control.object_matching import ObjectMatcher
-    from ..physics import CantileverPlant
-    from ..sim.gripper import Finger, run_gripper
+    from ..sim.gripper import run_gripper
     controller_over = {'grasp.analysis.frequencies': [0.0], 'grasp.force_setpoint': setpoint,
                        **dict(overrides or {})}
     setup = GripperSetup.default(object_preset='custom', overrides={

@@ -13,14 +13,19 @@ from typing import Any, Callable, Mapping
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..contract import DATA_QOS_DEPTH, PHASE_QOS_DEPTH
+from ..contract import DATA_QOS_DEPTH, OUTPUT_QOS_DEPTH, PHASE_QOS_DEPTH
 
-__all__ = ['DATA_QOS', 'PHASE_QOS', 'CdrTemplate', 'float64_from_cdr', 'force_from_cdr',
+__all__ = ['DATA_QOS', 'OUTPUT_QOS', 'PHASE_QOS', 'CdrTemplate', 'float64_from_cdr', 'force_from_cdr',
            'clock_from_cdr', 'wrench_stamped_from_cdr']
 
 #: QoS of the lockstep data topics (reliable, keep last 100), the same in every node
 DATA_QOS = QoSProfile(depth=DATA_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                       history=HistoryPolicy.KEEP_LAST)
+#: the writers of the lockstep outputs: the same, with a deep history (a recorder lagging
+#: by up to 1 s of samples loses none; lags of 10-100 samples lost /clock samples at a
+#: graph's start, measured, when its writer kept 10; of 0.3 s with 1000)
+OUTPUT_QOS = QoSProfile(depth=OUTPUT_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                        history=HistoryPolicy.KEEP_LAST)
 #: ``grasp/phase``: reliable, transient local (a late subscriber gets the current phase)
 PHASE_QOS = QoSProfile(depth=PHASE_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST,

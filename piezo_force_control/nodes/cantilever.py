@@ -66,7 +66,7 @@ from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
 from ._attributed import AttributedSubscription, attribution_available
 from ._drivers import DriverFilter
-from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr
+from ._wire import DATA_QOS, OUTPUT_QOS, CdrTemplate, float64_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
 __all__ = ['CantileverNode', 'main', 'CLOCK_MODES', 'LOCKSTEP_INPUTS']
@@ -136,7 +136,7 @@ class CantileverNode(ManagedNode):
                                     self._check_node_params)
         self.mode = self.params.mode
         self.plant = CantileverPlant.from_params(self.params.core, where=self.get_name())
-        _warm_up(self.params.core)
+        CantileverPlant.warm_up(self.params.core)   # (the node's own plant untouched)
         self.params.watch(self._reconfigure_plant, self._changed)
 
         self.inputs = {'voltage': _Input('voltage', 0.0),
@@ -167,10 +167,10 @@ class CantileverNode(ManagedNode):
         self._pack_clock = CdrTemplate(Clock(), {'sec': ('i', _set_clock_sec),
                                                  'nanosec': ('I', _set_clock_nanosec)}
                                        ).packer('sec', 'nanosec')
-        self.force_pub = self.create_publisher(WrenchStamped, contract.FORCE.name, DATA_QOS)
+        self.force_pub = self.create_publisher(WrenchStamped, contract.FORCE.name, OUTPUT_QOS)
         self.deflection_pub = self.create_publisher(Float64, contract.DEFLECTION.name,
-                                                    DATA_QOS)
-        self.clock_pub = (self.create_publisher(Clock, contract.CLOCK.name, 10)
+                                                    OUTPUT_QOS)
+        self.clock_pub = (self.create_publisher(Clock, contract.CLOCK.name, OUTPUT_QOS)
                           if self.mode == 'lockstep' else None)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray,
                                                      contract.DIAGNOSTICS.name, 10)
@@ -195,7 +195,7 @@ class CantileverNode(ManagedNode):
         self.finger_sub = self._command_subscription(finger_topic.name, self.finger_drivers,
                                                      self._on_finger, self._finger_filtered)
         self.finger_tip_pub = (self.create_publisher(Float64, contract.FINGER_POSITION.name,
-                                                     DATA_QOS) if self.paired else None)
+                                                     OUTPUT_QOS) if self.paired else None)
         self.tip_load_sub = self.create_subscription(Float64, contract.TIP_LOAD.name,
                                                      self._on_tip_load, DATA_QOS, raw=True)
 
@@ -527,15 +527,6 @@ class CantileverNode(ManagedNode):
             f'{c["voltage_received"]} received, {c["voltage_rejected"]} refused (NaN/inf), '
             f'{c["voltage_late"]} late, {c["voltage_missing"]} missing; real-time factor '
             f'{c["real_time_factor"]:.4g}')
-
-
-def _warm_up(plant_params: dict) -> None:
-    """Step a scratch plant of the same parameters once: the first call of each numba
-    kernel of the plant loads it from the cache (~10 ms), which must not hit the
-    lockstep's first sample (the node's own plant is untouched)."""
-    scratch = CantileverPlant.from_params(plant_params)
-    scratch.step(0.0, finger_position=0.0, tip_force=0.0)
-    scratch.measure()
 
 
 def main(args=None) -> int:

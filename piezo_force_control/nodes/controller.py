@@ -83,7 +83,7 @@ from ..errors import one_line
 from ._running import publish_final_diagnostics, run_node, run_nodes
 from ..control.designer import DesignResult, DesignWorker, design_in_process
 from ..control.design_cache import cached_design
-from .controller_loop import ControlLoop
+from .controller_loop import START_GRACE, ControlLoop
 from ._lifecycle import ManagedNode
 
 __all__ = ['ControllerNode', 'NODE_SPECS', 'RUNTIME_LIMITS', 'SCHEME_ENV', 'SCHEMES', 'main']
@@ -149,6 +149,11 @@ NODE_SPECS = (
               f'the plant start) is advertised only once {contract.FORCE} has this many '
               'subscribers on the graph (this node, a finger, a recorder), so that none '
               'misses sample 0', (_int_at_least(0),)),
+    ParamSpec('start_grace', START_GRACE, 's', f'lockstep: how long {contract.FORCE} must '
+              f'show its start_force_subscribers before {contract.VOLTAGE} is advertised '
+              '(the plant may start at once: this lets its writer match them first); 0 '
+              'where the plant itself awaits every listener (its start_subscribers, as '
+              'bringup sets them)', (non_negative, finite)),
 )
 NODE_NAMES = frozenset(spec.name for spec in NODE_SPECS)
 #: controller parameters applied without a new design (the runtime's limits)
@@ -229,6 +234,7 @@ class ControllerNode(ManagedNode):
             reference=self.node_params['reference'], enabled=self.node_params['enabled'],
             start_subscribers=self.node_params['start_subscribers'],
             start_force_subscribers=self.node_params['start_force_subscribers'],
+            start_grace=self.node_params['start_grace'],
             sequencer=self.sequencer, notify=self._diag_event.set, context=self.context,
             matcher=self.matcher)
         self.loop.reference_table = reference_table

@@ -49,17 +49,14 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
 
-from ._wire import (DATA_QOS, PHASE_QOS, CdrTemplate, clock_from_cdr, float64_from_cdr,
-                    force_from_cdr)
+from ._wire import (DATA_QOS, OUTPUT_QOS, PHASE_QOS, CdrTemplate, clock_from_cdr,
+                    float64_from_cdr, force_from_cdr)
 from ._running import make_executor
 
 __all__ = ['ControlLoop', 'VOLTAGE_QOS', 'SENSOR_STATES']
-#: the outputs (cantilever/voltage, the grasp references): a deep writer history, so that
-#: a recorder or monitor lagging by up to 10000 samples (1 s at 10 kHz; lags of 0.3 s
-#: lost samples with 1000 on this loaded machine, measured) loses nothing; KEEP_LAST, so
-#: a slow reader never blocks the loop
-VOLTAGE_QOS = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
-                         history=HistoryPolicy.KEEP_LAST)
+#: the outputs (cantilever/voltage, the grasp references): the lockstep outputs' deep
+#: writer history (:data:`~piezo_force_control.nodes._wire.OUTPUT_QOS`)
+VOLTAGE_QOS = OUTPUT_QOS
 REFERENCE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST)
 #: sensor states: no sample yet, valid, non-finite (last voltage held), timed out (safe)
@@ -93,12 +90,13 @@ def _json_value(value):
 @dataclass(slots=True)
 class _StartGate:
     """Lockstep start: ``cantilever/voltage`` is advertised once the force publisher is
-    matched and ``force_subscribers`` force subscribers are in the graph (for
-    :data:`START_GRACE`); the first answer waits for ``subscribers`` matched readers of
+    matched and ``force_subscribers`` force subscribers are in the graph (for ``grace``
+    s, :data:`START_GRACE` by default); the first answer waits for ``subscribers`` matched readers of
     each output (``matched``: how many it had)."""
 
     subscribers: int
     force_subscribers: int
+    grace: float = 0.5                   #: s, START_GRACE or the node's start_grace
     ready_since: float | None = None     #: monotonic s since the force side is ready
     timer: Any = None                    #: the 5 ms check, until cantilever/voltage is up
     matched: int = -1
@@ -109,7 +107,7 @@ class _ClockWatch:
     """Lockstep: ``/clock`` is subscribed only while the force samples stop."""
 
     sub: Any = None
-    subscriptions: int = 0               #: times /clock was subscribed (silent sensor)
+    subscriptions: int = 0               #: times /clock was subscribed (start, silent sensor)
     answer_sample: int = 0               #: samples when a tick was last answered on /clock
     seen_samples: int = -1               #: samples at the previous check
     needed_from: int = 0                 #: samples when /clock was last needed
@@ -222,7 +220,10 @@ class ControlLoop(Node):
         Called (from the loop thread) on a change worth a diagnostics message.
     start_force_subscribers : int
         Lockstep: ``cantilever/voltage`` (which lets the plant start) is advertised only
-        once ``cantilever/force`` has this many subscribers on the graph.
+        once ``cantilever/force`` has this many subscribers on the graph ...
+    start_grace : float
+        ... for this long, s (:data:`START_GRACE`; 0 where the plant awaits every
+        listener itself).
     sequencer : GraspSequencer, optional
         The grasp script (:mod:`piezo_force_control.control.grasp`): one step per force
         sample gives the set-point, the finger's reference and hold/regulate, as
@@ -234,7 +235,8 @@ class ControlLoop(Node):
     def __init__(self, *, name: str, namespace: str, topics: dict, controller, mode: str,
                  sensor_timeout: float, reference: float, enabled: bool,
                  start_subscribers: int, notify: Callable[[], None], context=None,
-                 start_force_subscribers: int = 0, sequencer=None, matcher=None):
+                 start_force_subscribers: int = 0, start_grace: float = START_GRACE,
+                 sequencer=None, matcher=None):
         super().__init__(name, namespace=namespace, context=context,
                          use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
@@ -255,7 +257,8 @@ class ControlLoop(Node):
         self._commands: deque = deque()
         self._init_counters()
         self._init_sample_state(controller)
-        self.gate = _StartGate(int(start_subscribers), int(start_force_subscribers))
+        self.gate = _StartGate(int(start_subscribers), int(start_force_subscribers),
+                               float(start_grace))
         self.clock_watch = _ClockWatch()
         self.grasp = _GraspOutputs(sequencer)
         self.figures = _Timing()
@@ -344,6 +347,11 @@ class ControlLoop(Node):
         if self.mode == 'lockstep':
             self.gate.timer = self.create_timer(0.005, self._check_force_matched,
                                                 clock=steady)
+            # no force sample yet: /clock watched from the start (not only from the
+            # watch's first check), so that a plant counting its /clock listeners
+            # (start_clock_subscribers) counts this one always, and not in a recorder's
+            # place (a plant that started on it lost the recorder's first ticks)
+            self._subscribe_clock()
             self.clock_watch.timer = self.create_timer(CLOCK_WATCH_PERIOD, self._watch_clock,
                                                        clock=steady)
         else:
@@ -417,7 +425,7 @@ class ControlLoop(Node):
         now = time.monotonic()
         if gate.ready_since is None:
             gate.ready_since = now
-        if now - gate.ready_since >= START_GRACE:
+        if now - gate.ready_since >= gate.grace:
             self._create_voltage_pub()
             gate.timer.cancel()
             self.destroy_timer(gate.timer)
@@ -758,9 +766,7 @@ class ControlLoop(Node):
         watch = self.clock_watch
         if watch.sub is None:
             if samples == watch.seen_samples:
-                watch.sub = self.create_subscription(
-                    ClockMsg, self.topics['clock'], self._on_clock, DATA_QOS, raw=True)
-                watch.subscriptions += 1
+                self._subscribe_clock()
         elif self.sensor_state == 'ok' and \
                 samples - max(watch.answer_sample, watch.needed_from) >= \
                 CLOCK_UNWATCH_SAMPLES:
@@ -769,6 +775,11 @@ class ControlLoop(Node):
         if watch.sub is not None and samples == watch.seen_samples:
             watch.needed_from = samples
         watch.seen_samples = samples
+
+    def _subscribe_clock(self) -> None:
+        self.clock_watch.sub = self.create_subscription(
+            ClockMsg, self.topics['clock'], self._on_clock, DATA_QOS, raw=True)
+        self.clock_watch.subscriptions += 1
 
     def _track_sensor(self, stamp: int, fx: float) -> None:
         """Disabled: keep the sensor status current, drive nothing."""

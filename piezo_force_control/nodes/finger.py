@@ -55,7 +55,7 @@ from ..errors import InputError
 from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
 from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
-from ._wire import DATA_QOS, CdrTemplate, float64_from_cdr, force_from_cdr
+from ._wire import DATA_QOS, OUTPUT_QOS, CdrTemplate, float64_from_cdr, force_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
 __all__ = ['FingerNode', 'main', 'LOCKSTEP_INPUTS', 'CLOCK_MODES']
@@ -104,7 +104,7 @@ class FingerNode(ManagedNode):
                                     self._check_node_params)
         self.mode = self.params.mode
         self.finger = Finger(self.params.core, where=self.get_name())
-        _warm_up(self.params.core)
+        Finger.warm_up(self.params.core)          # (the node's own finger untouched)
         self.params.watch(self._reconfigure_finger, self._changed)
 
         reference = self.params.node['reference']
@@ -129,7 +129,7 @@ class FingerNode(ManagedNode):
 
         self._pack = CdrTemplate(Float64(), {'data': ('d', _set_data)}).packer('data')
         self.actuation_pub = self.create_publisher(Float64, contract.FINGER_ACTUATION.name,
-                                                   DATA_QOS)
+                                                   OUTPUT_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray,
                                                      contract.DIAGNOSTICS.name, 10)
         self.force_sub = self.create_subscription(WrenchStamped, contract.FORCE.name,
@@ -409,13 +409,6 @@ class FingerNode(ManagedNode):
             f'{c["run_wall_s"]:.6f} s wall from the first force sample; forces '
             f'{c["force_received"]} received, stamp mismatches {c["stamp_mismatch"]}, '
             f'references missing {missing}')
-
-
-def _warm_up(finger_params: dict) -> None:
-    """Step a scratch finger of the same parameters once: the first call of each numba
-    kernel of its plant loads it from the cache (~10 ms), which must not hit the
-    lockstep's first sample (the node's own finger is untouched)."""
-    Finger(finger_params).step(0.0, 0.0, 0.0, 0.0)   # (tip, reference, force, set-point)
 
 
 def main(args=None) -> int:

@@ -401,6 +401,16 @@ class CantileverPlant:
         return cls(params, seed=seed, where=where)
 
     @classmethod
+    def warm_up(cls, params: Mapping[str, Any] | None = None) -> None:
+        """Step a scratch plant of ``params`` once: the first call of each numba kernel
+        loads it from the cache (~10 ms a kernel; the first of a process also sets numba
+        up, ~0.6 s), which must not hit a lockstep's first sample. bringup does it before
+        it forks its nodes, so that each starts with them loaded."""
+        scratch = cls(params)
+        scratch.step(0.0, finger_position=0.0, tip_force=0.0)
+        scratch.measure()
+
+    @classmethod
     def from_file(cls, path, node: str = 'cantilever', overrides: Mapping | None = None,
                   seed: int | None = None) -> 'CantileverPlant':
         """Plant from a params file's ``node`` section (node-only entries ignored)."""

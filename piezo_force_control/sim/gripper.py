@@ -155,6 +155,12 @@ class Finger:
                                  f'force cantilever (one mode, sensed at t_k); must be {off}')
 
     @classmethod
+    def warm_up(cls, params: Mapping[str, Any] | None = None) -> None:
+        """Step a scratch finger of ``params`` once: loads the numba kernels of its
+        plant (see :meth:`CantileverPlant.warm_up`)."""
+        cls(params).step(0.0, 0.0, 0.0, 0.0)        # (tip, reference, force, set-point)
+
+    @classmethod
     def parameter_specs(cls) -> list[ParamSpec]:
         return finger_parameter_specs()
 

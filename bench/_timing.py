@@ -22,6 +22,12 @@ def median_time(fn: Callable[[], object], repeat: int = 5, warmup: int = 1) -> d
             'runs': repeat}
 
 
+def median_of(runs: list[dict], key: str) -> float:
+    """Median of ``key`` over the runs that have it (NaN if none do)."""
+    values = [run[key] for run in runs if run.get(key) is not None]
+    return statistics.median(values) if values else float('nan')
+
+
 def peak_rss_mb(code: str) -> float:
     """Peak resident memory (MB) of a fresh Python running ``code`` (its own process, so
     the number is not polluted by the caller's allocations). Read from VmHWM: ru_maxrss

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import statistics
 import sys
 import tempfile
 import time
@@ -142,6 +141,7 @@ def demo_command(work: str) -> dict:
 def run(quick: bool = False) -> dict:
     """Ceilings and graph rates, alternated ``repeats`` times; medians compared."""
     from bench.bench_ros import one_process, two_process
+    from bench._timing import median_of
     from bench.bench_skeleton import QUICK_STEPS, STEPS, skeleton_rate
     round_trips = 1000 if quick else 3000
     skeleton_steps = QUICK_STEPS if quick else STEPS
@@ -164,8 +164,7 @@ def run(quick: bool = False) -> dict:
                                             skeleton_steps))
 
     def median(name: str, key: str) -> float:
-        values = [r[key] for r in runs[name] if r.get(key) is not None]
-        return statistics.median(values) if values else float('nan')
+        return median_of(runs[name], key)
 
     two = median('ceiling_two_process', 'round_trips_per_s')
     one = median('ceiling_one_process', 'round_trips_per_s')

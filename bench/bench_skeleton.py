@@ -56,7 +56,6 @@ import os
 import re
 import shutil
 import signal
-import statistics
 import struct
 import sys
 import tempfile
@@ -708,6 +707,7 @@ def skeleton_rate(work: str, composed: bool, listener: bool, name: str,
 def run(quick: bool = False) -> dict:
     """The skeleton's four variants and the ping-pong ceilings, alternated ``repeats``
     times (the machine is shared); medians of the repeats compared."""
+    from bench._timing import median_of
     from bench.bench_ros import one_process, two_process
     steps = QUICK_STEPS if quick else STEPS
     round_trips = 1000 if quick else 3000
@@ -724,8 +724,7 @@ def run(quick: bool = False) -> dict:
         runs['ceiling_one_process'].append(one_process('events', round_trips))
 
     def median(name: str, key: str) -> float:
-        values = [r[key] for r in runs[name] if r.get(key) is not None]
-        return statistics.median(values) if values else float('nan')
+        return median_of(runs[name], key)
 
     two = median('ceiling_two_process', 'round_trips_per_s')
     one = median('ceiling_one_process', 'round_trips_per_s')

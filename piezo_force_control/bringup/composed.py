@@ -135,7 +135,8 @@ class GraphProbe:
         self._lifecycle_clients: dict[str, object] = {}
 
     def topic(self, name: str) -> str:
-        return name if name.startswith('/') else f'{self.namespace}/{name}'
+        """``name`` resolved in the gripper's namespace (an absolute name stays)."""
+        return contract.absolute(name, self.namespace)
 
     def counts(self, topic: str) -> tuple[int, int]:
         """(publishers, subscribers) of ``topic`` in the graph now."""

@@ -38,8 +38,6 @@ from typing import Mapping, Sequence
 
 __all__ = ['ForkedProcess', 'entry_point', 'can_fork']
 
-#: exit code of a child whose entry point could not even be called
-_EXIT_START_FAILED = 70
 _PR_SET_NAME = 15
 
 
@@ -160,7 +158,6 @@ def _child(entry: str, argv: list[str], env: dict[str, str], stdout: int, stderr
            cwd: str | None) -> None:
     """The forked child: become the executable's process, import and call its entry
     point, ``_exit``."""
-    code = _EXIT_START_FAILED
     try:
         os.setsid()
         devnull = os.open(os.devnull, os.O_RDONLY)

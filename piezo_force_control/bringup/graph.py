@@ -278,7 +278,7 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
     spec = {'nodes': [{'kind': n, 'args': setup.ros_args(n)} for n in setup.nodes()],
             # commanded: 'done' is one grasp's end, the next may come (the run ends when
             # bringup stops it)
-            'phase_topic': (setup.topic(contract.GRASP_PHASE.name)
+            'phase_topic': (contract.absolute(contract.GRASP_PHASE, setup.ns)
                             if setup.grasp and not setup.commanded else None)}
     spec_path = os.path.join(run.log_dir, 'composed.json')
     with open(spec_path, 'w', encoding='utf-8') as stream:

@@ -240,10 +240,6 @@ class GripperSetup:
         CantileverPlant.warm_up(self.cantilever_plant_params())
         Finger.warm_up(self.finger_params())
 
-    def topic(self, name: str) -> str:
-        """``name`` resolved in the gripper's namespace (an absolute name stays)."""
-        return name if name.startswith('/') else f'{self.ns}/{name}'
-
     def clock_topic(self) -> str:
         clock = contract.CLOCK.name
         return f'{self.ns}{clock}' if self.ns else clock

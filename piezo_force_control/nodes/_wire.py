@@ -15,8 +15,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..contract import DATA_QOS_DEPTH, OUTPUT_QOS_DEPTH, PHASE_QOS_DEPTH
 
-__all__ = ['DATA_QOS', 'OUTPUT_QOS', 'PHASE_QOS', 'CdrTemplate', 'float64_from_cdr', 'force_from_cdr',
-           'clock_from_cdr', 'wrench_stamped_from_cdr']
+__all__ = ['DATA_QOS', 'OUTPUT_QOS', 'PHASE_QOS', 'CdrTemplate', 'float64_from_cdr',
+           'force_from_cdr', 'clock_from_cdr', 'wrench_stamped_from_cdr']
 
 #: QoS of the lockstep data topics (reliable, keep last 100), the same in every node
 DATA_QOS = QoSProfile(depth=DATA_QOS_DEPTH, reliability=ReliabilityPolicy.RELIABLE,

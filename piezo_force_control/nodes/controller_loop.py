@@ -53,10 +53,7 @@ from ._wire import (DATA_QOS, OUTPUT_QOS, PHASE_QOS, CdrTemplate, clock_from_cdr
                     float64_from_cdr, force_from_cdr)
 from ._running import make_executor
 
-__all__ = ['ControlLoop', 'VOLTAGE_QOS', 'SENSOR_STATES']
-#: the outputs (cantilever/voltage, the grasp references): the lockstep outputs' deep
-#: writer history (:data:`~piezo_force_control.nodes._wire.OUTPUT_QOS`)
-VOLTAGE_QOS = OUTPUT_QOS
+__all__ = ['ControlLoop', 'SENSOR_STATES']
 REFERENCE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST)
 #: sensor states: no sample yet, valid, non-finite (last voltage held), timed out (safe)
@@ -91,12 +88,12 @@ def _json_value(value):
 class _StartGate:
     """Lockstep start: ``cantilever/voltage`` is advertised once the force publisher is
     matched and ``force_subscribers`` force subscribers are in the graph (for ``grace``
-    s, :data:`START_GRACE` by default); the first answer waits for ``subscribers`` matched readers of
-    each output (``matched``: how many it had)."""
+    s); the first answer waits for ``subscribers`` matched readers of each output
+    (``matched``: how many it had)."""
 
     subscribers: int
     force_subscribers: int
-    grace: float = 0.5                   #: s, START_GRACE or the node's start_grace
+    grace: float = START_GRACE           #: s (the node's start_grace)
     ready_since: float | None = None     #: monotonic s since the force side is ready
     timer: Any = None                    #: the 5 ms check, until cantilever/voltage is up
     matched: int = -1
@@ -327,9 +324,9 @@ class ControlLoop(Node):
         grasp = self.grasp
         if grasp.sequencer is not None:
             grasp.reference_pub = self.create_publisher(Float64, self.topics['reference'],
-                                                        VOLTAGE_QOS)
+                                                        OUTPUT_QOS)
             grasp.finger_pub = self.create_publisher(
-                Float64, self.topics['finger_reference'], VOLTAGE_QOS)
+                Float64, self.topics['finger_reference'], OUTPUT_QOS)
             grasp.phase_pub = self.create_publisher(String, self.topics['phase'], PHASE_QOS)
             grasp.result_pub = self.create_publisher(String, self.topics['result'], PHASE_QOS)
             grasp.finger_reference = grasp.sequencer.finger_reference
@@ -412,7 +409,7 @@ class ControlLoop(Node):
     def _create_voltage_pub(self) -> None:
         if self.voltage_pub is None:
             self.voltage_pub = self.create_publisher(Float64, self.topics['voltage'],
-                                                     VOLTAGE_QOS)
+                                                     OUTPUT_QOS)
 
     def _check_force_matched(self) -> None:
         gate = self.gate

@@ -157,9 +157,9 @@ def test_node_parameters_limits_redesign_and_refusals(context):
         assert node.loop.running and node.loop.reference == 4e-3
         worker_pid = node.worker.pid
         ctrl = node.controller
-        # limits: no re-design, swapped at the next sample
+        # limits: no re-design and no swap, in force at once
         (ok,) = node.set_parameters([Parameter('max_force', value=5e-3)])
-        assert ok.successful and ctrl.swap_pending
+        assert ok.successful and not ctrl.swap_pending and ctrl.max_force == 5e-3
         assert node.last_retune.startswith('accepted (max_force): limits')
         # refused: fixed, invalid, cross-field; every refusal counted, nothing changed
         results = node.set_parameters([Parameter('clock_mode', value='wall'),

@@ -304,7 +304,18 @@ class GraspSequencer:
         return press if press > self.threshold else 0.0
 
     def _new_grasp(self) -> None:
-        """The per-grasp state, at the start of each (commanded) grasp."""
+        """The per-grasp state, at the start of each (commanded) grasp.
+
+        Each grasp starts at the set-point asked: the last ``setpoint`` command's, else
+        ``force_setpoint`` (what the parameters read back), not one the previous grasp
+        ended on (lowered by the object matcher, which says so in ``setpoint_lowered``:
+        (asked, kept) N and ``setpoint_note``, or a release during a set-point ramp)."""
+        asked = [value for _, name, value in self.commands if name == 'setpoint']
+        self.setpoint = asked[-1] if asked else self.p['force_setpoint']
+        #: None, or (asked, kept) N: this grasp's set-point lowered (see setpoint_note)
+        self.setpoint_lowered: tuple[float, float] | None = None
+        #: why this grasp's set-point was lowered ('' when it was not)
+        self.setpoint_note = ''
         self._above = 0
         self._pressed = 0                 # consecutive samples at the touch force
         self._below = 0
@@ -427,10 +438,18 @@ class GraspSequencer:
         return on_step
 
     def _result(self, outcome: str, **extra: Any) -> None:
-        """Append this grasp's ``outcome`` (reached, released, aborted) to :attr:`results`."""
+        """Append this grasp's ``outcome`` (reached, released, aborted) to :attr:`results`:
+        ``setpoint_n`` the set-point held, ``setpoint_requested_n`` the one asked and
+        ``setpoint_note`` why they differ ('' when they do not), ``max_force_n``, the
+        peak, the contact and step samples, and the step figures once reached."""
+        lowered = self.setpoint_lowered
         out: dict[str, Any] = {'grasp': self.grasps, 'outcome': outcome,
                                'sample': self.k, 't_s': self.k * self.T,
-                               'setpoint_n': self.setpoint, 'max_force_n': self.max_force,
+                               'setpoint_n': self.setpoint,
+                               'setpoint_requested_n': (lowered[0] if lowered is not None
+                                                        else self.setpoint),
+                               'setpoint_note': self.setpoint_note,
+                               'max_force_n': self.max_force,
                                'peak_force_n': self.peak_force,
                                'contact_sample': self.contact_sample,
                                'step_sample': self.step_sample}

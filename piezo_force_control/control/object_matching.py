@@ -15,8 +15,16 @@ on a soft object the loop gain falls to sp/(se + sp) and the squeeze slows (20+ 
    object, the first millinewtons of the squeeze can), the set-point is checked against
    what the amplifier can reach on that object (:func:`~.object_estimate.feasible_force`;
    an infeasible one is lowered to the largest safe force, with the voltage it would have
-   needed in :attr:`ObjectMatcher.reason`), and the bank's design for that object takes
-   over bumplessly (:meth:`~.runtime.ForceController.swap`).
+   needed in the decision's ``reason``, and said on the sequencer: ``setpoint_lowered``
+   (asked, kept; N) and ``setpoint_note``, which its results carry), and the bank's design
+   for that object takes over bumplessly (:meth:`~.runtime.ForceController.swap`).
+
+A swap carries matrices only: the bank's designs run under the limits in force in the
+controller when they are applied (``voltage_max`` for the feasibility too is the
+controller's at the decision, not the bank's). After a re-design of the controller
+(:meth:`ObjectMatchedBank.retarget`) the bank's object designs belong to the old
+parameters: until a bank is designed for the new ones, every grasp runs the new fixed
+design, and the decisions say so.
 """
 from __future__ import annotations
 
@@ -66,6 +74,8 @@ class ObjectMatchedBank:
         self.cache_path = design_cache.cache_path(
             'object_bank', self.params, [repr(float(k)) for k in self.stiffness], cache_dir)
         self.from_cache = False
+        #: why the object designs are not used ('' when they are)
+        self.stale = ''
         designs = design_cache.load(self.cache_path)
         if designs is None:
             designs = self._design()
@@ -83,9 +93,17 @@ class ObjectMatchedBank:
                                             f'object bank ({k:.4g} N/m)')
                           for k in self.stiffness]
 
+    def retarget(self, params: Mapping[str, Any], fixed, reason: str) -> None:
+        """The controller was re-designed: ``fixed`` (its DesignResult, of ``params``)
+        becomes the fixed design; the object designs, posed with the old parameters, are
+        not used any more (``reason`` says why in each decision)."""
+        self.params = dict(params)
+        self.fixed = fixed
+        self.stale = reason
+
     def select(self, stiffness: float):
         """(design stiffness N/m or None for the fixed design, DesignResult) nearest in log."""
-        if not stiffness < self.rigid_above:
+        if self.stale or not stiffness < self.rigid_above:
             return None, self.fixed
         i = int(np.argmin(np.abs(np.log(self.stiffness) - math.log(max(stiffness, 1e-9)))))
         return float(self.stiffness[i]), self.designs[i]
@@ -101,7 +119,7 @@ class ObjectMatchedBank:
         design overshot by 0.62 %, the 6 400 N/m one by 0.11 %, the fixed one by 0.01 %.
         Rounding toward stiffer costs speed only (slower, never an overshoot)."""
         upper = estimate.stiffness_bounds[1]
-        if not upper < self.rigid_above:
+        if self.stale or not upper < self.rigid_above:
             return None, self.fixed
         i = int(np.searchsorted(self.stiffness, upper * (1 - 1e-9)))
         # a design that missed its weights (gamma above the specs' design_margin: the
@@ -264,7 +282,8 @@ class ObjectMatcher:
             self._step_voltage = float(controller.voltage)
         ke = estimate.stiffness
         alpha_o, alpha_e, sp = p['model.alpha_o'], p['model.alpha_e'], p['model.sp']
-        available = float(p['voltage_max']) - self._step_voltage
+        # the voltage limit in force now (a retune since the bank was designed included)
+        available = float(controller.voltage_max) - self._step_voltage
         asked = sequencer.setpoint
         needed = required_voltage(asked, ke, alpha_o - alpha_e, sp)
         # feasible: the amplifier's swing reaches the set-point even at the gain's low
@@ -287,8 +306,13 @@ class ObjectMatcher:
                 # (2.5 % measured at 200 N/m): the fixed, slower design finishes the squeeze
                 design_ke, how = None, 'with the fixed design'
             reason = (f'set-point {asked * 1e3:.3g} mN needs {needed:.0f} V of swing on this '
-                      f'object (ke ~ {ke:.3g} N/m, {where}), {available:.0f} V left: holding '
+                      f'object (ke ~ {ke:.3g} N/m, {where}), {available:.0f} V left '
+                      f'(voltage_max {controller.voltage_max:g} V): holding '
                       f'{reachable * 1e3:.3g} mN {how}')
+            sequencer.setpoint_lowered = (asked, reachable)
+            sequencer.setpoint_note = reason
+        if self.bank.stale:
+            reason = '; '.join(r for r in (reason, self.bank.stale) if r)
         if design_ke is not None:
             controller.swap(design.controller())
         self.decision = MatchDecision(k, estimate, design_ke, sequencer.setpoint, needed,

@@ -25,6 +25,13 @@ the voltage neither jumps at the swap nor drifts right after it. A swap requeste
 another thread (a synthesis finished off the control path) takes effect at the next
 :meth:`step`.
 
+Limits are not part of a swap: :meth:`ForceController.set_limits` (voltage, reference,
+safe voltage) and :meth:`ForceController.set_antiwindup` may be called from any thread and
+are in force from the next sample, whatever the controller does then (step, hold, trip,
+a swap pending); a swap only replaces the matrices, and the new matrices run under the
+limits in force when the swap is applied (their anti-windup gain is recomputed for the
+running anti-windup bandwidth if theirs differs).
+
 A non-finite force sample never enters the state: the controller holds the last voltage
 and counts it (``invalid_samples``); :meth:`hold` applies a chosen voltage (e.g. the safe
 voltage after a sensor time-out) and the next valid sample resumes bumplessly.
@@ -225,6 +232,7 @@ class _Matrices:
         self.D = D
         self.dt = float(dt)
         self.n = n
+        self.bandwidth = float(bandwidth_hz)
         self.L = np.ascontiguousarray(antiwindup_gain(self.A, self.C, dt, bandwidth_hz))
         M = np.zeros((n + 1, n + 2))
         M[:n, :n] = self.A
@@ -233,6 +241,12 @@ class _Matrices:
         M[n, :n] = self.C
         M[n, n] = self.D
         self.M = M
+
+    def with_bandwidth(self, bandwidth_hz: float) -> '_Matrices':
+        """These matrices with the anti-windup gain of ``bandwidth_hz`` (self if equal)."""
+        if float(bandwidth_hz) == self.bandwidth:
+            return self
+        return _Matrices(self.A, self.B, self.C, self.D, self.dt, bandwidth_hz)
 
 
 class ForceController:
@@ -268,6 +282,12 @@ class ForceController:
         self._M = self._m.M
         self._x = np.zeros(2 * self._m.n)
         self._p = np.zeros(P_SIZE)
+        self._swap_lock = threading.Lock()      # pending swap, limits, the slow flag
+        self.trip: dict[str, Any] | None = None
+        self.trip_armed = False
+        self._trip_level = math.inf             # N; -1 once tripped (every sample holds)
+        #: limit changes made (:meth:`set_limits`, :meth:`set_antiwindup`)
+        self.limit_changes = -1                 # the constructor's own set_limits: 0
         self.antiwindup = bool(antiwindup)
         self.set_limits(voltage_min, voltage_max, reference_min, max_force, safe_voltage)
         if backend == 'auto':
@@ -278,17 +298,14 @@ class ForceController:
             raise ValueError(f"backend must be 'auto', 'numba' or 'python', got {backend!r}")
         self.backend = backend
         self._kernel = _step_numba if backend == 'numba' else _step_python
-        self._pending: tuple | None = None      # (matrices, name, limits or None)
-        self._swap_lock = threading.Lock()
+        self._pending: tuple | None = None      # (matrices, name)
         self._init_target: float | None = None  # bumpless (re)initialization pending
         self._slow = False                      # next step takes the slow path
         self.invalid_samples = 0                # non-finite force samples seen
         self.holding = False
         self.swaps = 0
-        #: None, or why the controller tripped: ``reason``, ``force_N``, ``sample``
-        self.trip: dict[str, Any] | None = None
-        self.trip_armed = False
-        self._trip_level = math.inf             # N; -1 once tripped (every sample holds)
+        #: ``trip`` is None, or why the controller tripped: ``reason``, ``force_N``,
+        #: ``sample``
 
     # --- status (kept in the kernel's vector) ---------------------------------------
     @property
@@ -360,46 +377,116 @@ class ForceController:
     # --- configuration -------------------------------------------------------------
     def set_limits(self, voltage_min: float, voltage_max: float, reference_min: float,
                    max_force: float, safe_voltage: float | None = None) -> None:
-        """Change the voltage and reference limits (takes effect at the next step)."""
+        """Change the voltage (V) and reference (N) limits and the safe voltage (V).
+
+        Safe from any thread: in force from the next sample on (step, hold, a trip,
+        with or without a swap pending), never carried by a swap. The safe voltage is
+        clamped into [voltage_min, voltage_max] (None: the current one, clamped).
+
+        Raises
+        ------
+        ValueError
+            A non-finite limit, voltage_max <= voltage_min or max_force <= reference_min
+            (nothing changes).
+        """
         values = [voltage_min, voltage_max, reference_min, max_force]
+        if safe_voltage is not None:
+            values.append(safe_voltage)
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
             raise ValueError('limits must be finite numbers')
         if voltage_max <= voltage_min:
             raise ValueError('voltage_max must be > voltage_min')
         if max_force <= reference_min:
             raise ValueError('max_force must be > reference_min')
-        self.voltage_min, self.voltage_max = float(voltage_min), float(voltage_max)
-        self.reference_min, self.max_force = float(reference_min), float(max_force)
-        self._p[P_VMIN], self._p[P_VMAX] = self.voltage_min, self.voltage_max
-        self._p[P_RMIN], self._p[P_RMAX] = self.reference_min, self.max_force
-        if safe_voltage is not None:
-            self.safe_voltage = float(min(max(safe_voltage, voltage_min), voltage_max))
-        if getattr(self, 'trip', None) is None:
-            self._trip_level = self.max_force if getattr(self, 'trip_armed', False) else math.inf
+        vmin, vmax = float(voltage_min), float(voltage_max)
+        rmin, fmax = float(reference_min), float(max_force)
+        safe = getattr(self, 'safe_voltage', 0.0) if safe_voltage is None else safe_voltage
+        safe = float(min(max(safe, vmin), vmax))
+        with self._swap_lock:
+            # one slice store and one attribute store each (atomic for the loop thread:
+            # the numba kernel holds the GIL, hold() reads the tuple once)
+            self._p[P_VMIN:P_RMAX + 1] = (vmin, vmax, rmin, fmax)
+            self._limits = (vmin, vmax, rmin, fmax, safe)
+            if self.trip is None:
+                self._trip_level = fmax if self.trip_armed else math.inf
+            self.limit_changes += 1
+
+    @property
+    def voltage_min(self) -> float:
+        """Lowest voltage applied (V)."""
+        return self._limits[0]
+
+    @property
+    def voltage_max(self) -> float:
+        """Highest voltage applied (V)."""
+        return self._limits[1]
+
+    @property
+    def reference_min(self) -> float:
+        """Lowest reference accepted (N)."""
+        return self._limits[2]
+
+    @property
+    def max_force(self) -> float:
+        """Highest reference accepted and the safety envelope's trip level (N)."""
+        return self._limits[3]
+
+    @property
+    def safe_voltage(self) -> float:
+        """Voltage of :meth:`hold` without an argument and of a trip (V)."""
+        return self._limits[4]
+
+    @property
+    def limits(self) -> dict[str, float]:
+        """The limits in force: ``voltage_min``, ``voltage_max`` (V), ``reference_min``,
+        ``max_force`` (N), ``safe_voltage`` (V)."""
+        return dict(zip(('voltage_min', 'voltage_max', 'reference_min', 'max_force',
+                         'safe_voltage'), self._limits))
+
+    def set_antiwindup(self, enabled: bool, bandwidth_hz: float | None = None) -> None:
+        """Anti-windup on or off and its bandwidth (Hz), from any thread: in force from
+        the next sample (a new bandwidth re-places the gain of the running matrices,
+        and of a pending swap's, through a bumpless swap of the same matrices)."""
+        if bandwidth_hz is not None:
+            bw = float(bandwidth_hz)
+            if not (bw > 0 and math.isfinite(bw)):
+                raise ValueError(f'antiwindup bandwidth must be > 0 Hz, got {bandwidth_hz!r}')
+            if bw != self.antiwindup_bandwidth:
+                with self._swap_lock:
+                    self.antiwindup_bandwidth = bw
+                    pending = self._pending
+                    matrices, name = pending if pending is not None else (self._m, self.name)
+                    self._pending = (matrices.with_bandwidth(bw), name)
+                    self._slow = True
+        self.antiwindup = bool(enabled)
+        self.limit_changes += 1
 
     # --- the safety envelope --------------------------------------------------------
     def arm_trip(self, armed: bool = True) -> None:
         """Trip (latched, see the module docstring) when ``|force_measured| > max_force``."""
-        self.trip_armed = bool(armed)
-        if self.trip is None:
-            self._trip_level = self.max_force if armed else math.inf
+        with self._swap_lock:
+            self.trip_armed = bool(armed)
+            if self.trip is None:
+                self._trip_level = self.max_force if armed else math.inf
 
     def clear_trip(self) -> bool:
         """Regulate again (bumplessly from the safe voltage held); False if not tripped."""
         if self.trip is None:
             return False
-        self.trip = None
-        self._trip_level = self.max_force if self.trip_armed else math.inf
+        with self._swap_lock:
+            self.trip = None
+            self._trip_level = self.max_force if self.trip_armed else math.inf
         return True
 
     def _tripped_step(self, force_measured: float) -> float:
         """A sample beyond the envelope (or after the trip): the safe voltage."""
         if self.trip is None:
-            self.trip = {'reason': f'|force| {abs(force_measured):.6g} N > max_force '
-                                   f'{self.max_force:.6g} N: safe_voltage '
-                                   f'{self.safe_voltage:g} V held',
-                         'force_N': float(force_measured), 'sample': self.n_steps}
-            self._trip_level = -1.0
+            with self._swap_lock:
+                self.trip = {'reason': f'|force| {abs(force_measured):.6g} N > max_force '
+                                       f'{self.max_force:.6g} N: safe_voltage '
+                                       f'{self.safe_voltage:g} V held',
+                             'force_N': float(force_measured), 'sample': self.n_steps}
+                self._trip_level = -1.0
         return self.hold()
 
     @property
@@ -468,7 +555,8 @@ class ForceController:
             self._x[:m.n] = bumpless_state(m.A, m.B, m.C, m.D, e, self._init_target)
             self._init_target = None
         self.holding = False
-        self._slow = self._pending is not None
+        with self._swap_lock:          # a swap requested meanwhile keeps the slow path
+            self._slow = self._pending is not None
         return self._kernel(self._m.M, self._x, self._p, y, r)
 
     def _invalid(self) -> float:
@@ -481,8 +569,9 @@ class ForceController:
         The state is not updated; the next valid :meth:`step` resumes bumplessly from the
         held voltage.
         """
-        v = self.safe_voltage if voltage is None else float(voltage)
-        v = min(max(v, self.voltage_min), self.voltage_max)
+        vmin, vmax, _, _, safe = self._limits
+        v = safe if voltage is None else float(voltage)
+        v = min(max(v, vmin), vmax)
         self._p[P_V] = v
         self._p[P_U] = v
         self._p[P_SAT] = 0.0
@@ -501,29 +590,30 @@ class ForceController:
             self._p[P_V] = float(voltage)
         self._p[P_SAT] = 0.0
         self.holding = False
-        self._slow = self._init_target is not None or self._pending is not None
+        with self._swap_lock:
+            self._slow = self._init_target is not None or self._pending is not None
 
     def swap(self, new: 'ForceController | Any', take_limits: bool = False,
              allow_rate_change: bool = False) -> None:
-        """Switch to another controller at the next :meth:`step`, bumplessly.
+        """Switch to another controller's matrices at the next :meth:`step`, bumplessly.
 
-        Safe to call from another thread than the one calling :meth:`step`.
+        Safe to call from another thread than the one calling :meth:`step`. Only the
+        matrices are swapped (a later swap request replaces a pending one); they run
+        under the limits in force when the swap is applied, and with the anti-windup
+        gain of the running anti-windup bandwidth.
 
         Parameters
         ----------
         new : ForceController or discrete StateSpace
             The controller to run from the next sample on.
         take_limits : bool
-            Also adopt ``new``'s voltage/reference limits (ForceController only).
+            Also adopt ``new``'s voltage/reference limits and safe voltage
+            (ForceController only), at once (:meth:`set_limits`), not with the swap.
         allow_rate_change : bool
             Accept a different sample period (the caller then steps at the new rate).
         """
-        limits = None
         if isinstance(new, ForceController):
             matrices, name = new._m, new.name
-            if take_limits:
-                limits = (new.voltage_min, new.voltage_max, new.reference_min,
-                          new.max_force, new.safe_voltage)
         else:
             if not new.dt or new.dt is True:
                 raise ValueError('controller must be discrete with a numeric dt')
@@ -533,8 +623,14 @@ class ForceController:
         if not allow_rate_change and abs(matrices.dt - self._m.dt) > 1e-9 * self._m.dt:
             raise ValueError(f'new controller has dt {matrices.dt:g} s, the running one '
                              f'{self._m.dt:g} s (pass allow_rate_change=True)')
+        if take_limits and isinstance(new, ForceController):
+            self.set_limits(new.voltage_min, new.voltage_max, new.reference_min,
+                            new.max_force, new.safe_voltage)
+        matrices = matrices.with_bandwidth(self.antiwindup_bandwidth)
         with self._swap_lock:
-            self._pending = (matrices, name, limits)
+            if matrices.bandwidth != self.antiwindup_bandwidth:    # changed meanwhile
+                matrices = matrices.with_bandwidth(self.antiwindup_bandwidth)
+            self._pending = (matrices, name)
             self._slow = True
 
     def _apply_swap(self, e: float) -> None:
@@ -542,21 +638,19 @@ class ForceController:
             pending, self._pending = self._pending, None
         if pending is None:
             return
-        new, name, limits = pending
+        new, name = pending
         old = self._m
+        vmin, vmax = self._limits[0], self._limits[1]
         if self._init_target is not None:
             target = self._init_target
         else:
             # the voltage the old controller would apply now
             u = old.D * e + (float(old.C @ self._x[:old.n]) if old.n else 0.0)
-            target = min(max(u, self.voltage_min), self.voltage_max)
-        if limits is not None:
-            self.set_limits(*limits)
-            target = min(max(target, self.voltage_min), self.voltage_max)
+            target = u
         self._m = new
         self._M = new.M
         self._x = np.zeros(2 * new.n)
-        self._init_target = target
+        self._init_target = min(max(target, vmin), vmax)
         self.name = name
         self.swaps += 1
 

@@ -21,7 +21,7 @@ Topics (relative names, so a namespace or remap moves them):
   (std_srvs/Trigger: start a grasp at ``grasp.force_setpoint``, release it; refused with
   the reason when unsafe or out of order), the parameters ``grasp.force_setpoint``
   (ramped while holding) and ``grasp.max_force`` (at most the controller's
-  ``max_force``); the phase on ``grasp/phase``, each outcome as JSON on ``grasp/result``
+  ``max_force``, checked at every change of either: a change that breaks it is refused); the phase on ``grasp/phase``, each outcome as JSON on ``grasp/result``
   (both transient local) and in ``/diagnostics`` (``<name>: grasp``). Every command is
   applied at the next sample boundary and logged with its sample
   (:mod:`~piezo_force_control.control.grasp`).
@@ -50,7 +50,8 @@ Parameters: every controller parameter (:func:`controller_parameter_specs`, from
 ``config/controller.yaml``, section ``controller:``) and the node's own
 (:data:`NODE_SPECS`). Changing any of them while running (``ros2 param set``, or a batch
 ``set_parameters_atomically`` as a params-file load) is validated first; limits
-(voltage, reference, safe voltage, anti-windup) are swapped in at once, anything else
+(voltage, reference, safe voltage, anti-windup) are in force from the next sample, in every
+state (idle, holding, tripped, inactive, during a re-design), anything else
 (weights, model, specs, loop rate, design, ...) is re-designed in a worker process (off
 the control path: the loop keeps answering in its own thread) and swapped in bumplessly.
 A change that fails (invalid value, synthesis error or time-out, unstable sampled loop)
@@ -63,16 +64,16 @@ import math
 import os
 import sys
 import threading
-import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool, Trigger
 
 from .. import contract
-from ..control.parameters import controller_parameter_specs, resolve_controller_params
+from ..control.parameters import controller_parameter_specs
 from ..errors import InputError, SynthesisError
 from ..control.grasp import PREFIX as GRASP_PREFIX
 from ..control.grasp import GraspSequencer, grasp_parameter_specs
@@ -81,7 +82,8 @@ from ..params import ParamSpec, finite, non_negative, one_of, positive
 from ._params import add_param_validator, declare_params
 from ..errors import one_line
 from ._running import publish_final_diagnostics, run_node, run_nodes
-from ..control.designer import DesignResult, DesignWorker, design_in_process
+from ..control.designer import DesignResult, DesignWorker
+from ..control.retune import RUNTIME_LIMITS, InProcessDesigner, ParameterTransaction
 from ..control.design_cache import cached_design
 from .controller_loop import START_GRACE, ControlLoop
 from ._lifecycle import ManagedNode
@@ -96,18 +98,6 @@ CLOCK_MODES = ('lockstep', 'wall')
 #: ``one-executor``: fast path and parameter services in one executor (a design stops it).
 SCHEME_ENV = 'PIEZO_FORCE_CONTROLLER_SCHEME'
 SCHEMES = ('loop-thread', 'design-in-thread', 'one-executor')
-
-
-class _InProcessDesigner:
-    """``design-in-thread`` scheme: :class:`DesignWorker`'s interface, designing here."""
-
-    pid = None
-
-    def design(self, params, where: str = '', timeout: float | None = None):
-        return design_in_process(params, where)
-
-    def close(self) -> None:
-        pass
 
 
 def _scheme() -> str:
@@ -156,13 +146,15 @@ NODE_SPECS = (
               'bringup sets them)', (non_negative, finite)),
 )
 NODE_NAMES = frozenset(spec.name for spec in NODE_SPECS)
-#: controller parameters applied without a new design (the runtime's limits)
-RUNTIME_LIMITS = frozenset({'voltage_min', 'voltage_max', 'reference_min', 'max_force',
-                            'safe_voltage', 'antiwindup.enabled', 'antiwindup.bandwidth'})
-#: the grasp parameters a commanded grasp takes while running
-COMMANDED_PARAMS = frozenset({GRASP_PREFIX + 'force_setpoint', GRASP_PREFIX + 'max_force'})
 #: shortest interval between two /diagnostics messages, s (changes come in bursts)
 DIAGNOSTICS_MIN_INTERVAL = 0.05
+#: requests each command service keeps until it serves them (the ROS default, 10, dropped
+#: 87 of 100 asynchronous calls unanswered: the reader's history overwrote them while one
+#: call waited for its sample); beyond the loop's own bound a call is refused, not dropped
+SERVICE_QUEUE_DEPTH = 1000
+SERVICE_QOS = QoSProfile(depth=SERVICE_QUEUE_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 #: s, Python's GIL switch interval in this process (default 5 ms): the longest the loop
 #: thread waits for the GIL while another thread of the node runs Python code
 GIL_SWITCH_INTERVAL = 2e-4
@@ -188,31 +180,30 @@ class ControllerNode(ManagedNode):
         self.specs = list(NODE_SPECS) + self.ctrl_specs + self.grasp_specs
         values = declare_params(self, self.specs)
         self.node_params = {s.name: values[s.name] for s in NODE_SPECS}
-        self.grasp_params = {s.name: values[s.name] for s in self.grasp_specs}
+        grasp_params = {s.name: values[s.name] for s in self.grasp_specs}
         self.mode = self.node_params['clock_mode']
         reference_table = _load_reference_table(self.node_params['reference_file'])
         try:
             # an earlier run's design of the same params from the cache (no
             # python-control import then: ~2 s of a cold start)
-            self.design = cached_design({s.name: values[s.name]
-                                         for s in self.ctrl_specs}, where)
+            design = cached_design({s.name: values[s.name] for s in self.ctrl_specs}, where)
         except SynthesisError as exc:         # a bad params file: exit 2, one line
             raise InputError(f'{where}: {one_line(exc)}') from None
-        self.ctrl_params = dict(self.design.params)
-        self.sequencer = self._make_sequencer(self.grasp_params, self.design.dt)
-        self.matcher = (matcher_from_params(self.sequencer.params, self.ctrl_params)
+        self.sequencer = self._make_sequencer(grasp_params, design.dt)
+        self.matcher = (matcher_from_params(self.sequencer.params, design.params)
                         if self.sequencer is not None else None)
-        self.controller = self.design.controller()
-        _warm_up(self.design)
+        self.controller = design.controller()
+        _warm_up(design)
         self.scheme = _scheme()
-        self.worker = (_InProcessDesigner() if self.scheme == 'design-in-thread'
+        self.worker = (InProcessDesigner() if self.scheme == 'design-in-thread'
                        else DesignWorker())    # idle until the first retune
-        self._retune_lock = threading.Lock()
-        self.retunes_accepted = 0
-        self.retunes_refused = 0
-        self.last_retune = ''
-        self.last_retune_s = 0.0
-        self.retuning = ''
+        #: the parameter transaction: the controller's and the grasp's parameters in force
+        self.tx = ParameterTransaction(
+            design, self.controller, designer=self.worker, sequencer=self.sequencer,
+            grasp_params=grasp_params, matcher=self.matcher, where=where,
+            submit=lambda command, value: self.loop.submit(command, value,
+                                                           need_active=False))
+        self.tx.check()                       # grasp.max_force <= max_force, or exit 2
 
         self.diagnostics_pub = self.create_publisher(DiagnosticArray,
                                                      contract.DIAGNOSTICS.name, 10)
@@ -243,11 +234,13 @@ class ControllerNode(ManagedNode):
         self.remove_on_set_parameters_callback(inner)
         self.add_on_set_parameters_callback(lambda params: self._count_result(inner(params)))
         self.enable_srv = self.create_service(SetBool, contract.ENABLE_SERVICE,
-                                              self._on_enable)
+                                              self._on_enable, qos_profile=SERVICE_QOS)
         self.grasp_srv = self.create_service(Trigger, contract.GRASP_SERVICE,
-                                             lambda req, res: self._trigger('grasp', res))
+                                             lambda req, res: self._trigger('grasp', res),
+                                             qos_profile=SERVICE_QOS)
         self.release_srv = self.create_service(Trigger, contract.RELEASE_SERVICE,
-                                               lambda req, res: self._trigger('release', res))
+                                               lambda req, res: self._trigger('release', res),
+                                               qos_profile=SERVICE_QOS)
         self._clock_shared = self.mode == 'lockstep' and self._share_clock_subscription()
         self.init_lifecycle()
         self.loop.active = self.lifecycle_active
@@ -306,7 +299,9 @@ class ControllerNode(ManagedNode):
 
     # --- parameters -------------------------------------------------------------------
     def _apply_changes(self, changes: dict) -> None:
-        """Validate and apply one batch of parameter changes, all or nothing.
+        """Validate and apply one batch of parameter changes, all or nothing: the
+        controller's and the grasp's through :class:`ParameterTransaction` (limits in
+        force from the next sample, re-designs swapped in), then the node's own.
 
         Runs in the parameter service's thread (the main executor); a re-design blocks
         it, not the loop thread.
@@ -314,43 +309,32 @@ class ControllerNode(ManagedNode):
         where = self.get_name()
         node_changes = {k: v for k, v in changes.items()
                         if k in NODE_NAMES and v != self.node_params[k]}
-        grasp_changes = {k: v for k, v in changes.items()
-                         if k.startswith(GRASP_PREFIX) and v != self.grasp_params[k]}
-        ctrl_changes = {k: v for k, v in changes.items()
-                        if k not in NODE_NAMES and not k.startswith(GRASP_PREFIX)
-                        and v != self.ctrl_params[k]}
+        ctrl_changes, grasp_changes, _ = self.tx.split(
+            {k: v for k, v in changes.items() if k not in NODE_NAMES})
         if not node_changes and not ctrl_changes and not grasp_changes:
             return
-        commanded = self.sequencer is not None and self.sequencer.commanded
-        if commanded and grasp_changes and set(grasp_changes) <= COMMANDED_PARAMS:
-            self._command_grasp_params(grasp_changes, where)
-            grasp_changes = {}
-        if grasp_changes:
-            name = sorted(grasp_changes)[0]
-            raise InputError(f'{where}: {name}: the grasp sequence is fixed while the node '
-                             f'runs (restart it with the new params file), got '
-                             f'{grasp_changes[name]!r}')
         if 'clock_mode' in node_changes:
             raise InputError(f'{where}: clock_mode: cannot change while running (restart '
                              f'the node), got {node_changes["clock_mode"]!r}')
         table = self.loop.reference_table
         if 'reference_file' in node_changes:
             table = _load_reference_table(node_changes['reference_file'])
-        new_design = new_ctrl = None
-        if ctrl_changes:
-            with self._retune_lock:
-                new_design, new_ctrl = self._redesign(ctrl_changes, where)
+        self._diag_event.set()
+        try:
+            outcome = self.tx.apply(ctrl_changes, grasp_changes)   # or InputError
+        finally:
+            self._diag_event.set()
         # --- from here on nothing can fail: commit ---------------------------------
-        if new_ctrl is not None:
-            rate_changed = abs(new_design.dt - self.design.dt) > 1e-12 * self.design.dt
-            self.controller.swap(new_ctrl, take_limits=True, allow_rate_change=True)
-            antiwindup = bool(new_design.params['antiwindup.enabled'])
-            self.loop.post(lambda: setattr(self.controller, 'antiwindup', antiwindup))
-            if rate_changed and self.mode == 'wall':
-                dt = new_design.dt
+        log = self.get_logger()
+        for message in outcome.messages:
+            log.info(message)
+        if ctrl_changes:
+            log.info(f'retune {self.tx.last}')
+            for message in outcome.warnings:
+                log.warning(message)
+            if outcome.rate_changed and self.mode == 'wall':
+                dt = self.tx.design.dt
                 self.loop.post(lambda: self.loop.set_period(dt))
-            self.design = new_design
-            self.ctrl_params = dict(new_design.params)
         loop = self.loop
         if 'sensor_timeout' in node_changes:
             loop.sensor_timeout_ns = int(round(node_changes['sensor_timeout'] * 1e9))
@@ -365,30 +349,38 @@ class ControllerNode(ManagedNode):
             loop.post(lambda: loop.set_enabled(enabled))
         self.node_params.update(node_changes)
         self._diag_event.set()
-        self.get_logger().info('parameters changed: ' + ', '.join(
-            f'{k}={v!r}' for k, v in {**node_changes, **ctrl_changes}.items()))
+        log.info('parameters changed: ' + ', '.join(
+            f'{k}={v!r}' for k, v in {**node_changes, **ctrl_changes,
+                                      **grasp_changes}.items()))
 
-    def _command_grasp_params(self, changes: dict, where: str) -> None:
-        """``grasp.force_setpoint`` / ``grasp.max_force`` of a commanded grasp: checked
-        (max_force at most the controller's), applied at the next sample (the set-point
-        ramped while holding), or InputError with the sequencer's reason."""
-        limit = changes.get(GRASP_PREFIX + 'max_force')
-        if limit is not None and limit > self.ctrl_params['max_force']:
-            raise InputError(f'{where}: {GRASP_PREFIX}max_force: must be <= the '
-                             f'controller\'s max_force {self.ctrl_params["max_force"]:.6g} N, '
-                             f'got {limit!r}')
-        order = [(GRASP_PREFIX + 'force_setpoint', 'setpoint'),
-                 (GRASP_PREFIX + 'max_force', 'max_force')]
-        if limit is not None and limit > self.sequencer.max_force:
-            order.reverse()                 # a higher limit first, then the set-point
-        for param, command in order:
-            if param in changes:
-                ok, message = self.loop.submit(command, float(changes[param]),
-                                               need_active=False)
-                if not ok:
-                    raise InputError(f'{where}: {param}: {message}')
-                self.grasp_params[param] = changes[param]
-                self.get_logger().info(f'{param}: {message}')
+    @property
+    def design(self) -> DesignResult:
+        """The running design (its params: the controller parameters in force)."""
+        return self.tx.design
+
+    @property
+    def ctrl_params(self) -> dict:
+        return self.tx.ctrl_params
+
+    @property
+    def retunes_accepted(self) -> int:
+        return self.tx.accepted
+
+    @property
+    def retunes_refused(self) -> int:
+        return self.tx.refused
+
+    @property
+    def last_retune(self) -> str:
+        return self.tx.last
+
+    @property
+    def last_retune_s(self) -> float:
+        return self.tx.last_s
+
+    @property
+    def retuning(self) -> str:
+        return self.tx.retuning
 
     def _trigger(self, command: str, response):
         """``~/grasp``, ``~/release``: the command at the next sample, or the reason not."""
@@ -431,53 +423,8 @@ class ControllerNode(ManagedNode):
     def _count_refusal(self, reason: str) -> None:
         """A refused change: by the node's check (:meth:`_count_result`) or by rclpy's type
         check before it (a string for a float: seen in the pre-set callback)."""
-        self.retunes_refused += 1
-        self.last_retune = f'refused: {reason}'
+        self.tx.count_refusal(reason)
         self._diag_event.set()
-
-    def _redesign(self, ctrl_changes: dict, where: str):
-        """The new design and controller for ``ctrl_changes`` (or InputError: refused)."""
-        names = ', '.join(sorted(ctrl_changes))
-        merged = {**self.ctrl_params, **ctrl_changes}
-        start = time.perf_counter()
-        self.retuning = names
-        self._diag_event.set()
-        try:
-            params = resolve_controller_params(merged, where)       # or InputError
-            if set(ctrl_changes) <= RUNTIME_LIMITS:
-                old = self.design
-                design = DesignResult(kind=old.kind, params=params, A=old.A, B=old.B,
-                                      C=old.C, D=old.D, dt=old.dt, summary=old.summary,
-                                      warnings=old.warnings, seconds=0.0)
-                how = 'limits'
-            else:
-                try:
-                    design = self.worker.design(params, where='')
-                except SynthesisError as exc:
-                    raise InputError(f'{where}: {names}: {one_line(exc)}') from None
-                except InputError as exc:
-                    raise InputError(f'{where}: {one_line(exc)}') from None
-                how = 're-designed'
-            try:
-                controller = design.controller()
-            except ValueError as exc:       # unstable or non-finite matrices
-                raise InputError(f'{where}: {names}: {exc}') from None
-        except InputError:
-            self.last_retune_s = time.perf_counter() - start
-            raise
-        finally:
-            self.retuning = ''
-        seconds = time.perf_counter() - start
-        self.retunes_accepted += 1
-        self.last_retune_s = seconds
-        summary = design.summary
-        self.last_retune = (f'accepted ({names}): {how}, gamma {summary["gamma"]:.4f}, '
-                            f'{design.loop_rate:g} Hz, in {seconds:.3f} s')
-        self.get_logger().info(f'retune {self.last_retune}; swapping at the next sample')
-        for message in design.warnings:
-            if how == 're-designed':
-                self.get_logger().warning(message)
-        return design, controller
 
     def _on_enable(self, request, response):
         """``~/enable``: the ``enabled`` parameter, through the same validation; true
@@ -626,18 +573,23 @@ class ControllerNode(ManagedNode):
         seq = self.sequencer
         results = list(seq.results)
         last = results[-1] if results else None
+        lowered = seq.setpoint_lowered
+        note = seq.setpoint_note
         values = {'phase': seq.phase, 'reason': seq.reason, 'commanded': seq.commanded,
                   'active': self.loop.active, 'grasps': seq.grasps,
                   'results': len(results), 'setpoint_N': seq.setpoint,
-                  'max_force_N': seq.max_force,
+                  'setpoint_requested_N': lowered[0] if lowered else seq.setpoint,
+                  'setpoint_note': note, 'max_force_N': seq.max_force,
                   'last_result': json.dumps(last, default=str) if last else ''}
         message = f'phase {seq.phase}' + (f' ({seq.reason})' if seq.reason else '')
         if last is not None:
             message += f'; grasp {last["grasp"]}: {last["outcome"]}'
+        if note:
+            message += f'; set-point lowered: {note}'
         if not self.loop.active:
             return DiagnosticStatus.WARN, 'inactive: safe voltage, finger held; ' + message, \
                 values
-        if seq.phase == 'aborted':
+        if seq.phase == 'aborted' or note:
             return DiagnosticStatus.WARN, message, values
         return DiagnosticStatus.OK, message, values
 

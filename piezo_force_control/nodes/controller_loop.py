@@ -658,15 +658,27 @@ class ControlLoop(Node):
                need_active: bool = True) -> tuple[bool, str]:
         """Apply a grasp command at the next sample boundary (in the loop thread, before
         that sample's step): (accepted, message). Waits (bounded) for that sample; the
-        command is dropped if none comes in ``timeout`` s. Thread: any but the loop's.
-        In the one-executor scheme (composed), where the loop has no thread, the caller
-        is a callback of the loop's own executor, between two samples: the command is
-        queued and the queue run there, the same path and order as at a sample."""
+        command is dropped if none comes in ``timeout`` s, and while no sample has come
+        since such a drop, a command is refused at once (a stalled loop answers every
+        caller, not one per ``timeout``). At most
+        :data:`~piezo_force_control.control.command_queue.COMMAND_QUEUE_LIMIT` commands
+        wait at a time: one more is refused ("busy: N commands queued";
+        :class:`~piezo_force_control.control.command_queue.CommandAdmission`, the
+        loop's ``admission``).
+        Thread: any but the loop's. In the one-executor scheme (composed), where the
+        loop has no thread, the caller is a callback of the loop's own executor, between
+        two samples: the command is queued and the queue run there, the same path and
+        order as at a sample."""
         seq = self.grasp.sequencer
         if seq is None:
             return False, 'no grasp sequence (grasp.enabled and grasp.commanded are false)'
         if need_active and not self.active:
             return False, 'the controller is inactive: activate it first'
+        from ..control.command_queue import CommandAdmission
+        admission = self.__dict__.setdefault('admission', CommandAdmission())
+        refusal = admission.enter(self.samples)
+        if refusal:
+            return False, refusal
         done = threading.Event()
         lock = threading.Lock()
         box: dict[str, Any] = {}
@@ -676,18 +688,24 @@ class ControlLoop(Node):
                 if 'cancelled' not in box:
                     box['reply'] = self._apply(name, value, need_active)
             done.set()
-        self.post(run)
-        if not self.running:               # one executor: this is a sample boundary
-            self._run_commands()
-        if not done.wait(timeout):
-            with lock:
-                if 'reply' not in box:
-                    box['cancelled'] = True
-                    return False, (f'not applied: no force sample within {timeout:g} s '
-                                   '(is the cantilever running?)')
-        return box['reply']
+        try:
+            self.post(run)
+            if not self.running:               # one executor: this is a sample boundary
+                self._run_commands()
+            if not done.wait(timeout):
+                with lock:
+                    if 'reply' not in box:
+                        box['cancelled'] = True
+                        admission.stalled(self.samples, timeout)
+                        return False, (f'not applied: no force sample within {timeout:g} s '
+                                       '(is the cantilever running?)')
+            return box['reply']
+        finally:
+            admission.leave()
 
     def _apply(self, name: str, value: float | None, need_active: bool) -> tuple[bool, str]:
+        """One command in the loop thread; the reply of a started grasp names the limits
+        in force (the grasp's and the controller's)."""
         seq = self.grasp.sequencer
         if need_active and not self.active:
             return False, 'the controller is inactive: activate it first'
@@ -696,8 +714,11 @@ class ControlLoop(Node):
         if refusal:
             return False, refusal
         self.notify()
+        ctrl = self.ctrl
         what = {'grasp': f'grasp {seq.grasps} started (set-point {seq.setpoint:.6g} N, '
-                         f'max_force {seq.max_force:.6g} N)',
+                         f'max_force {seq.max_force:.6g} N; controller max_force '
+                         f'{ctrl.max_force:.6g} N, voltage {ctrl.voltage_min:g} to '
+                         f'{ctrl.voltage_max:g} V)',
                 'release': f'grasp {seq.grasps} released',
                 'setpoint': f'set-point {seq.setpoint:.6g} N',
                 'max_force': f'max_force {seq.max_force:.6g} N',

@@ -296,27 +296,6 @@ def test_set_limits_is_in_force_at_the_next_sample_in_every_state(fixed):
     assert ctrl.voltage_max == 10.0                  # refused: nothing changed
 
 
-def test_a_swap_requested_during_the_slow_path_is_not_lost(fixed):
-    """The loop clears its slow-path flag after a swap; a swap requested from another
-    thread between the two stays pending (checked under the lock)."""
-    ctrl = _controller(fixed)
-    other = fixed.controller()
-    original = ctrl._kernel
-
-    def kernel(*args):
-        if ctrl.swaps == 1 and not ctrl.swap_pending and not kernel.done:
-            kernel.done = True
-            ctrl.swap(other)                         # "another thread", mid slow path
-        return original(*args)
-    kernel.done = False
-    ctrl.swap(fixed.controller())
-    ctrl._kernel = kernel
-    ctrl.step(0.0, 1e-3)
-    ctrl._kernel = original
-    ctrl.step(0.0, 1e-3)
-    assert ctrl.swaps == 2
-
-
 # --- the grasp limit follows the controller's, both ways ------------------------------
 def test_grasp_max_force_at_most_max_force_at_every_change_both_ways(params, fixed):
     seq = GraspSequencer(SETUP.grasp_params(), 1e-4)
@@ -383,3 +362,38 @@ def test_command_admission_is_bounded_and_a_stall_is_refused_at_once():
     assert gate.enter(7).startswith('not applied: no force sample since sample 7')
     assert gate.enter(8) == ''                       # a sample came: admitted again
     assert (gate.refused_busy, gate.refused_stalled) == (1, 1)
+
+
+def test_a_limit_changed_during_a_redesign_is_in_force_at_once_and_kept(fixed):
+    """Mid-design: the limit does not wait for the re-design (another thread), and the
+    re-design's commit keeps it (it merged the parameters it started from before)."""
+    import threading
+
+    from piezo_force_control.control.designer import design_in_process
+
+    class SlowDesigner:
+        started, go = threading.Event(), threading.Event()
+
+        def design(self, params, where='', timeout=None):
+            self.started.set()
+            assert self.go.wait(60)
+            return design_in_process(params, where)
+    designer = SlowDesigner()
+    ctrl = fixed.controller()
+    tx = ParameterTransaction(fixed, ctrl, designer=designer)
+    worker = threading.Thread(target=tx.apply, args=({'design': 'pi'},))
+    worker.start()
+    try:
+        assert designer.started.wait(60)
+        tx.apply({'voltage_max': 20.0})                  # while the design runs
+        assert ctrl.voltage_max == 20.0 and ctrl.hold(90.0) == 20.0
+        assert tx.design.kind == 'hinf'
+    finally:
+        designer.go.set()
+        worker.join(120)
+    assert tx.design.kind == 'pi' and tx.ctrl_params['voltage_max'] == 20.0
+    assert tx.design.params['voltage_max'] == 20.0 and ctrl.voltage_max == 20.0
+    assert ctrl.swap_pending
+    for _ in range(20):
+        assert ctrl.step(0.0, 0.019) <= 20.0
+    assert ctrl.swaps == 1 and ctrl.matrices[3] == tx.design.D

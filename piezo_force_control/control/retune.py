@@ -20,12 +20,18 @@ and applies a batch of changes in three steps:
    and the object matcher's bank retargeted to the new design, so that the matcher's
    swap at the next grasp takes the new design and not the one the bank was made from.
 
+Batches may come from several threads: a limit change checks and commits under a short
+lock and is in force at once, also while another batch re-designs (the re-design runs
+outside that lock; its commit merges into the parameters in force then, so the limit
+changed meanwhile stays).
+
 The ``controller`` node calls it from its parameter callback (the designer is a worker
 process there); the in-process tests call it between two samples of
 :func:`~piezo_force_control.sim.gripper.run_gripper` with :func:`design_in_process`.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -126,7 +132,10 @@ class ParameterTransaction:
         self.submit = submit if submit is not None else (
             sequencer_submit(sequencer) if sequencer is not None else None)
         self.where = where
-        self.lock = threading.Lock()     # one batch at a time
+        #: held while a batch checks and commits (short: never across a re-design)
+        self.lock = threading.RLock()
+        #: held across a re-design (one at a time; limit changes go on meanwhile)
+        self.design_lock = threading.Lock()
         self.accepted = 0
         self.refused = 0
         self.last = ''                   # 'accepted (...)' or 'refused: ...'
@@ -164,12 +173,11 @@ class ParameterTransaction:
         if not outcome.changed:
             return outcome
         start = time.perf_counter()
-        with self.lock:
-            try:
-                self._apply(ctrl_changes, grasp_changes, outcome)
-            except InputError:
-                self.last_s = time.perf_counter() - start
-                raise
+        try:
+            self._apply(ctrl_changes, grasp_changes, outcome)
+        except InputError:
+            self.last_s = time.perf_counter() - start
+            raise
         self.last_s = seconds = time.perf_counter() - start
         self.accepted += 1
         names = ', '.join(sorted({**ctrl_changes, **grasp_changes}))
@@ -199,19 +207,37 @@ class ParameterTransaction:
             why = ('the grasp sequence is fixed while the node runs (restart it with the '
                    'new params file)' if seq is not None else 'no grasp sequence runs')
             raise InputError(f'{where}: {name}: {why}, got {grasp_changes[name]!r}')
-        # 1. check everything
-        merged = {**self.ctrl_params, **ctrl_changes}
-        params = resolve_controller_params(merged, where) if ctrl_changes else self.ctrl_params
-        self._check_force_limits(params, ctrl_changes, grasp_changes)
-        new_design = None
         if ctrl_changes and not set(ctrl_changes) <= RUNTIME_LIMITS:
-            new_design = self._redesign(params, ctrl_changes)
-        # 2. the grasp's commands (refused by the sequencer: nothing else changed yet)
+            with self.design_lock:                   # one re-design at a time
+                with self.lock:
+                    params = self._checked(ctrl_changes, grasp_changes)
+                # designed unlocked: limits changed meanwhile are in force at once, and
+                # kept by this batch's commit (it merges into the parameters then)
+                design = self._redesign(params, ctrl_changes)
+                with self.lock:
+                    params = self._checked(ctrl_changes, grasp_changes)
+                    self._grasp_then_commit(params, design, ctrl_changes, grasp_changes,
+                                            outcome)
+            return
+        with self.lock:
+            params = self._checked(ctrl_changes, grasp_changes)
+            self._grasp_then_commit(params, None, ctrl_changes, grasp_changes, outcome)
+
+    def _checked(self, ctrl_changes: dict, grasp_changes: dict) -> dict:
+        """The controller parameters after the batch, checked (or InputError)."""
+        params = (resolve_controller_params({**self.ctrl_params, **ctrl_changes}, self.where)
+                  if ctrl_changes else self.ctrl_params)
+        self._check_force_limits(params, ctrl_changes, grasp_changes)
+        return params
+
+    def _grasp_then_commit(self, params: dict, design, ctrl_changes: dict,
+                           grasp_changes: dict, outcome: RetuneOutcome) -> None:
+        """The grasp's commands (the sequencer may still refuse: nothing else changed
+        yet), then the controller's commit, which cannot fail."""
         if grasp_changes:
             self._command_grasp(grasp_changes, outcome)
-        # 3. commit (nothing can fail from here on)
         if ctrl_changes:
-            self._commit(params, new_design, outcome)
+            self._commit(params, design, outcome)
 
     def _check_force_limits(self, params: Mapping[str, Any], ctrl_changes: dict,
                             grasp_changes: dict) -> None:
@@ -287,6 +313,8 @@ class ParameterTransaction:
                                        warnings=old.warnings, seconds=0.0)
             outcome.how = 'limits'
         else:
+            # the design's parameters are those in force now (limits changed during it)
+            new_design = dataclasses.replace(new_design, params=dict(params))
             outcome.rate_changed = not math.isclose(new_design.dt, old.dt, rel_tol=1e-12)
             ctrl.swap(new_design.controller(), allow_rate_change=True)
             self.design = new_design

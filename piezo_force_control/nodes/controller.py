@@ -21,10 +21,14 @@ Topics (relative names, so a namespace or remap moves them):
   (std_srvs/Trigger: start a grasp at ``grasp.force_setpoint``, release it; refused with
   the reason when unsafe or out of order), the parameters ``grasp.force_setpoint``
   (ramped while holding) and ``grasp.max_force`` (at most the controller's
-  ``max_force``, checked at every change of either: a change that breaks it is refused); the phase on ``grasp/phase``, each outcome as JSON on ``grasp/result``
-  (both transient local) and in ``/diagnostics`` (``<name>: grasp``). Every command is
-  applied at the next sample boundary and logged with its sample
-  (:mod:`~piezo_force_control.control.grasp`).
+  ``max_force``, checked at every change of either: a change that breaks it is refused);
+  the phase on ``grasp/phase``, each outcome as JSON on ``grasp/result`` (with
+  ``setpoint_requested_n`` and ``setpoint_note`` when the set-point held is lower than
+  the one asked; both transient local) and in ``/diagnostics`` (``<name>: grasp``).
+  Every command is applied at the next sample boundary and logged with its sample
+  (:mod:`~piezo_force_control.control.grasp`); the services keep 1000 requests
+  (:data:`SERVICE_QUEUE_DEPTH`), and a call the loop cannot take is refused with the
+  reason ("busy: N commands queued", or no force sample), none left unanswered.
 - managed (``managed:=true``, :mod:`~piezo_force_control.nodes._lifecycle`): inactive,
   every sample is answered with the safe voltage and the finger held where it is.
 
@@ -50,10 +54,13 @@ Parameters: every controller parameter (:func:`controller_parameter_specs`, from
 ``config/controller.yaml``, section ``controller:``) and the node's own
 (:data:`NODE_SPECS`). Changing any of them while running (``ros2 param set``, or a batch
 ``set_parameters_atomically`` as a params-file load) is validated first; limits
-(voltage, reference, safe voltage, anti-windup) are in force from the next sample, in every
-state (idle, holding, tripped, inactive, during a re-design), anything else
+(voltage, reference, safe voltage, anti-windup) are in force from the next sample in
+every state (idle, holding, tripped, inactive), never through a swap; anything else
 (weights, model, specs, loop rate, design, ...) is re-designed in a worker process (off
-the control path: the loop keeps answering in its own thread) and swapped in bumplessly.
+the control path: the loop keeps answering in its own thread) and swapped in bumplessly,
+the swap carrying the matrices only
+(:class:`~piezo_force_control.control.retune.ParameterTransaction`). The parameter services share this node's executor thread: a
+change requested while a re-design runs is served when the design ends.
 A change that fails (invalid value, synthesis error or time-out, unstable sampled loop)
 is refused with the reason (``SetParametersResult.successful = False``) and the running
 controller stays.

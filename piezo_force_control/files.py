@@ -1,7 +1,11 @@
 """Output files, written so that a reader never sees a partial one, and never over an input.
 
-One place for the package's output rules (the subcommands, the identifier node, the
-diagnosis report, the benchmarks):
+One place for the package's input and output rules (the subcommands, the identifier
+node, the diagnosis report, the benchmarks):
+
+- :func:`check_input`: an input is a regular file (or, where a bag is read, a directory);
+  a FIFO, socket or device is refused before it is opened (a read of a FIFO waits for a
+  writer forever, a device never ends);
 
 - :func:`check_outputs`: before anything is read or written, every output is checked
   against every input (the same file, a hard link, a bag directory and its .mcap, a file
@@ -20,14 +24,15 @@ import json
 import math
 import os
 import signal
+import stat
 from typing import Any, Iterator, Mapping
 
 import numpy as np
 
 from .errors import InputError
 
-__all__ = ['jsonable', 'write_json', 'check_outputs', 'atomic_output', 'Terminated',
-           'terminate_as_interrupt', 'temp_name']
+__all__ = ['jsonable', 'write_json', 'check_input', 'check_outputs', 'atomic_output',
+           'Terminated', 'terminate_as_interrupt', 'temp_name']
 
 #: trees no output may go into (kernel interfaces, devices)
 _SPECIAL_TREES = ('/proc', '/sys', '/dev')
@@ -82,6 +87,47 @@ def write_json(path: str | os.PathLike, payload: dict) -> None:
 
 
 # ---------------------------------------------------------------- checks up front
+
+#: the file types an input must not be, by their stat test
+_NOT_REGULAR = ((stat.S_ISFIFO, 'a FIFO (named pipe)'), (stat.S_ISSOCK, 'a socket'),
+                (stat.S_ISCHR, 'a character device'), (stat.S_ISBLK, 'a block device'))
+
+
+def check_input(path: str | os.PathLike, what: str = 'file', flag: str | None = None,
+                directory_ok: bool = False) -> None:
+    """Refuse an input that is not a regular file, before it is opened.
+
+    Parameters
+    ----------
+    path
+        The input (symbolic links followed). A missing path passes: the reader names it.
+    what
+        What the input should be (``'params file'``, ``'CSV'``), for the message.
+    flag
+        The option or argument that named it, the message's prefix.
+    directory_ok
+        A directory is an accepted input (a bag directory); else it is refused too.
+
+    Raises
+    ------
+    InputError
+        ``[FLAG: ]PATH: is a FIFO (named pipe), expected a regular file (WHAT)``, and the
+        same for a socket, a device or (unless ``directory_ok``) a directory.
+    """
+    path = os.fspath(path)
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return
+    prefix = f'{flag}: ' if flag else ''
+    if stat.S_ISDIR(mode):
+        if directory_ok:
+            return
+        raise InputError(f'{prefix}{path}: is a directory, expected a {what}')
+    for test, kind in _NOT_REGULAR:
+        if test(mode):
+            raise InputError(f'{prefix}{path}: is {kind}, expected a regular file ({what})')
+
 
 def _real(path: str) -> str:
     return os.path.realpath(os.path.abspath(path))
@@ -140,12 +186,16 @@ def check_outputs(inputs: Mapping[str, str | os.PathLike | None],
     Raises
     ------
     InputError
-        Naming the output flag: the same file as an input (also by a hard link or a
+        Naming the input flag: an input that is a FIFO, socket or device
+        (:func:`check_input`; a directory is left to its reader). Naming the output
+        flag: the same file as an input (also by a hard link or a
         symbolic link), an input bag directory or a file inside one, a directory that holds
         an input, two outputs on one path, or a location that cannot be written.
     """
     given_in = {flag: os.fspath(p) for flag, p in inputs.items() if p is not None}
     given_out = {flag: os.fspath(p) for flag, p in outputs.items() if p is not None}
+    for flag, path in given_in.items():
+        check_input(path, 'input', flag, directory_ok=True)
     seen: dict[str, str] = {}
     for flag, path in given_out.items():
         kind = 'dir' if flag in directories else 'file'

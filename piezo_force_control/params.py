@@ -18,9 +18,9 @@ from typing import Any, Callable, Iterable, Mapping
 import yaml
 
 from .errors import InputError
-from .files import atomic_output
+from .files import atomic_output, check_input
 
-__all__ = ['ParamSpec', 'flatten', 'load_params_file', 'load_params_sections',
+__all__ = ['ParamSpec', 'flatten', 'load_params_file', 'load_params_sections', 'parse_yaml',
            'resolve_params', 'dump_params_file', 'positive', 'non_negative', 'finite',
            'one_of', 'probability', 'seed_range', 'SEED_MAX']
 
@@ -54,11 +54,66 @@ def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
 _SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
+class DuplicateKeyError(yaml.YAMLError):
+    """A mapping of a YAML document gives one key twice (``line``: 1-based)."""
+
+    def __init__(self, key: Any, line: int):
+        super().__init__(f"line {line}: key '{key}' given twice")
+        self.key = key
+        self.line = line
+
+
+class _UniqueKeyLoader(_SAFE_LOADER):
+    """The safe loader, refusing a key given twice in one mapping (PyYAML keeps the last
+    silently). Merge keys (``<<``) may be overridden, as YAML allows."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == 'tag:yaml.org,2002:merge':
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    duplicate = key in seen
+                    seen.add(key)
+                except TypeError:             # unhashable: the constructor says so
+                    continue
+                if duplicate:
+                    raise DuplicateKeyError(key, key_node.start_mark.line + 1)
+        return super().construct_mapping(node, deep=deep)
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """The YAML document of ``text`` (safe types only), every key of a mapping once.
+
+    Parameters
+    ----------
+    text
+        The document.
+    where
+        What ``text`` is (a file name, a flag), the prefix of the error.
+
+    Raises
+    ------
+    InputError
+        ``WHERE: line N: key 'x' given twice``, or ``WHERE: not valid YAML (line N)``.
+    """
+    try:
+        return copy.deepcopy(_parse_yaml(text))       # the cached parse stays as read
+    except DuplicateKeyError as exc:
+        raise InputError(f'{where}: {exc}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        line = f' (line {mark.line + 1})' if mark is not None else ''
+        raise InputError(f'{where}: not valid YAML{line}') from None
+
+
 @functools.lru_cache(maxsize=64)
 def _parse_yaml(text: str) -> Any:
     """The YAML document of ``text``, parsed once per distinct text (bringup reads the
     same params files for every node's merged parameters: 68 parses, 0.5-1 s, before)."""
-    return yaml.load(text, Loader=_SAFE_LOADER)
+    return yaml.load(text, Loader=_UniqueKeyLoader)
 
 
 def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
@@ -70,10 +125,10 @@ def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
         The file is missing, is not YAML, or lacks the ``ros__parameters`` layout.
     """
     path = os.fspath(path)
+    check_input(path, 'params file')
     try:
         with open(path, encoding='utf-8-sig') as stream:      # -sig: a BOM is dropped
             text = stream.read()
-        document = _parse_yaml(text)
     except IsADirectoryError:
         raise InputError(f'{path}: is a directory, expected a params file') from None
     except OSError as exc:
@@ -81,11 +136,7 @@ def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
     except UnicodeDecodeError as exc:
         raise InputError(f'{path}: not UTF-8 text (byte {exc.start}); expected a YAML '
                          f'params file') from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' (line {mark.line + 1})' if mark is not None else ''
-        raise InputError(f'{path}: not valid YAML{where}') from None
-    document = copy.deepcopy(document)        # the cached parse stays as it was read
+    document = parse_yaml(text, path)
     if not isinstance(document, Mapping) or not document:
         raise InputError(f'{path}: expected "NODE: ros__parameters: ..." at the top level')
     sections = {}

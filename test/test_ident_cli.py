@@ -23,7 +23,10 @@ def bag(tmp_path_factory):
 
 
 def run_cli(args, capsys):
-    code = main([str(a) for a in args])
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as exc:           # argparse's usage errors (a bad T0:T1, a bad number)
+        code = exc.code
     err = capsys.readouterr().err.strip().splitlines()
     return code, err
 

@@ -11,10 +11,9 @@ import os
 import re
 from dataclasses import dataclass, field
 
-import yaml
-
 from ..errors import InputError
-from ..files import atomic_output
+from ..files import atomic_output, check_input
+from ..params import parse_yaml
 
 METADATA_VERSION = 9
 _PLAIN = re.compile(r'^[A-Za-z_/][A-Za-z0-9_/.\-]*$')
@@ -150,17 +149,15 @@ def load_metadata(bag_dir: str | os.PathLike) -> dict:
         If the file is missing, not YAML, or not a rosbag2 metadata file.
     """
     path = os.path.join(os.fspath(bag_dir), 'metadata.yaml')
+    check_input(path, 'metadata.yaml')
     try:
         with open(path, encoding='utf-8-sig') as stream:      # -sig: a BOM is dropped
-            doc = yaml.safe_load(stream)
+            text = stream.read()
     except OSError as exc:
         raise InputError(f'{path}: cannot read ({exc.strerror})') from None
     except UnicodeDecodeError as exc:
         raise InputError(f'{path}: not UTF-8 text (byte {exc.start})') from None
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, 'problem_mark', None), 'line', None)
-        where = f' (line {line + 1})' if line is not None else ''
-        raise InputError(f'{path}: not valid YAML{where}') from None
+    doc = parse_yaml(text, path)
     info = doc.get('rosbag2_bagfile_information') if isinstance(doc, dict) else None
     if not isinstance(info, dict):
         raise InputError(f'{path}: no rosbag2_bagfile_information mapping')

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..files import check_input
 from . import _scan
 from . import cdr
 from .metadata import load_metadata
@@ -330,6 +331,7 @@ def _open_bytes(path: str, stack: list):
     The mmap serves the record headers and indexes; chunk payloads are read with
     ``os.pread`` so that their pages do not stay mapped (resident) while decoding.
     """
+    check_input(path, 'MCAP file')
     if path.endswith('.zstd'):
         import zstandard
         tmp = tempfile.TemporaryFile()

@@ -16,10 +16,10 @@ import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
-import yaml
-
 from .. import __version__
 from ..errors import InputError
+from ..files import check_input
+from ..params import parse_yaml
 from . import _mcap as M
 from . import _scan
 from .metadata import TopicEntry, bag_info, dump_yaml, load_metadata, write_metadata
@@ -180,6 +180,7 @@ class _FileBuilder:
 
 def _repair_file(path: str, shown: str, dry_run: bool) -> tuple[FileRepair, dict]:
     """Repair one file in place; returns the report and per-topic facts for metadata.yaml."""
+    check_input(path, 'MCAP file')
     with open(path, 'rb') as stream:
         size = os.fstat(stream.fileno()).st_size
         if size == 0:
@@ -294,9 +295,9 @@ def _facts(scan: _scan.FileScan, counts: dict, start_ns: int, end_ns: int) -> di
         text = meta.get('offered_qos_profiles', '')
         if text:
             try:
-                loaded = yaml.safe_load(text)
+                loaded = parse_yaml(text, topic)
                 qos = loaded if isinstance(loaded, list) else []
-            except yaml.YAMLError:
+            except InputError:
                 qos = []
         entry = topics.setdefault(topic, TopicEntry(topic, msg_type, 0, qos,
                                                     meta.get('topic_type_hash', ''), enc))

@@ -10,10 +10,18 @@
    (Fig. 16), release, open; then the same on a very rigid object. Each run's bag is read
    back for the figures and checked against the in-process gripper (same seed: the
    graph reproduces it sample for sample).
+
+The output folder (``--out``) is new, empty, or one a previous demo wrote: the demo
+writes only its own names (:func:`own_names`: ``bags/NAME``, ``plots/NAME.png``,
+``logs/grasp_OBJECT``, ``summary.json`` and the marker file listing them), replaces the
+ones a previous demo listed, and leaves every other file alone. A non-empty folder without
+the marker, or a file of someone else at one of the demo's names, is refused before
+anything is written.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -33,13 +41,31 @@ HELP = "run the simulated gripper through the paper's experiments (bags, PNG plo
 GRAPH_PRESETS = ('soft', 'flexible', 'rigid')
 #: N/m, the in-process stiffness sweep (fixed design vs matched to the object)
 SWEEP_STIFFNESS = (200.0, 300.0, 1000.0, 4000.0, 2.0e4, 5.0e4, 1.0e5)
+#: the open-loop experiments, in their order (each a bag and a plot of that name)
+OPEN_LOOP = ('slow_sine', 'weight_test', 'step_response', 'creep')
+#: the marker file of a demo folder: JSON, the names the demo wrote there
 MARKER = '.piezo-force-demo'
+
+
+def own_names(parts: str) -> list[str]:
+    """The names (relative to ``--out``, ``/``-separated) the demo writes for ``parts``
+    (``all``, ``open-loop`` or ``graph``): files and whole bag or log directories."""
+    names = ['summary.json']
+    if parts in ('all', 'open-loop'):
+        names += [f'bags/{n}' for n in OPEN_LOOP]
+        names += [f'plots/{n}.png' for n in OPEN_LOOP + ('harmonic',)]
+    if parts in ('all', 'graph'):
+        names += [f'{folder}/grasp_{p}' for folder in ('bags', 'logs') for p in GRAPH_PRESETS]
+        names += ['plots/grasp_fig15.png', 'plots/grasp_fig16.png',
+                  'plots/stiffness_sweep.png']
+    return names
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', default='demo_out', metavar='DIR',
-                        help='output folder (bags/, plots/, summary.json); a previous demo '
-                             'folder is replaced')
+                        help='output folder (bags/, plots/, logs/, summary.json): new, '
+                             'empty, or a previous demo\'s, whose own files are replaced '
+                             '(any other file is left alone)')
     parser.add_argument('--model', default=None, metavar='MODEL.yaml',
                         help='simulator params file (default: the package\'s cantilever.yaml)')
     parser.add_argument('--json', metavar='FILE', help='also write the summary here')
@@ -58,16 +84,58 @@ def default_model() -> str:
                         'cantilever.yaml')
 
 
-def prepare_output(out: str) -> None:
-    if os.path.exists(out):
-        if not os.path.isdir(out) or (os.listdir(out)
-                                      and not os.path.exists(os.path.join(out, MARKER))):
-            raise InputError(f'{out}: exists and is not a demo folder (choose another --out)')
-        shutil.rmtree(out)
-    os.makedirs(os.path.join(out, 'bags'))
-    os.makedirs(os.path.join(out, 'plots'))
-    with open(os.path.join(out, MARKER), 'w', encoding='utf-8') as stream:
-        stream.write('written by piezo-force demo\n')
+def _previous_names(out: str) -> list[str]:
+    """The names a previous demo wrote in ``out`` (its marker's list; of a marker without
+    one, every name a demo writes), only ever names a demo writes."""
+    known = own_names('all')
+    try:
+        with open(os.path.join(out, MARKER), encoding='utf-8') as stream:
+            listed = json.load(stream).get('names')
+    except (OSError, ValueError, AttributeError):
+        listed = None
+    if not isinstance(listed, list):
+        return known
+    return [n for n in known if n in listed]
+
+
+def _remove(path: str) -> None:
+    if os.path.isdir(path) and not os.path.islink(path):
+        shutil.rmtree(path)
+    elif os.path.lexists(path):
+        os.unlink(path)
+
+
+def prepare_output(out: str, parts: str = 'all') -> None:
+    """Make ``out`` ready for the demo's names (:func:`own_names`), deleting nothing the
+    demo did not write.
+
+    Raises
+    ------
+    InputError
+        ``out`` is not a directory, is a non-empty folder without the demo's marker, or
+        holds something at one of the names to write that the previous demo did not list
+        (all checked before anything is removed or written).
+    """
+    planned = own_names(parts)
+    previous: list[str] = []
+    if os.path.lexists(out):
+        if not os.path.isdir(out):
+            raise InputError(f'--out {out}: exists and is not a folder')
+        if os.listdir(out):
+            if not os.path.isfile(os.path.join(out, MARKER)):
+                raise InputError(f'--out {out}: not empty and not a demo folder (no '
+                                 f'{MARKER}; choose a new or empty --out)')
+            previous = _previous_names(out)
+    for name in planned:
+        if name not in previous and os.path.lexists(os.path.join(out, name)):
+            raise InputError(f'--out {out}: {name} was not written by piezo-force demo '
+                             f'(move it or choose another --out)')
+    for name in previous:
+        _remove(os.path.join(out, name))
+    for folder in ('bags', 'plots'):
+        os.makedirs(os.path.join(out, folder), exist_ok=True)
+    write_json(os.path.join(out, MARKER), {'written_by': 'piezo-force demo',
+                                           'names': planned})
 
 
 def _say(message: str) -> None:
@@ -352,7 +420,7 @@ def run(args: argparse.Namespace) -> int:
     params = load_params_file(model, 'cantilever')
     from ..physics import CantileverPlant
     CantileverPlant(params, where=model)           # validate before writing anything
-    prepare_output(args.out)
+    prepare_output(args.out, args.parts)
     started = time.monotonic()
     rows = []
     extra = {}

@@ -18,9 +18,9 @@ from ..errors import InputError
 from ..recording import SIGNAL_TOPICS, load_recording
 from ..ident.identify import PARAMETERS, identify_recording
 from ..ident.result import DEFAULT_MAX_RELATIVE_UNCERTAINTY
-from ..ident.segments import parse_window
 from ..params import dump_params_file
 from ..files import check_outputs, write_json
+from ._common import finite_float, time_window
 
 #: the signals identify reads
 IDENTIFY_SIGNALS = ('voltage', 'deflection', 'force', 'tip_load')
@@ -56,9 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='params file to write (cantilever: and controller: sections)')
     parser.add_argument('--json', metavar='FILE', help='write the estimates as JSON')
     for kind in ('sine', 'step', 'weight'):
-        parser.add_argument(f'--{kind}', metavar='T0:T1',
+        parser.add_argument(f'--{kind}', metavar='T0:T1', type=time_window,
                             help=f'time window of the {kind} experiment (s from the start)')
-    parser.add_argument('--weight-force', type=float, metavar='N',
+    parser.add_argument('--weight-force', type=finite_float, metavar='N',
                         help='tip load of the weight test (N) when there is no tip_load topic')
     parser.add_argument('--namespace', metavar='NS', help='topic namespace, e.g. /gripper1')
     for signal in IDENTIFY_SIGNALS:
@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='use the readable part of a truncated/corrupt bag')
     parser.add_argument('--no-simulator-fit', action='store_true',
                         help='skip fitting the simulator\'s Bouc-Wen and creep blocks')
-    parser.add_argument('--max-relative-uncertainty', type=float,
+    parser.add_argument('--max-relative-uncertainty', type=finite_float,
                         default=DEFAULT_MAX_RELATIVE_UNCERTAINTY, metavar='R',
                         help='report a parameter as not identifiable above this relative '
                              '1-sigma uncertainty (default %(default)s)')
@@ -96,8 +96,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f'--weight-force: must be > 0 N, got {args.weight_force}')
     if not args.max_relative_uncertainty > 0:
         raise InputError('--max-relative-uncertainty: must be > 0')
-    windows = {kind: parse_window(getattr(args, kind), f'--{kind}')
-               for kind in ('sine', 'step', 'weight') if getattr(args, kind)}
+    windows = {kind: getattr(args, kind) for kind in ('sine', 'step', 'weight')
+               if getattr(args, kind)}
     topics = {signal: getattr(args, f'{signal}_topic') for signal in IDENTIFY_SIGNALS}
     rec = load_recording(args.bag, topics, args.namespace, args.allow_damaged,
                          required=('voltage', 'deflection'), signals=IDENTIFY_SIGNALS,

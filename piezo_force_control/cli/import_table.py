@@ -13,11 +13,13 @@ import sys
 
 import numpy as np
 
+from .. import contract
 from ..bag import BagWriter
 from ..errors import InputError
 from ..recording import SIGNAL_TOPICS
 from ..ident.table import UNITS, read_npy_signal, read_table, unit_factor
 from ..files import check_outputs, write_json
+from ._common import finite_float
 
 HELP = 'turn a DAQ table (CSV, whitespace columns, .npy) into a bag with the contract topics'
 
@@ -52,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', metavar='FILE', help='write a summary as JSON')
     timing = parser.add_mutually_exclusive_group(required=True)
     timing.add_argument('--time', metavar='COL', help='time column')
-    timing.add_argument('--rate', type=float, metavar='HZ', help='sample rate (Hz)')
+    timing.add_argument('--rate', type=finite_float, metavar='HZ', help='sample rate (Hz)')
     parser.add_argument('--time-unit', default='s', help='unit of the time column (s, ms, us)')
     for signal in SIGNALS:
         opt = signal.replace('_', '-')
@@ -93,6 +95,39 @@ def _scales(items: list[str]) -> dict[str, float]:
     return out
 
 
+def _topic_sources(args) -> dict[str, tuple[str, str | None, str]]:
+    """``{absolute topic: (source flag and value, signal or None, column)}`` of every
+    topic to write, checked before the table is read.
+
+    Raises
+    ------
+    InputError
+        Two sources for one topic (a signal flag and an ``--extra``, or two ``--extra``,
+        also when one names the topic with and the other without its leading slash),
+        naming both sources and the topic; an ``--extra`` that is not ``TOPIC=COL``.
+    """
+    out: dict[str, tuple[str, str | None, str]] = {}
+
+    def claim(topic: str, source: str, signal: str | None, spec: str) -> None:
+        key = contract.absolute(topic)
+        if key in out:
+            raise InputError(f'{out[key][0]} and {source}: two sources for the topic {key} '
+                             f'(give one)')
+        out[key] = (source, signal, spec)
+
+    for signal in SIGNALS:
+        spec = getattr(args, signal)
+        if spec is not None:
+            claim(SIGNAL_TOPICS[signal].name, f'--{signal.replace("_", "-")} {spec}', signal,
+                  spec)
+    for item in args.extra:
+        topic, sep, spec = item.partition('=')
+        if not sep or not topic.strip() or not spec.strip():
+            raise InputError(f'--extra: expected TOPIC=COL, got {item!r}')
+        claim(topic.strip(), f'--extra {item}', None, spec)
+    return out
+
+
 def _signals_from_npy(args) -> tuple[dict[str, np.ndarray], list[str]]:
     notes = []
     if args.rate is None:
@@ -121,6 +156,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f'--rate: must be > 0 Hz, got {args.rate}')
     scales = _scales(args.scale)
     is_npy = str(args.table).lower().endswith('.npy')
+    sources = _topic_sources(args)
+    if is_npy and args.extra:
+        raise InputError(f'--extra {args.extra[0]}: only for text tables (a .npy input '
+                         f'holds one signal)')
     notes: list[str] = []
     extras: dict[str, np.ndarray] = {}
     if is_npy:
@@ -131,15 +170,12 @@ def run(args: argparse.Namespace) -> int:
         table = read_table(args.table)
         n = table.rows
         raw = {}
-        for signal in SIGNALS:
-            spec = getattr(args, signal)
-            if spec is not None:
+        for topic, (source, signal, spec) in sources.items():
+            if signal is not None:
                 raw[signal] = table.column(spec, f'--{signal.replace("_", "-")}')
-        for item in args.extra:
-            topic, sep, spec = item.partition('=')
-            if not sep or not topic.strip():
-                raise InputError(f'--extra: expected TOPIC=COL, got {item!r}')
-            extras[topic.strip()] = table.column(spec, f'--extra {topic}')
+            else:
+                given = source[len('--extra '):].partition('=')[0].strip()
+                extras[given] = table.column(spec, f'--extra {given}')
         if args.time is not None:
             t = table.column(args.time, '--time') * unit_factor('time', args.time_unit,
                                                                 '--time-unit')

@@ -1,4 +1,10 @@
-"""``piezo-force simulate``: the simulated cantilever in-process, written to a bag."""
+"""``piezo-force simulate``: the simulated cantilever in-process, written to a bag.
+
+The bag's ``cantilever/voltage`` is the voltage the plant got: a command outside the
+amplifier's range (``amplifier.voltage_min``..``voltage_max`` of the params file, +-100 V
+by default) is clipped, as the amplifier does, and a warning line says how many samples
+were clipped and the range they spanned (also in the JSON summary).
+"""
 from __future__ import annotations
 
 import argparse
@@ -10,7 +16,7 @@ from ..errors import InputError
 from ..params import load_params_file, seed_range
 from ..physics import PRESET_NAMES, CantileverPlant
 from ..sim.recording import write_simulation_bag
-from ..sim.signals import read_signal_csv
+from ..sim.signals import clip_to_amplifier, read_signal_csv
 from ..files import check_outputs, write_json
 
 HELP = ('simulate the cantilever into a bag: open loop for a voltage CSV (t,voltage in s,V), '
@@ -82,8 +88,10 @@ def run(args: argparse.Namespace) -> int:
     if args.voltage:
         signal = read_signal_csv(args.voltage, 'voltage', min_time=0.0,
                                  min_time_reason=CSV_TIME_REASON)
-        t, voltage = signal.zoh(plant.sample_period)
-        result = plant.simulate(voltage)
+        t, command = signal.zoh(plant.sample_period)
+        clipped = clip_to_amplifier(command, plant.params)
+        result = plant.simulate(clipped.applied)
+        source = f'--voltage {args.voltage}'
     else:
         from ..sim.closed_loop import run_closed_loop
         signal = read_signal_csv(args.reference, 'force', min_time=0.0,   # before the
@@ -91,16 +99,23 @@ def run(args: argparse.Namespace) -> int:
         design = load_controller(args.controller, plant.sample_period)
         t, reference = signal.zoh(plant.sample_period)
         loop = run_closed_loop(plant, design.controller(), reference)
-        result, voltage = loop.sim, loop.voltage_command
+        result = loop.sim
+        clipped = clip_to_amplifier(loop.voltage_command, plant.params)
+        source = f'--controller {args.controller}: the voltage command'
         extra[contract.absolute(contract.FORCE_REFERENCE)] = reference
     result.t = t
-    write_simulation_bag(args.out, result, voltage, extra_float64=extra)
+    warning = clipped.warning(source)
+    if warning:
+        print(f'piezo-force simulate: warning: {warning}', file=sys.stderr, flush=True)
+    write_simulation_bag(args.out, result, clipped.applied, extra_float64=extra)
     summary = {'samples': int(t.size), 'duration_s': float(t[-1] - t[0]),
                'mode': 'open_loop' if args.voltage else 'closed_loop',
                'sample_rate_hz': 1.0 / plant.sample_period, 'seed': plant.seed,
                'object': plant.params['object.preset'],
                'force_max_n': float(result.force.max()),
-               'deflection_max_m': float(result.deflection.max()), 'bag': args.out}
+               'deflection_max_m': float(result.deflection.max()), 'bag': args.out,
+               'voltage_clipped_samples': clipped.count,
+               'amplifier_range_v': [clipped.low, clipped.high]}
     print(f'simulated {summary["mode"].replace("_", " ")} {summary["duration_s"]:.3f} s '
           f'({t.size} samples at '
           f'{summary["sample_rate_hz"]:.0f} Hz, object {summary["object"]}, seed {plant.seed}) '

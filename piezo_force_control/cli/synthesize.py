@@ -14,10 +14,9 @@ import math
 import sys
 
 import numpy as np
-import yaml
 
 from ..errors import InputError
-from ..params import load_params_file
+from ..params import load_params_file, parse_yaml
 from ..files import check_outputs, write_json
 
 HELP = 'design the H-infinity force controller from a params file and print its figures'
@@ -45,10 +44,7 @@ def _overrides(items: list[str]) -> dict:
         name, sep, text = item.partition('=')
         if not sep or not name.strip():
             raise InputError(f'--set {item!r}: expected NAME=VALUE')
-        try:
-            out[name.strip()] = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise InputError(f'--set {item!r}: VALUE is not valid YAML') from None
+        out[name.strip()] = parse_yaml(text, f'--set {item!r}: VALUE')
     return out
 
 

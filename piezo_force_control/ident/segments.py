@@ -417,22 +417,6 @@ def find_excitation(u: np.ndarray, st: _Stats, taken: list[Segment],
     return out
 
 
-def parse_window(text: str, flag: str) -> tuple[float | None, float | None]:
-    """``T0:T1`` (s; either side may be empty) -> (T0, T1)."""
-    if text is None:
-        return None, None
-    parts = str(text).split(':')
-    if len(parts) != 2:
-        raise InputError(f'{flag}: expected T0:T1 in seconds, got {text!r}')
-    try:
-        vals = [float(p) if p.strip() else None for p in parts]
-    except ValueError:
-        raise InputError(f'{flag}: expected T0:T1 in seconds, got {text!r}') from None
-    if vals[0] is not None and vals[1] is not None and vals[1] <= vals[0]:
-        raise InputError(f'{flag}: T1 must be after T0, got {text!r}')
-    return vals[0], vals[1]
-
-
 def _window_indices(rec: Recording, window, flag: str) -> tuple[int, int]:
     t0, t1 = window
     i0 = 0 if t0 is None else int(np.clip(round(t0 / rec.period), 0, len(rec)))

@@ -22,26 +22,42 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..files import check_input
 
-UNITS = {
-    'time': {'s': 1.0, 'ms': 1e-3, 'us': 1e-6, 'µs': 1e-6},
-    'voltage': {'V': 1.0, 'mV': 1e-3, 'kV': 1e3},
-    'deflection': {'m': 1.0, 'mm': 1e-3, 'um': 1e-6, 'µm': 1e-6, 'nm': 1e-9},
-    'force': {'N': 1.0, 'mN': 1e-3, 'uN': 1e-6, 'µN': 1e-6},
-}
-UNITS['tip_load'] = UNITS['force']
+#: SI prefixes a unit may carry (case-sensitive: ``M`` = 1e6, ``m`` = 1e-3); ``u``, the
+#: micro sign and the Greek mu all mean 1e-6
+SI_PREFIXES = {'G': 1e9, 'M': 1e6, 'k': 1e3, '': 1.0, 'm': 1e-3, 'u': 1e-6, '\u00b5': 1e-6,
+               '\u03bc': 1e-6, 'n': 1e-9, 'p': 1e-12}
+#: the SI unit of each signal a table may hold
+SI_UNITS = {'time': 's', 'voltage': 'V', 'deflection': 'm', 'force': 'N', 'tip_load': 'N'}
+#: quantity -> {unit name: factor to SI}, every prefix on the SI unit, SI first
+UNITS = {quantity: {prefix + unit: factor for prefix, factor in
+                    sorted(SI_PREFIXES.items(), key=lambda kv: kv[0] != '')}
+         for quantity, unit in SI_UNITS.items()}
 
 
 def unit_factor(quantity: str, unit: str | None, flag: str) -> float:
-    """SI factor of ``unit`` for ``quantity`` (InputError naming the flag)."""
+    """SI factor of ``unit`` for ``quantity``: an SI prefix on the SI unit, matched
+    case-sensitively (``MV`` is 1e6 V, ``mV`` 1e-3 V).
+
+    Raises
+    ------
+    InputError
+        Naming ``flag`` and the accepted units, for an unknown unit (``mv``, ``parsec``;
+        a unit that only differs in case names the ones it may have meant).
+    """
     if unit is None:
         return 1.0
-    table = UNITS.get(quantity, {})
-    for name, factor in table.items():
-        if name.lower() == unit.strip().lower():
-            return factor
+    table = UNITS[quantity]
+    text = unit.strip()
+    if text in table:
+        return table[text]
+    accepted = ', '.join(u for u in table if not u.startswith(('\u00b5', '\u03bc')))
+    near = [u for u in table if u.lower() == text.lower()]
+    hint = (f'; units are case-sensitive: did you mean {" or ".join(near)}?' if near
+            else '')
     raise InputError(f'{flag}: unknown unit {unit!r} for {quantity} '
-                     f'(one of {", ".join(table)})')
+                     f'(one of {accepted}){hint}')
 
 
 @dataclass
@@ -129,6 +145,7 @@ def _parse_slow(path: str, text_lines, delim, header, ncols, bad_hint) -> np.nda
 def read_table(path: str | os.PathLike) -> Table:
     """Every column of a text table (CSV or whitespace, header optional) as floats."""
     path = os.fspath(path)
+    check_input(path, 'text table')
     try:
         with open(path, encoding='utf-8', errors='strict') as stream:
             text = stream.read()
@@ -168,6 +185,7 @@ def read_npy_signal(path: str | os.PathLike, column: int | None = None,
     realisation and period (as numpy and the benchmark's documentation count them), column
     numbers from 1 as for text tables."""
     path = os.fspath(path)
+    check_input(path, '.npy file')
     try:
         arr = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..files import check_input
 
 #: most samples a resampled signal may have: 2e7 (2000 s at 10 kHz) is 160 MB per float64
 #: array, and a simulation holds about ten such arrays
@@ -105,6 +106,7 @@ def read_signal_csv(path: str | os.PathLike, value_column: str,
         fewer than two rows.
     """
     path = os.fspath(path)
+    check_input(path, 'CSV file')
     try:
         with open(path, newline='', encoding='utf-8-sig') as stream:    # a BOM dropped
             header = next(csv.reader(stream), None)
@@ -145,3 +147,42 @@ def read_signal_csv(path: str | os.PathLike, value_column: str,
         raise InputError(f'{path}: line {_line_of_row(path, k)}: {time_column}: time must '
                          f'increase ({t[k]:g} after {t[k - 1]:g})')
     return Signal(t=t, values=values, name=value_column, source=path)
+
+
+@dataclass(frozen=True)
+class Clipped:
+    """A commanded voltage limited to the amplifier's range, and what the limit did.
+
+    ``applied`` (V) is what the plant gets (its amplifier clips every command to
+    ``[low, high]`` V); ``count`` samples of the command were outside that range, which
+    spanned ``given_min``..``given_max`` V.
+    """
+
+    applied: np.ndarray
+    count: int
+    low: float
+    high: float
+    given_min: float
+    given_max: float
+
+    def warning(self, source: str) -> str | None:
+        """One line saying what was clipped (None when nothing was)."""
+        if not self.count:
+            return None
+        return (f'{source}: {self.count} of {self.applied.size} samples outside the '
+                f'amplifier\'s range {self.low:g}..{self.high:g} V (given '
+                f'{self.given_min:g}..{self.given_max:g} V): clipped, the bag records the '
+                f'voltage the plant got')
+
+
+def clip_to_amplifier(command: np.ndarray, params: dict) -> Clipped:
+    """The voltage the plant gets for ``command`` (V): clipped to the plant's
+    ``amplifier.voltage_min``..``amplifier.voltage_max``, as its amplifier does before any
+    other dynamics (so simulating ``applied`` or ``command`` gives the same samples)."""
+    command = np.asarray(command, dtype=float)
+    low, high = float(params['amplifier.voltage_min']), float(params['amplifier.voltage_max'])
+    applied = np.clip(command, low, high)
+    count = int(np.count_nonzero(applied != command))
+    return Clipped(applied, count, low, high,
+                   float(command.min()) if command.size else 0.0,
+                   float(command.max()) if command.size else 0.0)

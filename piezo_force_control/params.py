@@ -21,6 +21,7 @@ from .errors import InputError
 from .files import atomic_output, check_input
 
 __all__ = ['ParamSpec', 'flatten', 'load_params_file', 'load_params_sections', 'parse_yaml',
+           'ros_params_files', 'check_ros_params_files',
            'resolve_params', 'dump_params_file', 'positive', 'non_negative', 'finite',
            'one_of', 'probability', 'seed_range', 'SEED_MAX']
 
@@ -150,6 +151,38 @@ def load_params_sections(path: str | os.PathLike) -> dict[str, dict[str, Any]]:
             raise InputError(f'{path}: {node}.ros__parameters: expected a mapping')
         sections[str(node).lstrip('/')] = flatten(params)
     return sections
+
+
+def ros_params_files(argv: Iterable[str]) -> list[str]:
+    """The params files named in a node's command line (``--params-file FILE`` within
+    ``--ros-args``, as ``ros2 run``/``ros2 launch`` pass them)."""
+    files, in_ros, expect = [], False, False
+    for arg in argv:
+        if expect:
+            files.append(arg)
+            expect = False
+        elif arg == '--ros-args':
+            in_ros = True
+        elif arg == '--':
+            in_ros = False
+        elif in_ros and arg == '--params-file':
+            expect = True
+    return files
+
+
+def check_ros_params_files(argv: Iterable[str]) -> None:
+    """Read every params file of a node's command line as this package reads params files
+    (rcl's own parser takes a key given twice silently, the last value winning).
+
+    Raises
+    ------
+    InputError
+        The first file that is missing, not a regular file, not YAML, without the
+        ``ros__parameters`` layout, or with a key given twice
+        (``FILE: line N: key 'x' given twice``).
+    """
+    for path in ros_params_files(argv):
+        load_params_sections(path)
 
 
 def load_params_file(path: str | os.PathLike, node: str) -> dict[str, Any]:

@@ -292,6 +292,21 @@ def test_a_yaml_key_given_twice_is_refused_by_every_reader(tmp_path):
     assert any("key 'version' given twice" in p for p in rec.problems), rec.problems
 
 
+def test_a_nodes_params_files_are_read_by_the_same_rule(tmp_path):
+    """rcl's parser takes a duplicate silently: a node checks its --params-file files with
+    params.check_ros_params_files before rclpy reads them."""
+    good = write(tmp_path / 'good.yaml', 'echo:\n  ros__parameters:\n    gain: 2.0\n')
+    dup = write(tmp_path / 'dup.yaml', 'echo:\n  ros__parameters:\n    gain: 2.0\n'
+                                       '    gain: 3.0\n')
+    argv = ['echo', '--ros-args', '-r', '__node:=echo', '--params-file', good,
+            '--params-file', dup, '--', '--params-file', 'not-a-ros-argument']
+    assert params.ros_params_files(argv) == [good, dup]
+    with pytest.raises(InputError) as exc:
+        params.check_ros_params_files(argv)
+    assert str(exc.value) == f"{dup}: line 4: key 'gain' given twice"
+    params.check_ros_params_files(argv[:6])
+
+
 # ---------------------------------------------------------------- non-finite numbers
 
 def _float_options():

@@ -14,6 +14,7 @@ import io
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -66,6 +67,9 @@ def tree_state(folder: str) -> dict[str, str]:
             path = os.path.join(base, f)
             if os.path.islink(path):
                 out[os.path.relpath(path, folder)] = '->' + os.readlink(path)
+                continue
+            if not stat.S_ISREG(os.stat(path).st_mode):      # a FIFO: never opened
+                out[os.path.relpath(path, folder)] = f'mode {os.stat(path).st_mode:o}'
                 continue
             with open(path, 'rb') as stream:
                 out[os.path.relpath(path, folder)] = hashlib.sha256(stream.read()).hexdigest()
@@ -192,6 +196,36 @@ def fx(tmp_path_factory):
     f['symlink'] = os.path.join(d, 'symlink.yaml')
     os.symlink(f['model'], f['symlink'])
     f['missing'] = os.path.join(d, 'no_such_file.yaml')
+    # inputs that are no regular file (a read of a FIFO waits for a writer forever)
+    f['fifo'] = os.path.join(d, 'fifo.yaml')
+    os.mkfifo(f['fifo'])
+    f['fifo_csv'] = os.path.join(d, 'fifo.csv')
+    os.mkfifo(f['fifo_csv'])
+    f['fifo_npy'] = os.path.join(d, 'fifo.npy')
+    os.mkfifo(f['fifo_npy'])
+    f['fifo_bag'] = os.path.join(d, 'fifo_bag')
+    shutil.copytree(f['bag'], f['fifo_bag'])
+    mcap = os.path.join(f['fifo_bag'], os.path.basename(f['mcap']))
+    os.unlink(mcap)
+    os.mkfifo(mcap)
+    f['fifo_meta'] = os.path.join(d, 'fifo_meta')
+    shutil.copytree(f['bag'], f['fifo_meta'])
+    os.unlink(os.path.join(f['fifo_meta'], 'metadata.yaml'))
+    os.mkfifo(os.path.join(f['fifo_meta'], 'metadata.yaml'))
+    # a key given twice: in a params file, in a bag's metadata.yaml
+    f['dup_yaml'] = _write(os.path.join(d, 'dup.yaml'),
+                           'cantilever:\n  ros__parameters:\n    seed: 1\n    seed: 2\n')
+    f['dup_meta'] = os.path.join(d, 'dup_meta')
+    shutil.copytree(f['bag'], f['dup_meta'])
+    meta = os.path.join(f['dup_meta'], 'metadata.yaml')
+    text = open(meta, encoding='utf-8').read()
+    _write(meta, text.replace('  version: 9\n', '  version: 9\n  version: 9\n', 1))
+    # a demo folder holding someone else's file at one of the demo's names
+    f['demo_foreign'] = os.path.join(d, 'demo_foreign')
+    os.makedirs(os.path.join(f['demo_foreign'], 'plots'))
+    _write(os.path.join(f['demo_foreign'], '.piezo-force-demo'),
+           '{"written_by": "piezo-force demo", "names": ["summary.json"]}\n')
+    _write(os.path.join(f['demo_foreign'], 'plots', 'slow_sine.png'), 'my own figure\n')
     return f
 
 
@@ -284,7 +318,10 @@ def _params_file_cases():
            ('empty', 'empty', 'empty.yaml'), ('binary', 'binary', 'binary.bin'),
            ('a YAML list', 'list_yaml', 'list.yaml'), ('not YAML', 'bad_yaml', 'bad.yaml'),
            ('no section', 'no_section', 'no_section.yaml'), ('no ros__parameters', 'no_ros',
-                                                             'no_ros.yaml')]
+                                                             'no_ros.yaml'),
+           ('a key given twice', 'dup_yaml', "dup.yaml: line 4: key 'seed' given twice"),
+           ('a FIFO', 'fifo', 'fifo.yaml: is a FIFO (named pipe), expected a regular file'),
+           ('a character device', 'dev_zero', '/dev/zero: is a character device')]
     users = {
         'simulate --model': lambda f, w, p: ['simulate', '--model', p, '--voltage', f['voltage'],
                                              '--out', os.path.join(w, 'b')],
@@ -301,8 +338,8 @@ def _params_file_cases():
         for label, key, culprit in bad:
             if key == 'bom_bad' and user in ('simulate --controller',):
                 continue
-            cases.append((f'{user}: {label}', (lambda line, key: lambda f, w: line(f, w, f[key]))(
-                line, key), culprit))
+            cases.append((f'{user}: {label}', (lambda line, key: lambda f, w: line(
+                f, w, '/dev/zero' if key == 'dev_zero' else f[key]))(line, key), culprit))
     return cases
 
 
@@ -428,7 +465,25 @@ def _value_cases():
             ('--namespace not a name', ident(['--namespace', 'bad ns!']), '--namespace'),
             ('tail cut off', ident([], 'tail_cut'), '(9003 msgs in 3 chunks, of the 12004'),
             ('empty rosbags bag', ident([], 'rosbags_empty'),
-             'rosbags_empty: no messages on /cantilever/voltage')):
+             'rosbags_empty: no messages on /cantilever/voltage'),
+            ('--step nan:1', ident(['--step', 'nan:1']), 'argument --step'),
+            ('--step 0:inf', ident(['--step', '0:inf']), 'argument --step'),
+            ('--sine -inf:0', ident(['--sine=-inf:0']), 'argument --sine'),
+            ('--weight :nan', ident(['--weight', ':nan']), 'argument --weight'),
+            ('--weight-force inf', ident(['--weight-force', 'inf']), 'argument --weight-force'),
+            ('--weight-force -inf', ident(['--weight-force=-inf']), 'argument --weight-force'),
+            ('--max-relative-uncertainty nan', ident(['--max-relative-uncertainty', 'nan']),
+             'argument --max-relative-uncertainty: must be a finite number'),
+            ('--max-relative-uncertainty inf', ident(['--max-relative-uncertainty', 'inf']),
+             'argument --max-relative-uncertainty: must be a finite number'),
+            ('a FIFO as bag', ident([], 'fifo'), 'BAG: '),
+            ('a FIFO .mcap in the bag', ident([], 'fifo_bag'), 'is a FIFO'),
+            ('a FIFO metadata.yaml', ident([], 'fifo_meta'), 'metadata.yaml: is a FIFO'),
+            ('a key given twice in metadata.yaml', ident([], 'dup_meta'),
+             "key 'version' given twice"),
+            ('/dev/zero as bag', lambda f, w: ['identify', '/dev/zero', '--out',
+                                               os.path.join(w, 'p.yaml')],
+             '/dev/zero: is a character device')):
         cases.append((f'identify {label}', line, culprit))
     for label, line, culprit in (
             ('missing bag', diag([], 'missing'), 'no_such_file'),
@@ -476,14 +531,58 @@ def _value_cases():
              '--rate'),
             ('--out exists', lambda f, w: ['import', f['table'], '--out', f['empty_bag'],
                                            '--time', 't', '--voltage', 'voltage',
-                                           '--deflection', 'deflection'], 'empty_bag')):
+                                           '--deflection', 'deflection'], 'empty_bag'),
+            ('--rate inf', imp('table', ['--rate', 'inf']), 'argument --rate'),
+            ('--rate -inf', imp('table', ['--rate=-inf']), 'argument --rate'),
+            ('--voltage-unit mv', imp('table', ['--time', 't', '--voltage-unit', 'mv']),
+             'did you mean MV or mV?'),
+            ('--voltage-unit v', imp('table', ['--time', 't', '--voltage-unit', 'v']),
+             '--voltage-unit'),
+            ('--time-unit MS', imp('table', ['--time', 't', '--time-unit', 'MS']),
+             '--time-unit'),
+            ('--deflection-unit UM', imp('table', ['--time', 't', '--deflection-unit', 'UM']),
+             '--deflection-unit'),
+            ('--extra onto --voltage', imp('table', ['--time', 't', '--extra',
+                                                     'cantilever/voltage=deflection']),
+             '--voltage voltage and --extra cantilever/voltage=deflection: two sources for '
+             'the topic /cantilever/voltage'),
+            ('--extra twice on one topic', imp('table', ['--time', 't', '--extra', 'a=t',
+                                                         '--extra', '/a=voltage']),
+             'two sources for the topic /a'),
+            ('--extra with a .npy', lambda f, w: [
+                'import', f['fifo_npy'].replace('fifo', 'no_such'), '--out',
+                os.path.join(w, 'ib'), '--rate', '10', '--extra', 'a=1'], '--extra'),
+            ('a FIFO table', imp('fifo_csv'), 'fifo.csv: is a FIFO'),
+            ('a FIFO .npy', lambda f, w: ['import', f['fifo_npy'], '--out',
+                                          os.path.join(w, 'ib'), '--rate', '10'],
+             'fifo.npy: is a FIFO'),
+            ('a FIFO --deflection-npy', lambda f, w: [
+                'import', f['fifo_npy'].replace('fifo', 'no_such'), '--deflection-npy',
+                f['fifo_npy'], '--out', os.path.join(w, 'ib'), '--rate', '10'],
+             '--deflection-npy: '),
+            ('a folder as table', imp('empty_bag'), 'is a directory, expected a text table')):
         cases.append((f'import {label}', line, culprit))
     for label, line, culprit in (
             ('missing bag', lambda f, w: ['repair', f['missing']], 'no_such_file'),
             ('not an mcap', lambda f, w: ['repair', f['not_mcap']], 'not_mcap'),
             ('empty bag folder', lambda f, w: ['repair', f['empty_bag']], 'empty_bag'),
-            ('empty file', lambda f, w: ['repair', f['empty']], 'empty.yaml')):
+            ('empty file', lambda f, w: ['repair', f['empty']], 'empty.yaml'),
+            ('a FIFO', lambda f, w: ['repair', f['fifo']], 'is a FIFO'),
+            ('a FIFO .mcap in the bag', lambda f, w: ['repair', f['fifo_bag'], '--dry-run'],
+             'is a FIFO')):
         cases.append((f'repair {label}', line, culprit))
+    for label, line, culprit in (
+            ('--voltage a FIFO', sim_csv('fifo_csv'), '--voltage: '),
+            ('--reference a FIFO', lambda f, w: [
+                'simulate', '--model', f['model'], '--reference', f['fifo_csv'],
+                '--controller', f['controller'], '--out', os.path.join(w, 'b')],
+             '--reference: '),
+            ('--voltage /dev/zero', lambda f, w: [
+                'simulate', '--model', f['model'], '--voltage', '/dev/zero', '--out',
+                os.path.join(w, 'b')], '/dev/zero: is a character device')):
+        cases.append((f'simulate {label}', line, culprit))
+    cases.append(('synthesize --set with a key given twice', syn('weights={a: 1, a: 2}'),
+                  "line 1: key 'a' given twice"))
     for label, line, culprit in (
             ('--duration -1', bring(['--duration', '-1']), '--duration'),
             ('--duration 0', bring(['--duration', '0']), '--duration'),
@@ -507,6 +606,9 @@ def _value_cases():
     cases += [
         ('demo --out a file', lambda f, w: ['demo', '--out', f['voltage']], '--out'),
         ('demo --out not a demo folder', lambda f, w: ['demo', '--out', f['bag']], '--out'),
+        ('demo --out with a foreign file at its names', lambda f, w: [
+            'demo', '--out', f['demo_foreign'], '--parts', 'open-loop'],
+         'plots/slow_sine.png was not written by piezo-force demo'),
         ('demo --model rate_neg', lambda f, w: ['demo', '--model', f['rate_neg'], '--out',
                                                  os.path.join(w, 'd')], 'sample_rate'),
         ('demo --parts bogus', lambda f, w: ['demo', '--parts', 'bogus'], '--parts'),
@@ -528,11 +630,13 @@ def test_the_table_is_large_enough():
 
 @pytest.fixture(scope='module')
 def tally():
-    counts = {'cases': 0, 'destroyed': 0, 'tracebacks': 0, 'hangs': 0, 'partial': 0}
+    counts = {'cases': 0, 'destroyed': 0, 'tracebacks': 0, 'hangs': 0, 'partial': 0,
+              'accepted': 0, 'silent': 0}
     yield counts
     print(f'\n{counts["cases"]} bad inputs: {counts["destroyed"]} destroyed, '
           f'{counts["tracebacks"]} tracebacks, {counts["hangs"]} hangs, '
-          f'{counts["partial"]} partial outputs')
+          f'{counts["partial"]} partial outputs; {counts["accepted"]} inputs taken with a '
+          f'change: {counts["silent"]} silent')
 
 
 @pytest.mark.parametrize('label,argv,culprit', CASES, ids=[c[0] for c in CASES])
@@ -674,3 +778,67 @@ def test_an_empty_bag_from_rosbags_is_valid(fx, tmp_path):
     bag = shutil.copytree(fx['rosbags_empty'], tmp_path / 'copy')
     before = tree_state(str(bag))
     assert repair_bag(bag).repaired is False and tree_state(str(bag)) == before
+
+
+# ---------------------------------------------------------------- taken, and said
+
+def _bag_voltage(bag: str) -> list[float]:
+    """cantilever/voltage of a bag, read with rosbags (an independent reader)."""
+    from pathlib import Path
+
+    from rosbags.highlevel import AnyReader
+    with AnyReader([Path(bag)]) as reader:
+        conns = [c for c in reader.connections
+                 if c.topic in ('/cantilever/voltage', 'cantilever/voltage')]
+        return [reader.deserialize(raw, c.msgtype).data
+                for c, _, raw in reader.messages(connections=conns)]
+
+
+def _accepted_cases():
+    """Inputs a subcommand takes while changing or dropping something: each must say so
+    (a ``warning``/``kept`` line) and the output must hold what was really done.
+    (label, files to write {name: text}, argv, words of the line, check of the output)."""
+    amp50 = ('cantilever:\n  ros__parameters:\n    amplifier: {voltage_min: -50.0, '
+             'voltage_max: 50.0}\n')
+    sim = lambda csv, model=None: (lambda f, w: [  # noqa
+        'simulate', '--model', model and os.path.join(w, model) or f['model'], '--voltage',
+        os.path.join(w, csv), '--out', os.path.join(w, 'b')])
+    within = lambda low, high: (lambda w: low <= min(_bag_voltage(  # noqa
+        os.path.join(w, 'b'))) and max(_bag_voltage(os.path.join(w, 'b'))) <= high)
+    return [
+        ('simulate a 1e6 V CSV', {'v.csv': 't,voltage\n0,0\n0.001,1e6\n0.002,1e6\n'},
+         sim('v.csv'), "11 of 21 samples outside the amplifier's range -100..100 V",
+         within(-100, 100)),
+        ('simulate a -1e6 V CSV', {'v.csv': 't,voltage\n0,-1e6\n0.002,0\n'},
+         sim('v.csv'), "20 of 21 samples outside the amplifier's range", within(-100, 100)),
+        ('simulate 80 V on a 50 V amplifier', {'v.csv': 't,voltage\n0,80\n0.002,-80\n',
+                                              'm.yaml': amp50},
+         sim('v.csv', 'm.yaml'), "range -50..50 V (given -80..80 V): clipped",
+         within(-50, 50)),
+        ('import with NaN cells', {'t.csv': 't,voltage,deflection\n0,1,0\n0.001,,0\n'
+                                             '0.002,3,nan\n'},
+         lambda f, w: ['import', os.path.join(w, 't.csv'), '--out', os.path.join(w, 'b'),
+                       '--time', 't', '--voltage', 'voltage', '--deflection', 'deflection'],
+         "NaN cells kept: {'voltage': 1, 'deflection': 1}",
+         lambda w: [str(v) for v in _bag_voltage(os.path.join(w, 'b'))] == ['1.0', 'nan',
+                                                                              '3.0']),
+    ]
+
+
+ACCEPTED = _accepted_cases()
+
+
+@pytest.mark.parametrize('label,files,argv,words,check', ACCEPTED,
+                         ids=[c[0] for c in ACCEPTED])
+def test_a_changed_input_is_said(label, files, argv, words, check, fx, tmp_path, tally):
+    work = str(tmp_path)
+    for name, text in files.items():
+        _write(os.path.join(work, name), text)
+    tally['accepted'] += 1
+    code, err = run_cli(argv(fx, work))
+    said = [ln for ln in err.splitlines() if words in ln]
+    if code == 0 and not said:
+        tally['silent'] += 1
+    assert code == 0 and 'Traceback' not in err, err
+    assert len(said) == 1, err
+    assert check(work), label

@@ -442,3 +442,23 @@ def test_simulate_within_the_range_says_nothing(tmp_path):
     code, lines = run_cli(['simulate', '--model', MODEL, '--voltage', csv, '--out',
                            tmp_path / 'bag'])
     assert code == 0 and not [ln for ln in lines if 'warning' in ln], lines
+
+
+def test_simulate_closed_loop_records_the_voltage_the_plant_got(tmp_path):
+    """The controller may command more than the amplifier gives: the bag holds what the
+    plant got, and the line says so."""
+    model = tmp_path / 'm.yaml'
+    text = Path(MODEL).read_text()
+    assert '      voltage_min: -100.0' in text and '      voltage_max: 100.0' in text
+    model.write_text(text.replace('      voltage_min: -100.0', '      voltage_min: -5.0')
+                     .replace('      voltage_max: 100.0', '      voltage_max: 5.0'))
+    reference = write(tmp_path / 'r.csv', 't,force\n0,0\n0.002,0.008\n0.01,0.008\n')
+    bag = tmp_path / 'bag'
+    code, lines = run_cli(['simulate', '--model', model, '--object', 'rigid', '--reference',
+                           reference, '--controller', str(ROOT / 'config' / 'controller.yaml'),
+                           '--out', bag])
+    assert code == 0, lines
+    (warning,) = [ln for ln in lines if 'warning' in ln]
+    assert "the voltage command: " in warning and "range -5..5 V" in warning, warning
+    voltage = np.array([m.data for m in read_with_rosbags(bag)['/cantilever/voltage']])
+    assert voltage.max() == 5.0 and voltage.min() >= -5.0

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,7 +29,9 @@ SIGNALS = ('voltage', 'deflection', 'force', 'tip_load')
 EPILOG = """\
 columns: a header name (case-insensitive) or a number counted from 1 (like cut/awk/MATLAB).
 time: --time COL (with --time-unit) or --rate HZ (sample k at k/HZ s). Units convert to SI
-(--voltage-unit mV, --deflection-unit um, ...); --scale NAME=FACTOR multiplies a signal
+(--voltage-unit mV, --deflection-unit um, ...): an SI prefix (G M k m u n p) on the SI
+unit, case-sensitive (MV is 1e6 V, mV 1e-3 V). One source per topic: a signal flag and an
+--extra on the same topic are refused. --scale NAME=FACTOR multiplies a signal
 afterwards (e.g. --scale deflection=-1 for an inverted sensor axis).
 
 .npy inputs: TABLE is the voltage array; --deflection-npy FILE the displacement array.
@@ -55,14 +58,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     timing = parser.add_mutually_exclusive_group(required=True)
     timing.add_argument('--time', metavar='COL', help='time column')
     timing.add_argument('--rate', type=finite_float, metavar='HZ', help='sample rate (Hz)')
-    parser.add_argument('--time-unit', default='s', help='unit of the time column (s, ms, us)')
+    parser.add_argument('--time-unit', default='s',
+                        help='unit of the time column (s, ms, us, ...; default s)')
     for signal in SIGNALS:
         opt = signal.replace('_', '-')
         parser.add_argument(f'--{opt}', metavar='COL', help=f'{signal} column')
         si = next(iter(UNITS[signal]))
         parser.add_argument(f'--{opt}-unit', metavar='UNIT',
-                            help=f'unit of the {signal} column '
-                                 f'({", ".join(UNITS[signal])}; default {si})')
+                            help=f'unit of the {signal} column (an SI prefix on {si}, '
+                                 f'case-sensitive: k{si}, m{si}, u{si}, ...; default {si})')
     parser.add_argument('--scale', action='append', default=[], metavar='NAME=FACTOR',
                         help='multiply a signal by FACTOR after the unit (repeatable)')
     parser.add_argument('--extra', action='append', default=[], metavar='TOPIC=COL',
@@ -95,9 +99,18 @@ def _scales(items: list[str]) -> dict[str, float]:
     return out
 
 
-def _topic_sources(args) -> dict[str, tuple[str, str | None, str]]:
-    """``{absolute topic: (source flag and value, signal or None, column)}`` of every
-    topic to write, checked before the table is read.
+class _Source(NamedTuple):
+    """Where one topic's values come from."""
+
+    label: str              # the flag and its value, e.g. ``--extra probe=3``
+    signal: str | None      # the contract signal, or None for an ``--extra``
+    column: str             # the table's column (name or number from 1)
+    topic: str              # the topic as given
+
+
+def _topic_sources(args) -> dict[str, _Source]:
+    """``{absolute topic: its source}`` of every topic to write, checked before the table
+    is read.
 
     Raises
     ------
@@ -106,25 +119,25 @@ def _topic_sources(args) -> dict[str, tuple[str, str | None, str]]:
         also when one names the topic with and the other without its leading slash),
         naming both sources and the topic; an ``--extra`` that is not ``TOPIC=COL``.
     """
-    out: dict[str, tuple[str, str | None, str]] = {}
+    out: dict[str, _Source] = {}
 
-    def claim(topic: str, source: str, signal: str | None, spec: str) -> None:
-        key = contract.absolute(topic)
+    def claim(source: _Source) -> None:
+        key = contract.absolute(source.topic)
         if key in out:
-            raise InputError(f'{out[key][0]} and {source}: two sources for the topic {key} '
-                             f'(give one)')
-        out[key] = (source, signal, spec)
+            raise InputError(f'{out[key].label} and {source.label}: two sources for the '
+                             f'topic {key} (give one)')
+        out[key] = source
 
     for signal in SIGNALS:
         spec = getattr(args, signal)
         if spec is not None:
-            claim(SIGNAL_TOPICS[signal].name, f'--{signal.replace("_", "-")} {spec}', signal,
-                  spec)
+            claim(_Source(f'--{signal.replace("_", "-")} {spec}', signal, spec,
+                          SIGNAL_TOPICS[signal].name))
     for item in args.extra:
         topic, sep, spec = item.partition('=')
         if not sep or not topic.strip() or not spec.strip():
             raise InputError(f'--extra: expected TOPIC=COL, got {item!r}')
-        claim(topic.strip(), f'--extra {item}', None, spec)
+        claim(_Source(f'--extra {item}', None, spec, topic.strip()))
     return out
 
 
@@ -170,12 +183,12 @@ def run(args: argparse.Namespace) -> int:
         table = read_table(args.table)
         n = table.rows
         raw = {}
-        for topic, (source, signal, spec) in sources.items():
-            if signal is not None:
-                raw[signal] = table.column(spec, f'--{signal.replace("_", "-")}')
+        for source in sources.values():
+            if source.signal is not None:
+                raw[source.signal] = table.column(source.column,
+                                                  f'--{source.signal.replace("_", "-")}')
             else:
-                given = source[len('--extra '):].partition('=')[0].strip()
-                extras[given] = table.column(spec, f'--extra {given}')
+                extras[source.topic] = table.column(source.column, f'--extra {source.topic}')
         if args.time is not None:
             t = table.column(args.time, '--time') * unit_factor('time', args.time_unit,
                                                                 '--time-unit')

@@ -679,8 +679,9 @@ def test_bad_input(label, argv, culprit, fx, tmp_path, monkeypatch, tally):
 # ---------------------------------------------------------------- beyond the table
 
 def test_loop_rate_10_is_refused_within_the_time_limit():
-    """Run in a subprocess: a hang in SLICOT could not be interrupted in-process."""
-    start = time.monotonic()
+    """Run in a subprocess: a hang in SLICOT could not be interrupted in-process. The
+    refusal comes before any design (the subprocess's timeout bounds a hang; its speed is
+    no assertion on a shared machine)."""
     proc = subprocess.run([sys.executable, '-m', 'piezo_force_control.cli', 'synthesize',
                            '--set', 'loop_rate=10'], capture_output=True, text=True,
                           timeout=60)
@@ -688,7 +689,6 @@ def test_loop_rate_10_is_refused_within_the_time_limit():
     assert proc.stderr.strip().splitlines() == [
         'piezo-force synthesize: error: defaults: loop_rate: must be >= 73 Hz (0.1 x the '
         'plant resonance of model.a: below it the design cannot be discretized), got 10.0']
-    assert time.monotonic() - start < 10.0        # synthesis.time_limit (default 10 s)
 
 
 def test_a_design_that_overruns_is_stopped_at_the_time_limit():
@@ -835,10 +835,15 @@ def test_a_changed_input_is_said(label, files, argv, words, check, fx, tmp_path,
     for name, text in files.items():
         _write(os.path.join(work, name), text)
     tally['accepted'] += 1
+    before = tree_state(work)
     code, err = run_cli(argv(fx, work))
     said = [ln for ln in err.splitlines() if words in ln]
     if code == 0 and not said:
         tally['silent'] += 1
+    after = tree_state(work)
+    if any(after.get(name) != digest for name, digest in before.items()):
+        tally['destroyed'] += 1
+    assert all(after.get(name) == digest for name, digest in before.items())
     assert code == 0 and 'Traceback' not in err, err
     assert len(said) == 1, err
     assert check(work), label

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from piezo_force_control.cli import main
+from piezo_force_control.cli.demo import MARKER, own_names
 
 pytestmark = pytest.mark.ros
 
@@ -64,6 +65,11 @@ def test_demo_reproduces_the_papers_experiments(tmp_path, capfd):
     assert 'alpha_o' in table and 'paper' in table
     assert 'flexible: response time' in table and 'rigid: overshoot' in table
     assert summary['elapsed_s'] < 600
+    # the demo wrote its own names and nothing else
+    found = {p.name for p in out.iterdir()} | {f'{folder}/{p.name}' for folder in
+                                              ('bags', 'plots', 'logs')
+                                              for p in (out / folder).iterdir()}
+    assert found == set(own_names('all')) | {MARKER, 'bags', 'plots', 'logs'}
     # a second run replaces its own folder, but never someone else's
     assert main(['demo', '--out', str(out), '--parts', 'open-loop']) == 0
     assert not (out / 'bags' / 'grasp_rigid').exists()

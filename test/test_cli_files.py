@@ -217,7 +217,8 @@ def test_import_one_source_per_topic_still_writes_extras(tmp_path):
                            'probe=deflection'])
     assert code == 0, lines
     topics = read_with_rosbags(bag)
-    assert [m.data for m in topics['probe']] == [1e-7 * (k % 7) for k in range(50)]
+    assert set(topics) == {'/cantilever/voltage', '/cantilever/deflection', '/probe'}
+    assert [m.data for m in topics['/probe']] == [1e-7 * (k % 7) for k in range(50)]
 
 
 @pytest.mark.parametrize('unit,factor', [('MV', 1e6), ('mV', 1e-3), ('kV', 1e3),
@@ -228,7 +229,7 @@ def test_import_units_are_case_sensitive_si_prefixes(tmp_path, unit, factor):
     code, lines = run_cli(['import', table, '--out', bag, '--time', 't', '--voltage',
                            'voltage', '--deflection', 'deflection', '--voltage-unit', unit])
     assert code == 0, lines
-    voltage = [m.data for m in read_with_rosbags(bag)['cantilever/voltage']]
+    voltage = [m.data for m in read_with_rosbags(bag)['/cantilever/voltage']]
     assert voltage == [(k % 7) * factor for k in range(50)]
 
 

@@ -788,8 +788,7 @@ def _bag_voltage(bag: str) -> list[float]:
 
     from rosbags.highlevel import AnyReader
     with AnyReader([Path(bag)]) as reader:
-        conns = [c for c in reader.connections
-                 if c.topic in ('/cantilever/voltage', 'cantilever/voltage')]
+        conns = [c for c in reader.connections if c.topic == '/cantilever/voltage']
         return [reader.deserialize(raw, c.msgtype).data
                 for c, _, raw in reader.messages(connections=conns)]
 

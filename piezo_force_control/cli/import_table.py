@@ -1,7 +1,8 @@
 """``piezo-force import``: a DAQ table (CSV, whitespace columns, .npy) -> a bag.
 
-The bag has the contract's topics (``cantilever/voltage`` V, ``cantilever/deflection`` m,
-``cantilever/force`` N as WrenchStamped force.x, ``cantilever/tip_load`` N) with the
+The bag has the contract's topics (``/cantilever/voltage`` V, ``/cantilever/deflection`` m,
+``/cantilever/force`` N as WrenchStamped force.x, ``/cantilever/tip_load`` N; absolute
+names, as ``ros2 bag record`` stores them, ``--extra`` topics too) with the
 table's time as log time (and header stamp), so lab recordings made outside ROS go
 through ``piezo-force identify`` like any recording.
 """
@@ -183,12 +184,12 @@ def run(args: argparse.Namespace) -> int:
         table = read_table(args.table)
         n = table.rows
         raw = {}
-        for source in sources.values():
+        for topic, source in sources.items():
             if source.signal is not None:
                 raw[source.signal] = table.column(source.column,
                                                   f'--{source.signal.replace("_", "-")}')
             else:
-                extras[source.topic] = table.column(source.column, f'--extra {source.topic}')
+                extras[topic] = table.column(source.column, f'--extra {source.topic}')
         if args.time is not None:
             t = table.column(args.time, '--time') * unit_factor('time', args.time_unit,
                                                                 '--time-unit')
@@ -223,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
             nan_counts[signal] = nan
     with BagWriter(args.out, custom_data={'source': os.path.basename(str(args.table))}) as bag:
         for signal, values in signals.items():
-            topic = SIGNAL_TOPICS[signal].name
+            topic = contract.absolute(SIGNAL_TOPICS[signal])
             if signal == 'force':
                 bag.write_wrench_force_series(topic, t, values, frame_id='force_cantilever_tip')
             else:
@@ -233,7 +234,8 @@ def run(args: argparse.Namespace) -> int:
     rate = 1.0 / float(np.median(steps)) if steps.size else float('nan')
     summary = {'bag': args.out, 'source': str(args.table), 'samples': int(n),
                'duration_s': float(t[-1] - t[0]), 'sample_rate_hz': rate,
-               'topics': {SIGNAL_TOPICS[s].name: s for s in signals} | {k: 'extra' for k in extras},
+               'topics': {contract.absolute(SIGNAL_TOPICS[s]): s for s in signals}
+               | {k: 'extra' for k in extras},
                'nan_samples': nan_counts, 'notes': notes}
     print(f'imported {n} samples ({summary["duration_s"]:.6g} s at {rate:.6g} Hz; '
           f'{", ".join(signals)}) -> {args.out}', file=sys.stderr)

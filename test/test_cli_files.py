@@ -187,6 +187,19 @@ def test_demo_marker_cannot_make_it_delete_other_names(tmp_path, quick_demo):
     assert (out / 'keep.txt').read_text() == 'x' and victim.read_text() == 'y'
 
 
+def test_demo_folder_of_an_older_demo_keeps_foreign_files(tmp_path, quick_demo):
+    """A marker without a list (older demos wrote one line of text): its names are every
+    name a demo writes, anything else stays."""
+    out = tmp_path / 'demo'
+    (out / 'plots').mkdir(parents=True)
+    (out / demo.MARKER).write_text('written by piezo-force demo\n')
+    (out / 'plots' / 'harmonic.png').write_bytes(b'old')
+    (out / 'plots' / 'mine.png').write_bytes(b'mine')
+    assert run_cli(['demo', '--out', out, '--parts', 'open-loop'])[0] == 0
+    assert (out / 'plots' / 'harmonic.png').read_bytes() == b'png'
+    assert (out / 'plots' / 'mine.png').read_bytes() == b'mine'
+
+
 # ---------------------------------------------------------------- import
 
 @pytest.mark.parametrize('extra,sources,topic', [

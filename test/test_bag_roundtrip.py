@@ -225,6 +225,8 @@ def test_atomic_writer_leaves_nothing_on_error_and_refuses_existing(tmp_path):
     (lambda b: b.write_raw('x', 'nope_msgs/msg/Nothing', b'', 0), 'no .msg definition'),
     (lambda b: (b.write_float64_series('x', [0.0], [1.0]),
                 b.write_clock_series([0.0], topic='x')), 'already recorded as'),
+    (lambda b: (b.write_float64_series('x', [0.0, 2.0], [1.0, 1.0]),
+                b.write_float64_series('x', [1.0], [2.0])), 'x: already holds 2 messages'),
 ])
 def test_bad_writer_input_is_a_one_line_input_error(tmp_path, call, needle):
     bag = BagWriter(tmp_path / 'b')

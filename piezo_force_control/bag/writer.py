@@ -4,7 +4,8 @@ Two ways in:
 
 - vectorized series (:meth:`BagWriter.write_float64_series`, ``write_wrench_force_series``,
   ``write_clock_series``): a whole signal packed by numpy into MCAP message records, one
-  topic per chunk, for simulators, importers and tests;
+  topic per chunk, for simulators, importers and tests; a topic takes one series (a second
+  one, which would interleave with the first, is refused);
 - streaming (:meth:`BagWriter.write_raw`): one serialized CDR message at a time, as the
   recorder node receives them from rclpy ``raw=True`` subscriptions.
 
@@ -341,6 +342,9 @@ class BagWriter:
             self._check_open()
             cid = self.add_topic(topic, msg_type)
             ch = self._channels[topic]
+            if ch.count:
+                raise InputError(f'{topic}: already holds {ch.count} messages (one series '
+                                 f'per topic: two would interleave)')
             self._flush_open_chunk()
             n = t_ns.size
             if n == 0:

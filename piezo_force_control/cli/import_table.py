@@ -1,7 +1,8 @@
 """``piezo-force import``: a DAQ table (CSV, whitespace columns, .npy) -> a bag.
 
-The bag has the contract's topics (``cantilever/voltage`` V, ``cantilever/deflection`` m,
-``cantilever/force`` N as WrenchStamped force.x, ``cantilever/tip_load`` N) with the
+The bag has the contract's topics (``/cantilever/voltage`` V, ``/cantilever/deflection`` m,
+``/cantilever/force`` N as WrenchStamped force.x, ``/cantilever/tip_load`` N; absolute
+names, as ``ros2 bag record`` stores them, ``--extra`` topics too) with the
 table's time as log time (and header stamp), so lab recordings made outside ROS go
 through ``piezo-force identify`` like any recording.
 """
@@ -10,14 +11,17 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from typing import NamedTuple
 
 import numpy as np
 
+from .. import contract
 from ..bag import BagWriter
 from ..errors import InputError
 from ..recording import SIGNAL_TOPICS
 from ..ident.table import UNITS, read_npy_signal, read_table, unit_factor
 from ..files import check_outputs, write_json
+from ._common import finite_float
 
 HELP = 'turn a DAQ table (CSV, whitespace columns, .npy) into a bag with the contract topics'
 
@@ -26,7 +30,9 @@ SIGNALS = ('voltage', 'deflection', 'force', 'tip_load')
 EPILOG = """\
 columns: a header name (case-insensitive) or a number counted from 1 (like cut/awk/MATLAB).
 time: --time COL (with --time-unit) or --rate HZ (sample k at k/HZ s). Units convert to SI
-(--voltage-unit mV, --deflection-unit um, ...); --scale NAME=FACTOR multiplies a signal
+(--voltage-unit mV, --deflection-unit um, ...): an SI prefix (G M k m u n p) on the SI
+unit, case-sensitive (MV is 1e6 V, mV 1e-3 V). One source per topic: a signal flag and an
+--extra on the same topic are refused. --scale NAME=FACTOR multiplies a signal
 afterwards (e.g. --scale deflection=-1 for an inverted sensor axis).
 
 .npy inputs: TABLE is the voltage array; --deflection-npy FILE the displacement array.
@@ -52,15 +58,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', metavar='FILE', help='write a summary as JSON')
     timing = parser.add_mutually_exclusive_group(required=True)
     timing.add_argument('--time', metavar='COL', help='time column')
-    timing.add_argument('--rate', type=float, metavar='HZ', help='sample rate (Hz)')
-    parser.add_argument('--time-unit', default='s', help='unit of the time column (s, ms, us)')
+    timing.add_argument('--rate', type=finite_float, metavar='HZ', help='sample rate (Hz)')
+    parser.add_argument('--time-unit', default='s',
+                        help='unit of the time column (s, ms, us, ...; default s)')
     for signal in SIGNALS:
         opt = signal.replace('_', '-')
         parser.add_argument(f'--{opt}', metavar='COL', help=f'{signal} column')
         si = next(iter(UNITS[signal]))
         parser.add_argument(f'--{opt}-unit', metavar='UNIT',
-                            help=f'unit of the {signal} column '
-                                 f'({", ".join(UNITS[signal])}; default {si})')
+                            help=f'unit of the {signal} column (an SI prefix on {si}, '
+                                 f'case-sensitive: k{si}, m{si}, u{si}, ...; default {si})')
     parser.add_argument('--scale', action='append', default=[], metavar='NAME=FACTOR',
                         help='multiply a signal by FACTOR after the unit (repeatable)')
     parser.add_argument('--extra', action='append', default=[], metavar='TOPIC=COL',
@@ -93,6 +100,48 @@ def _scales(items: list[str]) -> dict[str, float]:
     return out
 
 
+class _Source(NamedTuple):
+    """Where one topic's values come from."""
+
+    label: str              # the flag and its value, e.g. ``--extra probe=3``
+    signal: str | None      # the contract signal, or None for an ``--extra``
+    column: str             # the table's column (name or number from 1)
+    topic: str              # the topic as given
+
+
+def _topic_sources(args) -> dict[str, _Source]:
+    """``{absolute topic: its source}`` of every topic to write, checked before the table
+    is read.
+
+    Raises
+    ------
+    InputError
+        Two sources for one topic (a signal flag and an ``--extra``, or two ``--extra``,
+        also when one names the topic with and the other without its leading slash),
+        naming both sources and the topic; an ``--extra`` that is not ``TOPIC=COL``.
+    """
+    out: dict[str, _Source] = {}
+
+    def claim(source: _Source) -> None:
+        key = contract.absolute(source.topic)
+        if key in out:
+            raise InputError(f'{out[key].label} and {source.label}: two sources for the '
+                             f'topic {key} (give one)')
+        out[key] = source
+
+    for signal in SIGNALS:
+        spec = getattr(args, signal)
+        if spec is not None:
+            claim(_Source(f'--{signal.replace("_", "-")} {spec}', signal, spec,
+                          SIGNAL_TOPICS[signal].name))
+    for item in args.extra:
+        topic, sep, spec = item.partition('=')
+        if not sep or not topic.strip() or not spec.strip():
+            raise InputError(f'--extra: expected TOPIC=COL, got {item!r}')
+        claim(_Source(f'--extra {item}', None, spec, topic.strip()))
+    return out
+
+
 def _signals_from_npy(args) -> tuple[dict[str, np.ndarray], list[str]]:
     notes = []
     if args.rate is None:
@@ -121,6 +170,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f'--rate: must be > 0 Hz, got {args.rate}')
     scales = _scales(args.scale)
     is_npy = str(args.table).lower().endswith('.npy')
+    sources = _topic_sources(args)
+    if is_npy and args.extra:
+        raise InputError(f'--extra {args.extra[0]}: only for text tables (a .npy input '
+                         f'holds one signal)')
     notes: list[str] = []
     extras: dict[str, np.ndarray] = {}
     if is_npy:
@@ -131,15 +184,12 @@ def run(args: argparse.Namespace) -> int:
         table = read_table(args.table)
         n = table.rows
         raw = {}
-        for signal in SIGNALS:
-            spec = getattr(args, signal)
-            if spec is not None:
-                raw[signal] = table.column(spec, f'--{signal.replace("_", "-")}')
-        for item in args.extra:
-            topic, sep, spec = item.partition('=')
-            if not sep or not topic.strip():
-                raise InputError(f'--extra: expected TOPIC=COL, got {item!r}')
-            extras[topic.strip()] = table.column(spec, f'--extra {topic}')
+        for topic, source in sources.items():
+            if source.signal is not None:
+                raw[source.signal] = table.column(source.column,
+                                                  f'--{source.signal.replace("_", "-")}')
+            else:
+                extras[topic] = table.column(source.column, f'--extra {source.topic}')
         if args.time is not None:
             t = table.column(args.time, '--time') * unit_factor('time', args.time_unit,
                                                                 '--time-unit')
@@ -174,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
             nan_counts[signal] = nan
     with BagWriter(args.out, custom_data={'source': os.path.basename(str(args.table))}) as bag:
         for signal, values in signals.items():
-            topic = SIGNAL_TOPICS[signal].name
+            topic = contract.absolute(SIGNAL_TOPICS[signal])
             if signal == 'force':
                 bag.write_wrench_force_series(topic, t, values, frame_id='force_cantilever_tip')
             else:
@@ -184,7 +234,8 @@ def run(args: argparse.Namespace) -> int:
     rate = 1.0 / float(np.median(steps)) if steps.size else float('nan')
     summary = {'bag': args.out, 'source': str(args.table), 'samples': int(n),
                'duration_s': float(t[-1] - t[0]), 'sample_rate_hz': rate,
-               'topics': {SIGNAL_TOPICS[s].name: s for s in signals} | {k: 'extra' for k in extras},
+               'topics': {contract.absolute(SIGNAL_TOPICS[s]): s for s in signals}
+               | {k: 'extra' for k in extras},
                'nan_samples': nan_counts, 'notes': notes}
     print(f'imported {n} samples ({summary["duration_s"]:.6g} s at {rate:.6g} Hz; '
           f'{", ".join(signals)}) -> {args.out}', file=sys.stderr)

@@ -211,9 +211,12 @@ def test_wall_clock_sensor_timeout_and_hand_over(launcher, ros_node):
     from piezo_force_control.nodes._params import RemoteParameters
     diag = DiagnosticsLog(ros_node)
     sensor = WallSensor(ros_node)
+    # (this fake sensor reads a constant while the voltage ramps: a stuck sensor by the
+    # supervisor's rules, which are switched off here: the test is the time-out's)
     node = launcher.start('controller', params_file=CONTROLLER, parameters={
         'clock_mode': 'wall', 'loop_rate': 2000.0, 'reference': 5e-3,
-        'sensor_timeout': 0.2, 'diagnostics_rate': 20.0})
+        'sensor_timeout': 0.2, 'diagnostics_rate': 20.0, 'supervisor.stuck_time': 0.0,
+        'supervisor.stuck_repeats': 0, 'supervisor.rail_time': 0.0})
     assert node.wait_for_output(READY, 60), node.output()
     running = diag.wait(LOOP, lambda d: d['sensor_status'] == 'ok'
                         and float(d['voltage_V']) > 1.0,

@@ -23,6 +23,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from .. import contract
 from ..errors import InputError
+from ..control.supervisor import SUPERVISOR_NAMES
 from ..params import load_params_sections
 from ..physics import (NODE_SPECS as CANTILEVER_NODE_SPECS, CantileverPlant, PairedFinger,
                        PlantConfig)
@@ -45,7 +46,7 @@ LOCKSTEP_TIMEOUT = 10.0
 #: the controller node's own parameters that are not controller-design parameters
 _CONTROLLER_NODE_NAMES = ('clock_mode', 'sensor_timeout', 'diagnostics_rate', 'enabled',
                           'reference', 'reference_file', 'start_subscribers',
-                          'start_force_subscribers', 'start_grace')
+                          'start_force_subscribers', 'start_grace', *sorted(SUPERVISOR_NAMES))
 
 
 def config_path(name: str) -> str:

@@ -36,8 +36,10 @@ Phases::
   safe voltage. (The finger stops a little past the object's surface, so 0 N may need a
   retracted force cantilever, -2 V on the rigid object: its safe voltage before the
   finger has left would push the object into the finger.)
-- ``aborted``: a measured force above ``max_force`` at any moment, no contact, or contact
-  lost for ``lost_time`` while holding: the force controller goes to its safe voltage at
+- ``aborted``: a measured force above ``max_force`` at any moment, no contact, contact
+  lost for ``lost_time`` while holding, or the force controller tripped (its safety
+  envelope or the sensor supervisor, :meth:`GraspSequencer.controller_tripped`; no grasp
+  starts until the trip is cleared): the force controller goes to its safe voltage at
   once and the finger reference jumps to ``open_position`` (the finger's notch keeps the
   jump from ringing); :attr:`GraspSequencer.reason` says why. Final, like ``done``.
 
@@ -294,6 +296,8 @@ class GraspSequencer:
         #: each grasp's outcomes (dicts: reached, then released or aborted)
         self.results: list[dict[str, Any]] = []
         self.grasps = 1 if not self.commanded else 0    # grasps started
+        #: why the force controller is tripped ('' if it is not): no grasp starts
+        self.tripped = ''
         self._new_grasp()
 
     @property
@@ -351,6 +355,17 @@ class GraspSequencer:
         self._enter('aborted')
         self._result('aborted', reason=reason)
 
+    def controller_tripped(self, reason: str) -> None:
+        """The force controller tripped (``reason``: why) or its trip was cleared ('').
+
+        Tripped, a grasp under way (a scripted one also in ``idle``) goes to ``aborted``
+        with ``controller tripped: <reason>`` and no grasp is started until the trip is
+        cleared (the controller node: ``~/enable`` true)."""
+        self.tripped = reason
+        if reason and self.phase not in FINISHED and (self.phase != 'idle'
+                                                      or not self.commanded):
+            self.abort(f'controller tripped: {reason}')
+
     # --- commands (commanded grasps) -----------------------------------------------
     def command(self, name: str, value: float | None = None) -> str:
         """Apply ``name`` (one of :data:`COMMANDS`) before the next sample's step.
@@ -396,6 +411,9 @@ class GraspSequencer:
             return 'grasps are scripted (grasp.commanded is false)'
         if name == 'grasp' and phase not in STARTABLE:
             return f'a grasp is under way (phase {phase}): release it first'
+        if name == 'grasp' and self.tripped:
+            return (f'the controller is tripped ({self.tripped}): clear the trip with '
+                    f'~/enable true first')
         if name == 'release' and phase not in HOLDING:
             return f'nothing held to release (phase {phase})'
         if name in ('setpoint', 'max_force'):

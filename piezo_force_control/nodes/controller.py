@@ -77,6 +77,8 @@ from ..errors import InputError, SynthesisError
 from ..control.grasp import PREFIX as GRASP_PREFIX
 from ..control.grasp import GraspSequencer, grasp_parameter_specs
 from ..control.object_matching import matcher_from_params
+from ..control.supervisor import PREFIX as SUPERVISOR_PREFIX
+from ..control.supervisor import SENSOR_TIMEOUT, supervisor_parameter_specs
 from ..params import ParamSpec, finite, non_negative, one_of, positive
 from ._params import add_param_validator, declare_params
 from ..errors import one_line
@@ -129,7 +131,7 @@ NODE_SPECS = (
               'voltage (sim time, reproduces the in-process loop) | wall: a timer at '
               'loop_rate on the latest sample (hardware); fixed while running',
               (one_of(*CLOCK_MODES),)),
-    ParamSpec('sensor_timeout', 5e-4, 's', 'no valid force sample for this long (sample '
+    ParamSpec('sensor_timeout', SENSOR_TIMEOUT, 's', 'no valid force sample for this long (sample '
               'time in lockstep, wall time in wall mode) applies safe_voltage and reports '
               'ERROR; 5 periods at 10 kHz', (positive,)),
     ParamSpec('diagnostics_rate', 1.0, 'Hz', f'rate of {contract.DIAGNOSTICS} (0: only on '
@@ -154,7 +156,7 @@ NODE_SPECS = (
               '(the plant may start at once: this lets its writer match them first); 0 '
               'where the plant itself awaits every listener (its start_subscribers, as '
               'bringup sets them)', (non_negative, finite)),
-)
+) + tuple(supervisor_parameter_specs())
 NODE_NAMES = frozenset(spec.name for spec in NODE_SPECS)
 #: controller parameters applied without a new design (the runtime's limits)
 RUNTIME_LIMITS = frozenset({'voltage_min', 'voltage_max', 'reference_min', 'max_force',
@@ -236,7 +238,8 @@ class ControllerNode(ManagedNode):
             start_force_subscribers=self.node_params['start_force_subscribers'],
             start_grace=self.node_params['start_grace'],
             sequencer=self.sequencer, notify=self._diag_event.set, context=self.context,
-            matcher=self.matcher)
+            matcher=self.matcher, supervisor_params=self.node_params)
+        self._notes_logged = 0
         self.loop.reference_table = reference_table
         inner = add_param_validator(self, self.specs, self._apply_changes,
                                     refused=self._count_refusal)
@@ -358,6 +361,10 @@ class ControllerNode(ManagedNode):
             loop.reference = float(node_changes['reference'])
         if 'reference_file' in node_changes:
             loop.reference_table = table
+        supervisor = {k: v for k, v in node_changes.items()
+                      if k.startswith(SUPERVISOR_PREFIX)}
+        if supervisor:
+            loop.sup.configure(supervisor, where)       # in force from the next sample
         if 'start_subscribers' in node_changes:
             loop.gate.subscribers = int(node_changes['start_subscribers'])
         if 'enabled' in node_changes:
@@ -482,7 +489,7 @@ class ControllerNode(ManagedNode):
     def _on_enable(self, request, response):
         """``~/enable``: the ``enabled`` parameter, through the same validation; true
         also clears a trip of the safety envelope."""
-        if request.data and self.loop.ctrl.trip is not None:
+        if request.data and self.loop.trip is not None:
             self.loop.post(lambda: self.loop.set_enabled(True))
         result: SetParametersResult = self.set_parameters(
             [Parameter('enabled', value=bool(request.data))])[0]
@@ -506,6 +513,10 @@ class ControllerNode(ManagedNode):
             if not self._diag_event.is_set() and rate <= 0:
                 continue
             self._diag_event.clear()
+            notes = self.loop.sup.notes
+            while self._notes_logged < len(notes):        # said once each
+                self.get_logger().warning(f'force sensor: {notes[self._notes_logged]}')
+                self._notes_logged += 1
             try:
                 self.publish_diagnostics()
             except Exception as exc:  # noqa: BLE001 - context going down at shutdown
@@ -516,6 +527,7 @@ class ControllerNode(ManagedNode):
     def loop_status(self) -> tuple[int, str, dict[str, Any]]:
         """(level, message, values) of the force loop."""
         loop, ctrl = self.loop, self.controller
+        trip = loop.trip
         timing = loop.timing()
         with self._diag_lock:
             steps0, step0, cb0 = self._timing_total
@@ -547,11 +559,11 @@ class ControllerNode(ManagedNode):
             'references_received': loop.references_received,
             'references_rejected': loop.references_rejected,
             'max_force_N': ctrl.max_force, 'safe_voltage_V': ctrl.safe_voltage,
-            'tripped': ctrl.trip is not None,
-            'trip_reason': ctrl.trip['reason'] if ctrl.trip else '',
-            'trip_force_N': ctrl.trip['force_N'] if ctrl.trip else 0.0,
-            'trip_sample': ctrl.trip['sample'] if ctrl.trip else -1,
-            'trip_stamp_ns': loop.trip_stamp_ns if ctrl.trip else -1,
+            'tripped': trip is not None,
+            'trip_reason': trip['reason'] if trip else '',
+            'trip_force_N': trip['force_N'] if trip else 0.0,
+            'trip_sample': trip['sample'] if trip else -1,
+            'trip_stamp_ns': loop.trip_stamp_ns if trip else -1,
             'voltage_min_V': ctrl.voltage_min, 'voltage_max_V': ctrl.voltage_max,
             'swaps': ctrl.swaps, 'last_swap_sample': loop.last_swap_sample,
             'last_swap_stamp_ns': loop.last_swap_stamp_ns,
@@ -569,10 +581,11 @@ class ControllerNode(ManagedNode):
             'step_ns_total': timing['step_ns_sum'],
             'callback_ns_total': timing['callback_ns_sum'],
             'publish_ns_total': timing['publish_ns_sum'],
+            **loop.sup.status(),
         }
-        if ctrl.trip is not None:
-            return DiagnosticStatus.ERROR, (f'tripped at sample {ctrl.trip["sample"]}: '
-                                            f'{ctrl.trip["reason"]} (~/enable true '
+        if trip is not None:
+            return DiagnosticStatus.ERROR, (f'tripped at sample {trip["sample"]}: '
+                                            f'{trip["reason"]} (~/enable true '
                                             f'resumes)'), values
         if loop.sensor_state == 'timeout' and loop.enabled:
             return DiagnosticStatus.ERROR, f'force sensor: {loop.sensor_reason}', values
@@ -583,6 +596,9 @@ class ControllerNode(ManagedNode):
             warn.append('waiting for the first force sample')
         elif loop.sensor_state == 'invalid':
             warn.append(f'force sensor: {loop.sensor_reason}')
+        if loop.sup.last_refusal:
+            warn.append(f'{sum(loop.sup.refused.values())} {loop.sup.last_refusal}')
+        warn.extend(f'force sensor: {note}' for note in loop.sup.notes)
         if ctrl.saturated:
             warn.append(f'voltage saturated at {ctrl.voltage:g} V')
         if ctrl.reference_clamped:

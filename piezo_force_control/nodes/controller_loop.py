@@ -19,11 +19,17 @@ sample. Everything else (enable/disable, timer period changes) is posted with
 controller object is only ever stepped, reset or held from one thread
 (``ForceController.swap`` is itself thread-safe and is called directly).
 
-Sensor supervision: a non-finite force holds the last voltage (``ForceController``); no
-valid sample for ``sensor_timeout`` (sample time in lockstep, steady wall time in wall
-mode) applies ``safe_voltage`` (``ForceController.hold``) until valid samples return,
-and the next valid sample resumes bumplessly from the held voltage. In lockstep a silent
-sensor is seen on ``/clock``: a tick ``sensor_timeout`` after the last force sample is
+Sensor supervision: every path (lockstep, lockstep with the grasp, the wall timer) calls
+the one :class:`~piezo_force_control.control.supervisor.SensorSupervisor` as the
+in-process gripper does: a sample it refuses (its stamp zero, backwards, far in the
+future, jumping) is neither stepped nor answered; a non-finite force holds the last
+voltage; no valid sample for ``sensor_timeout`` (sample time in lockstep, steady wall
+time in wall mode) applies ``safe_voltage`` until valid samples return, and the next
+valid sample resumes bumplessly from the held voltage; a stuck sensor or the voltage at
+the rail with the force not following trips, latched like the safety envelope (both
+cleared by :meth:`ControlLoop.set_enabled` true), and a trip aborts the grasp under way
+(:meth:`GraspSequencer.controller_tripped`). In lockstep a silent sensor is seen on
+``/clock``: a tick ``sensor_timeout`` after the last force sample is
 answered with the safe voltage (and a force sample that then comes for the same tick is
 fed to the controller but not answered twice). ``/clock`` is subscribed only while the
 force samples stop (a 25 ms wall-clock check), because a callback per tick costs 20-30 %
@@ -49,6 +55,7 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
 
+from ..control.supervisor import SAFE, SENSOR_STATES, SensorSupervisor, drive
 from ._wire import (DATA_QOS, OUTPUT_QOS, PHASE_QOS, CdrTemplate, clock_from_cdr,
                     float64_from_cdr, force_from_cdr)
 from ._running import make_executor
@@ -56,8 +63,6 @@ from ._running import make_executor
 __all__ = ['ControlLoop', 'SENSOR_STATES']
 REFERENCE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                            history=HistoryPolicy.KEEP_LAST)
-#: sensor states: no sample yet, valid, non-finite (last voltage held), timed out (safe)
-SENSOR_STATES = ('waiting', 'ok', 'invalid', 'timeout')
 #: s, longest wait for ``start_subscribers`` matched voltage subscribers (lockstep start)
 START_WAIT = 10.0
 #: s (wall), lockstep: cantilever/voltage is advertised this long after the force
@@ -75,6 +80,12 @@ CLOCK_UNWATCH_SAMPLES = 1000
 
 def _set_data(msg, value) -> None:
     msg.data = value
+
+
+def _frame_id(data: bytes) -> str:
+    """``header.frame_id`` of a serialized WrenchStamped."""
+    length = int.from_bytes(data[12:16], 'little' if data[1] == 1 else 'big')
+    return data[16:15 + length].decode('utf-8', 'replace')
 
 
 def _json_value(value):
@@ -227,13 +238,16 @@ class ControlLoop(Node):
         :func:`~piezo_force_control.sim.gripper.run_gripper` does; ``force/reference``
         and ``finger/position_reference`` are then published (one each per sample)
         instead of the reference being subscribed, and ``grasp/phase`` on changes.
+    supervisor_params : mapping, optional
+        ``supervisor.*`` parameters of the sensor supervisor
+        (:func:`~piezo_force_control.control.supervisor.supervisor_parameter_specs`).
     """
 
     def __init__(self, *, name: str, namespace: str, topics: dict, controller, mode: str,
                  sensor_timeout: float, reference: float, enabled: bool,
                  start_subscribers: int, notify: Callable[[], None], context=None,
                  start_force_subscribers: int = 0, start_grace: float = START_GRACE,
-                 sequencer=None, matcher=None):
+                 sequencer=None, matcher=None, supervisor_params=None):
         super().__init__(name, namespace=namespace, context=context,
                          use_global_arguments=False, start_parameter_services=False,
                          enable_rosout=False)
@@ -244,7 +258,9 @@ class ControlLoop(Node):
         self.mode = mode
         self.topics = dict(topics)
         self.notify = notify
-        self.sensor_timeout_ns = int(round(sensor_timeout * 1e9))
+        #: the sensor supervision (one state machine, also the in-process gripper's)
+        self.sup = SensorSupervisor(sensor_timeout, mode, supervisor_params, notify,
+                                    ctrl=controller)
         self.reference = float(reference)        # N, latest set-point (param or topic)
         self.reference_table: tuple[list[float], list[float]] | None = None
         self.enabled = bool(enabled)
@@ -285,9 +301,6 @@ class ControlLoop(Node):
         self.answers = 0                 # voltages published
         self.clock_answers = 0           # of which answered on /clock (silent sensor)
         self.unanswered = 0              # force samples already answered (not twice)
-        self.nan_samples = 0             # non-finite force samples
-        self.sensor_timeouts = 0         # times the safe voltage was engaged
-        self.resumes = 0                 # returns from a timeout to valid samples
         self.saturated_samples = 0
         self.clamped_samples = 0         # references clamped to [reference_min, max_force]
         self.references_received = 0
@@ -298,22 +311,17 @@ class ControlLoop(Node):
         self.sample_period_ns = 0        # between the last two force stamps
         self.disabled_since_ns = 0
         self.observed_voltage: float | None = None   # other publisher's, while disabled
-        self._trip_reported = None                   # the controller's trip last reported
+        self._trip_reported = None                   # the trip last reported
         self.trip_stamp_ns = -1                      # the sample time of the trip
         self.started_wall_ns = time.monotonic_ns()
 
     def _init_sample_state(self, controller) -> None:
-        """The sensor supervision and the times of the last samples and answers."""
-        self.sensor_state = 'waiting'
-        self.sensor_reason = 'no force sample yet'
-        self._timeout_non_finite: bool | None = None
-        self.last_stamp_ns: int | None = None        # last force sample (any value)
-        self.last_valid_ns: int | None = None        # last finite force sample
+        """The times of the last samples and answers."""
+        self.last_stamp_ns: int | None = None        # last accepted force sample
         self.clock_ns: int | None = None
         self.answered_ns = -1                        # sample time last answered (lockstep)
         self.latest_force = math.nan                 # wall mode: latest sample
         self.latest_rx_ns: int | None = None         # wall mode: its arrival (steady)
-        self.valid_rx_ns: int | None = None          # wall mode: last finite arrival
         self.first_rx_ns: int | None = None          # wall mode: t = 0 of reference_file
         self._swaps_seen = controller.swaps
         self._start_checked = False                  # the first answer's start wait done
@@ -449,30 +457,46 @@ class ControlLoop(Node):
         self.voltage_pub.publish(self._pack(voltage))
         self.answers += 1
 
-    # --- sensor state -----------------------------------------------------------------
-    def _set_sensor(self, state: str, reason: str) -> None:
-        if state == 'timeout' and self.sensor_state != 'timeout':
-            self.sensor_timeouts += 1
-        elif state == 'ok' and self.sensor_state == 'timeout':
-            self.resumes += 1
-        changed = state != self.sensor_state or reason != self.sensor_reason
-        self.sensor_state = state
-        self.sensor_reason = reason
-        if changed:
-            self.notify()
+    # --- sensor state (the supervisor's) -------------------------------------------
+    @property
+    def sensor_state(self) -> str:
+        """One of :data:`SENSOR_STATES`."""
+        return self.sup.state
 
-    def _enter_timeout(self, non_finite: bool) -> None:
-        """Safe voltage from now on; the reason follows what the sensor does (NaN
-        samples or none), also while already timed out."""
-        if self.sensor_state != 'timeout' or self._timeout_non_finite != non_finite:
-            self._timeout_non_finite = non_finite
-            self._set_sensor('timeout', self._timeout_reason(non_finite))
+    @property
+    def sensor_reason(self) -> str:
+        return self.sup.reason
 
-    def _timeout_reason(self, non_finite: bool) -> str:
-        what = 'non-finite force samples' if non_finite else 'no force sample'
-        clock = 'sim' if self.mode == 'lockstep' else 'wall'
-        return (f'{what} for {self.sensor_timeout_ns * 1e-9:g} s ({clock} time): '
-                f'safe_voltage {self.ctrl.safe_voltage:g} V applied')
+    @property
+    def nan_samples(self) -> int:
+        """Non-finite force samples."""
+        return self.sup.nan_samples
+
+    @property
+    def sensor_timeouts(self) -> int:
+        """Times the safe voltage was engaged for want of valid samples."""
+        return self.sup.timeouts
+
+    @property
+    def resumes(self) -> int:
+        """Returns from a time-out to valid samples."""
+        return self.sup.resumes
+
+    @property
+    def sensor_timeout_ns(self) -> int:
+        """The configured sensor time-out, ns (the supervisor's ``timeout_ns`` is the one
+        in force)."""
+        return self.sup.sensor_timeout_ns
+
+    @sensor_timeout_ns.setter
+    def sensor_timeout_ns(self, value: int) -> None:
+        self.sup.set_timeout(value * 1e-9)
+
+    @property
+    def trip(self) -> dict | None:
+        """The controller's trip (safety envelope) or the supervisor's, or None."""
+        trip = self.ctrl.trip
+        return trip if trip is not None else self.sup.trip
 
     def _reference_at(self, t_ns: int) -> float:
         table = self.reference_table
@@ -482,13 +506,23 @@ class ControlLoop(Node):
         t = t_ns * 1e-9 + 1e-6 * self.ctrl.dt
         return values[max(bisect.bisect_right(times, t) - 1, 0)]
 
+    def _report_trip(self, stamp_ns: int) -> None:
+        """A trip or its clearing: reported, and told to the grasp sequence."""
+        trip = self.trip
+        if trip is self._trip_reported:
+            return
+        self._trip_reported = trip
+        if trip is not None:
+            self.trip_stamp_ns = stamp_ns
+        seq = self.grasp.sequencer
+        if seq is not None:
+            seq.controller_tripped(trip['reason'] if trip is not None else '')
+        self.notify()
+
     def _after_step(self, sample: int, stamp_ns: int) -> None:
         ctrl = self.ctrl
-        if ctrl.trip is not self._trip_reported:         # tripped or cleared: report it
-            self._trip_reported = ctrl.trip
-            if ctrl.trip is not None:
-                self.trip_stamp_ns = stamp_ns
-            self.notify()
+        if (ctrl.trip if ctrl.trip is not None else self.sup.trip) is not self._trip_reported:
+            self._report_trip(stamp_ns)
         if ctrl.saturated:
             self.saturated_samples += 1
         if ctrl.reference_clamped:
@@ -500,9 +534,10 @@ class ControlLoop(Node):
             self.notify()
 
     # --- lockstep ---------------------------------------------------------------------
-    def _take_sample(self, stamp: int, fx: float) -> int | None:
-        """A lockstep force sample's bookkeeping, after the posted commands: its index,
-        or None while disabled (the sensor state is tracked, nothing is answered)."""
+    def _take_sample(self, stamp: int) -> int | None:
+        """A lockstep force sample's bookkeeping (accepted by the supervisor), after the
+        posted commands: its index, or None while disabled (the sensor state is tracked,
+        nothing is answered)."""
         if self._commands:
             self._run_commands()
         k = self.samples
@@ -510,10 +545,8 @@ class ControlLoop(Node):
         if self.last_stamp_ns is not None:
             self.sample_period_ns = stamp - self.last_stamp_ns
         self.last_stamp_ns = stamp
-        if self.last_valid_ns is None:
-            self.last_valid_ns = stamp if self.clock_ns is None else self.clock_ns
         if not self.enabled:
-            self._track_sensor(stamp, fx)
+            self.sup.track(stamp)
             return None
         return k
 
@@ -542,7 +575,10 @@ class ControlLoop(Node):
     def _on_force_lockstep(self, data: bytes) -> None:
         t0 = time.perf_counter_ns()
         stamp, fx = force_from_cdr(data)
-        k = self._take_sample(stamp, fx)
+        sup = self.sup
+        if not sup.accept(stamp, fx, stamp, _frame_id(data)):
+            return                                           # refused: counted, unanswered
+        k = self._take_sample(stamp)
         if k is None:
             return
         ctrl = self.ctrl
@@ -550,30 +586,20 @@ class ControlLoop(Node):
             self._after_step(k, stamp)
             self._answer(stamp, ctrl.hold(), None, t0, 0)
             return
-        if fx - fx == 0.0:                                   # finite
-            self.last_valid_ns = stamp
-            if self.sensor_state != 'ok':
-                self._set_sensor('ok', '')
-            r = self._reference_at(stamp)
-            s0 = time.perf_counter_ns()
-            v = ctrl.step(fx, r)
-            s1 = time.perf_counter_ns()
-        else:
-            self.nan_samples += 1
-            s0 = time.perf_counter_ns()
-            if stamp - self.last_valid_ns >= self.sensor_timeout_ns:
-                self._enter_timeout(True)
-                v = ctrl.hold()
-            else:
-                if self.sensor_state == 'ok' or self.sensor_state == 'waiting':
-                    self._set_sensor('invalid', 'non-finite force sample: last voltage held')
-                v = ctrl.step(fx, self._reference_at(stamp))
-            s1 = time.perf_counter_ns()
+        r = self._reference_at(stamp)
+        s0 = time.perf_counter_ns()
+        d = sup.decide(stamp, fx)
+        v = drive(ctrl, d, fx, r)
+        s1 = time.perf_counter_ns()
+        sup.applied(v, fx, d)
         self._after_step(k, stamp)
         self._answer(stamp, v, None, t0, s1 - s0)
 
     def _on_force_grasp(self, data: bytes) -> None:
         """Lockstep with the grasp sequence: as run_gripper, sample for sample."""
+        stamp, fx = force_from_cdr(data)
+        if not self.sup.accept(stamp, fx, stamp, _frame_id(data)):
+            return                                           # refused: counted, unanswered
         matching = self.matching
         if matching.matcher is not None and matching.defer(self.samples + len(matching.held),
                                                            data):
@@ -584,10 +610,11 @@ class ControlLoop(Node):
         matching = self.matching
         t0 = time.perf_counter_ns()
         stamp, fx = force_from_cdr(data)
-        k = self._take_sample(stamp, fx)
+        k = self._take_sample(stamp)
         if k is None:
             return
         ctrl = self.ctrl
+        sup = self.sup
         grasp = self.grasp
         s0 = time.perf_counter_ns()
         if not self.active:           # lifecycle: inactive: safe voltage, finger held
@@ -603,21 +630,10 @@ class ControlLoop(Node):
                 if matching.matcher.decision is not matching.reported:
                     matching.reported = matching.matcher.decision
                     self.notify()
-        if fx - fx == 0.0:
-            self.last_valid_ns = stamp
-            if self.sensor_state != 'ok':
-                self._set_sensor('ok', '')
-            v = ctrl.hold() if hold else ctrl.step(fx, r)
-        else:
-            self.nan_samples += 1
-            if stamp - self.last_valid_ns >= self.sensor_timeout_ns:
-                self._enter_timeout(True)
-                v = ctrl.hold()
-            else:
-                if self.sensor_state in ('ok', 'waiting'):
-                    self._set_sensor('invalid', 'non-finite force sample: last voltage held')
-                v = ctrl.hold() if hold else ctrl.step(fx, r)
+        d = sup.decide(stamp, fx)
+        v = drive(ctrl, d, fx, r, hold)
         s1 = time.perf_counter_ns()
+        sup.applied(v, fx, SAFE if hold else d)
         grasp.force_reference, grasp.finger_reference = r, p
         self._after_step(k, stamp)
         self._answer(stamp, v, (r, p), t0, s1 - s0)
@@ -735,13 +751,12 @@ class ControlLoop(Node):
         self.clock_ns = t
         if self._commands:
             self._run_commands()
-        if self.last_valid_ns is None:
-            self.last_valid_ns = t
-        last = self.last_stamp_ns if self.last_stamp_ns is not None else self.last_valid_ns
-        if t - last < self.sensor_timeout_ns or t <= self.answered_ns or not self.enabled:
+        sup = self.sup
+        sup.observe_clock(t)
+        if not sup.silent(t) or t <= self.answered_ns or not self.enabled:
             return
         # silent sensor: the tick is answered with the safe voltage
-        self._enter_timeout(False)
+        sup.enter_timeout(False)
         v = self.ctrl.hold()
         if not self._start_checked:
             self._wait_for_subscribers()
@@ -778,19 +793,12 @@ class ControlLoop(Node):
             ClockMsg, self.topics['clock'], self._on_clock, DATA_QOS, raw=True)
         self.clock_watch.subscriptions += 1
 
-    def _track_sensor(self, stamp: int, fx: float) -> None:
-        """Disabled: keep the sensor status current, drive nothing."""
-        if fx - fx == 0.0:
-            self.last_valid_ns = stamp
-            if self.sensor_state != 'ok':
-                self._set_sensor('ok', '')
-        else:
-            self.nan_samples += 1
-
     # --- wall clock -------------------------------------------------------------------
     def _on_force_wall(self, data: bytes) -> None:
         stamp, fx = force_from_cdr(data)
         now = time.monotonic_ns()
+        if not self.sup.accept(stamp, fx, now, _frame_id(data)):
+            return                                      # refused: counted
         self.samples += 1
         if self.last_stamp_ns is not None:
             self.sample_period_ns = stamp - self.last_stamp_ns
@@ -799,10 +807,6 @@ class ControlLoop(Node):
         self.latest_rx_ns = now
         if self.first_rx_ns is None:
             self.first_rx_ns = now
-        if fx - fx == 0.0:
-            self.valid_rx_ns = now
-        else:
-            self.nan_samples += 1
 
     def _on_tick(self) -> None:
         t0 = time.perf_counter_ns()
@@ -812,27 +816,19 @@ class ControlLoop(Node):
         if self.latest_rx_ns is None:
             return                                      # no sample yet: no loop yet
         now = time.monotonic_ns()
+        sup = self.sup
         if not self.enabled:
-            if self.valid_rx_ns is not None and now - self.valid_rx_ns < \
-                    self.sensor_timeout_ns and self.sensor_state != 'ok':
-                self._set_sensor('ok', '')
+            sup.track(now)
             return
         ctrl = self.ctrl
-        valid = self.valid_rx_ns if self.valid_rx_ns is not None else self.first_rx_ns
         s0 = time.perf_counter_ns()
         if not self.active:                              # lifecycle: inactive
             v = ctrl.hold()
-        elif now - valid >= self.sensor_timeout_ns:
-            self._enter_timeout(now - self.latest_rx_ns < self.sensor_timeout_ns)
-            v = ctrl.hold()
         else:
             fx = self.latest_force
-            if fx - fx == 0.0:
-                if self.sensor_state != 'ok':
-                    self._set_sensor('ok', '')
-            elif self.sensor_state in ('ok', 'waiting'):
-                self._set_sensor('invalid', 'non-finite force sample: last voltage held')
-            v = ctrl.step(fx, self._reference_at(now - self.first_rx_ns))
+            d = sup.decide(now, fx)
+            v = drive(ctrl, d, fx, self._reference_at(now - self.first_rx_ns))
+            sup.applied(v, fx, d)
         s1 = time.perf_counter_ns()
         self._after_step(self.ticks - 1, now)
         self._publish(v)
@@ -859,10 +855,12 @@ class ControlLoop(Node):
         """Hand ``cantilever/voltage`` over (False) or take it back (True, bumplessly
         from the voltage the other publisher applied last, else our own last one).
         Runs in the loop thread (use :meth:`post`). True also clears a trip of the
-        safety envelope (:meth:`ForceController.clear_trip`): regulation resumes
-        bumplessly from the safe voltage."""
-        if enabled and self.ctrl.clear_trip():
-            self.notify()
+        safety envelope (:meth:`ForceController.clear_trip`) and of the sensor
+        supervisor (:meth:`SensorSupervisor.clear_trip`): regulation resumes bumplessly
+        from the safe voltage, and the grasp sequence accepts grasps again."""
+        cleared = enabled and self.ctrl.clear_trip()
+        if enabled and self.sup.clear_trip() or cleared:
+            self._report_trip(self.last_stamp_ns if self.last_stamp_ns is not None else -1)
         if enabled == self.enabled:
             return
         if enabled:

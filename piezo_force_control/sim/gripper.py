@@ -4,8 +4,10 @@ This is the reference the ROS graph (``cantilever`` + ``finger`` + ``controller`
 lockstep) reproduces sample for sample: the same objects, called in the same order::
 
     at t_k:  F_k, delta_k, q_k   measured by the force cantilever (q_k: the finger's tip)
+             supervisor.accept(t_k, F_k)                    (the sensor supervision)
              cmd_k          = sequencer.step(F_k)          (force set-point, finger reference)
-             u_k            = controller.step(F_k, r_k)    (or its safe voltage: cmd.hold)
+             u_k            = controller.step(F_k, r_k)    (or its safe voltage: cmd.hold,
+                                                            a time-out, a trip)
              psi_f,k        = finger.step(q_k, p_(k-1), F_k, r_(k-1))
     then:    force cantilever holds u_k and psi_f,k over [t_k, t_k + T)
 
@@ -50,6 +52,7 @@ from ..params import ParamSpec, non_negative, positive
 from ..physics import NODE_SPECS as CANTILEVER_NODE_SPECS
 from ..physics import CantileverPlant, PlantConfig, SimResult
 from ..control.grasp import PHASE_CODES, GraspSequencer, grasp_figures
+from ..control.supervisor import SAFE, SENSOR_TIMEOUT, SensorSupervisor, drive
 
 __all__ = ['Finger', 'FINGER_NODE_SPECS', 'finger_parameter_specs',
            'GripperResult', 'run_gripper', 'PHASE_NAMES']
@@ -300,7 +303,10 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
                 steps: int, sequencer: GraspSequencer | None = None,
                 force_reference=None, finger_reference=None,
                 on_step: Callable[[int], None] | None = None,
-                stop_when_finished: bool = False, matcher=None) -> GripperResult:
+                stop_when_finished: bool = False, matcher=None,
+                supervisor: SensorSupervisor | None = None,
+                sensor: Callable[[int, float], float | None] | None = None
+                ) -> GripperResult:
     """Run the gripper for ``steps`` samples from the current states.
 
     Parameters
@@ -323,6 +329,18 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
         (:mod:`piezo_force_control.control.object_matching`; with ``sequencer``): fed the
         measured force and compression (the finger's tip position, as the finger node
         publishes it, plus the measured deflection) of every sample.
+    supervisor : SensorSupervisor, optional
+        The sensor supervision, as the controller node runs it in lockstep (stamps t_k
+        in ns); default: the node's defaults (``sensor_timeout`` 0.5 ms), for a
+        controller with ``hold()``. A trip (the controller's safety envelope or the
+        supervisor's) aborts the grasp under way
+        (:meth:`GraspSequencer.controller_tripped`), as in the node.
+    sensor : callable, optional
+        ``sensor(k, F_k)``: the force the controller is given at sample k (N; a sensor
+        fault between the cantilever and the controller: NaN, a stuck value), or None:
+        no sample (a silent sensor: the node answers the tick on /clock with the safe
+        voltage once ``sensor_timeout`` has passed, else the plant holds the last
+        voltage; the sequencer is not stepped).
     """
     n = int(steps)
     if cantilever.sample_period != finger.sample_period:
@@ -344,6 +362,12 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     ph = np.zeros(n, dtype=np.int8)
     run = cantilever.start_run(n)
     ctrl_step, ctrl_hold = controller.step, getattr(controller, "hold", None)
+    sup = supervisor
+    if sup is None and ctrl_hold is not None:
+        sup = SensorSupervisor(SENSOR_TIMEOUT, 'lockstep', ctrl=controller)
+    T = cantilever.sample_period
+    t0 = run.t0
+    tripped = None                      # the trip last told to the sequencer
     advance = run.step
     finger_step = finger.step
     loop = finger.loop
@@ -351,6 +375,8 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
     compression = np.empty(n) if matcher is not None else None   # q_k + delta_k, m
     # the finger acts on the previous sample's references (at t_0: its initial reference)
     p_last, r_last = (float(pr[0]) if n else 0.0), 0.0
+    v_last = 0.0
+    phase_last = PHASE_CODES['idle']
     done = n
     for k in range(n):
         if on_step is not None:
@@ -358,18 +384,54 @@ def run_gripper(cantilever: CantileverPlant, finger: Finger, controller,
         F = run.force(k)
         dc = run.deflection(k)
         q = run.finger_tip(k)
-        if seq_step is not None:
-            cmd = seq_step(F)
-            if matcher is not None:
-                # (a lowered set-point applies from the next sample)
-                compression[k] = q + dc
-                matcher.observe(sequencer, k, F, compression.__getitem__, controller)
-            r, p = cmd.force_reference, cmd.finger_reference
-            v = ctrl_hold() if cmd.hold else ctrl_step(F, r)
-            ph[k] = cmd.phase
+        y = F if sensor is None else sensor(k, F)
+        if compression is not None:
+            compression[k] = q + dc
+        if sup is None:
+            if seq_step is not None:
+                cmd = seq_step(y)
+                if matcher is not None:
+                    matcher.observe(sequencer, k, y, compression.__getitem__, controller)
+                r, p = cmd.force_reference, cmd.finger_reference
+                v = ctrl_hold() if cmd.hold else ctrl_step(y, r)
+                ph[k] = cmd.phase
+            else:
+                r, p = fr[k], pr[k]
+                v = ctrl_step(y, r)
         else:
-            r, p = fr[k], pr[k]
-            v = ctrl_step(F, r)
+            t_ns = int(round((t0 + k * T) * 1e9))
+            if y is None or not sup.accept(t_ns, y, t_ns):
+                # no sample (or refused): the node's /clock answer, else the plant holds
+                sup.observe_clock(t_ns)
+                if sup.silent(t_ns):
+                    sup.enter_timeout(False)
+                    v = ctrl_hold()
+                else:
+                    v = v_last
+                r, p = (r_last, p_last) if seq_step is not None else (fr[k], pr[k])
+                ph[k] = phase_last
+            else:
+                hold = False
+                if seq_step is not None:
+                    cmd = seq_step(y)
+                    if matcher is not None:
+                        # (a lowered set-point applies from the next sample)
+                        matcher.observe(sequencer, k, y, compression.__getitem__, controller)
+                    r, p, hold = cmd.force_reference, cmd.finger_reference, cmd.hold
+                    ph[k] = cmd.phase
+                else:
+                    r, p = fr[k], pr[k]
+                d = sup.decide(t_ns, y)
+                v = drive(controller, d, y, r, hold)
+                sup.applied(v, y, SAFE if hold else d)
+            trip = getattr(controller, 'trip', None)
+            if trip is None:
+                trip = sup.trip
+            if trip is not tripped:
+                tripped = trip
+                if sequencer is not None:
+                    sequencer.controller_tripped(trip['reason'] if trip is not None else '')
+        v_last, phase_last = v, ph[k]
         u[k], r_out[k], p_out[k], q_out[k] = v, r, p, q
         psi_f = finger_step(q, p_last, F, r_last if seq_step is not None else 0.0)
         qm_out[k] = finger.measured_position

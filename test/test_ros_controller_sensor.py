@@ -281,3 +281,138 @@ def test_wall_clock_sensor_timeout_and_hand_over(launcher, ros_node):
     assert np.max(np.abs(np.diff(taken))) < 0.01 and abs(float(on['voltage_V']) - 12.5) < 0.5
     result = launcher.stop_process(node)
     assert result.returncode == 0, node.output()
+
+
+@pytest.mark.ros
+def test_one_far_future_sample_from_a_foreign_node_does_not_stop_the_lockstep(launcher,
+                                                                             ros_node):
+    """The issue's case: one WrenchStamped stamped far in the future from another node
+    (a second publisher on cantilever/force) in the middle of a lockstep run. It is
+    refused and counted; every real sample is still answered, with the voltages of the
+    run without it (the controller used to answer it and then none of the real ones:
+    the plant held its voltage, the run froze)."""
+    from geometry_msgs.msg import WrenchStamped
+
+    from piezo_force_control.physics import CantileverPlant
+    n, k_bad = 600, 300
+    diag = DiagnosticsLog(ros_node)
+    foreign = ros_node.create_publisher(WrenchStamped, 'cantilever/force', 10)
+    bad = WrenchStamped()
+    bad.header.stamp.sec = 2**31 - 1                       # far in the future
+    bad.header.frame_id = 'elsewhere'
+    bad.wrench.force.x = 0.0
+    sent = {}
+
+    def send_bad():
+        if 'bad' not in sent:
+            foreign.publish(bad)
+            sent['bad'] = True
+        return True
+    sensor = FakeLockstepSensor(ros_node, CantileverPlant.from_file(CANTILEVER), n, {},
+                                {k_bad: send_bad}, wait=5.0)
+    node = launcher.start('controller', params_file=CONTROLLER, parameters={
+        'reference': 8e-3, 'diagnostics_rate': 20.0})
+    assert node.wait_for_output(READY, 60), node.output()
+    assert spin_rounds(ros_node, lambda: sensor.matched()
+                       and foreign.get_subscription_count() >= 1, 60), node.output()
+    sensor._publish()
+    assert spin_rounds(ros_node, sensor.poll, 120), (sensor.k, node.output()[-800:])
+    assert sensor.missing == []                             # every sample answered
+    expected = _expected(CantileverPlant.from_file(CANTILEVER), n, {}, 8e-3)
+    np.testing.assert_allclose(np.array(sensor.u), expected, rtol=1e-9, atol=1e-12)
+    final = diag.wait(LOOP, lambda d: d['samples'] == str(n))
+    assert final['stamps_future'] == '1' and final['voltages_published'] == str(n)
+    assert 'stamp in the far future' in final['last_refusal']
+    assert final['tripped'] == 'False'
+
+
+class WallPlant:
+    """The cantilever played in the test process on the wall clock: a 1 kHz force sensor
+    (the plant itself at 10 kHz, stepped with the latest voltage over the wall time
+    elapsed), whose reading can be made to stick (``stuck``: the value it reads)."""
+
+    def __init__(self, node, plant):
+        from geometry_msgs.msg import WrenchStamped
+        from std_msgs.msg import Float64
+        self.plant = plant
+        self.stuck: float | None = None
+        self.stuck_since: float | None = None
+        self.voltage = 0.0
+        self.voltages: list[tuple[float, float]] = []        # (monotonic s, V)
+        self.true_after_stuck = 0.0                          # N, largest true force
+        self.pub = node.create_publisher(WrenchStamped, 'cantilever/force', 100)
+        node.create_subscription(Float64, 'cantilever/voltage', self._on_voltage, 1000)
+        self.msg = WrenchStamped()
+        self.msg.header.frame_id = 'force_sensor'
+        self.t_plant = time.monotonic()
+        self.timer = node.create_timer(0.001, self._tick)
+
+    def _on_voltage(self, msg) -> None:
+        self.voltage = msg.data
+        self.voltages.append((time.monotonic(), msg.data))
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        steps = min(int((now - self.t_plant) / 1e-4), 2000)
+        if steps:
+            run = self.plant.simulate(np.full(steps, self.voltage))
+            if self.stuck is not None:
+                self.true_after_stuck = max(self.true_after_stuck,
+                                            float(np.max(run.force_true)))
+        self.t_plant += steps * 1e-4
+        value = self.plant.measure().force if self.stuck is None else self.stuck
+        self.msg.header.stamp = time_msg(time.time())
+        self.msg.wrench.force.x = value
+        self.pub.publish(self.msg)
+
+    def stick(self, value: float) -> None:
+        self.stuck, self.stuck_since = value, time.monotonic()
+
+
+@pytest.mark.ros
+def test_wall_mode_a_stuck_sensor_trips_before_the_force_exceeds_max_force(launcher,
+                                                                          ros_node):
+    """The issue's case: wall mode, holding (6 mN), the force reads a constant 0 (for 1.5 s
+    it drove 100 V and 25.9 mN > max_force 20 mN with only a 'voltage saturated' WARN).
+    Now the stuck sensor trips to the safe voltage before the true force reaches
+    max_force and says why on /diagnostics (ERROR)."""
+    from piezo_force_control.physics import CantileverPlant
+    diag = DiagnosticsLog(ros_node)
+    wall = WallPlant(ros_node, CantileverPlant.from_file(CANTILEVER))
+    # (a sensor played by a Python timer in a loaded test process stalls for ms at
+    # times: a 50 ms time-out, as for a jittery sensor on a rig; the set-point raised in
+    # steps of 2 mN to 6 mN, each once the force has followed, so that its stalls do not
+    # make the start overshoot; this sensor's stalls also delay the trip by up to ~10 ms:
+    # 6 mN leaves them the margin to max_force that a steady sensor does not need)
+    from piezo_force_control.nodes._params import RemoteParameters
+    node = launcher.start('controller', params_file=CONTROLLER, parameters={
+        'clock_mode': 'wall', 'loop_rate': 2000.0, 'reference': 2e-3,
+        'diagnostics_rate': 20.0, 'sensor_timeout': 0.05})
+    assert node.wait_for_output(READY, 60), node.output()
+    remote = RemoteParameters(ros_node, ros_node.executor, '/controller', timeout=30)
+    for setpoint in (2e-3, 4e-3, 6e-3):
+        (ok,) = remote.set({'reference': setpoint})
+        assert ok.successful, ok.reason
+        held = spin_rounds(ros_node, lambda: abs(wall.plant.measure().force_true
+                                                 - setpoint) < 5e-4, 60)
+        assert held, ' '.join(f'{k}={v}' for k, v in (diag.find(LOOP) or {}).items()
+                              if 'trip' in k or 'sensor' in k)
+    holding = diag.wait(LOOP, lambda d: d['sensor_status'] == 'ok')
+    assert holding['tripped'] == 'False', holding
+    wall.stick(0.0)
+    t_stuck = wall.stuck_since
+    tripped = diag.wait(LOOP, lambda d: d['tripped'] == 'True', 30)
+    assert 'stuck force sensor' in tripped['trip_reason'] and tripped['_level'] == 2
+    assert tripped['stuck_trips'] == '1'
+    assert spin_rounds(ros_node, lambda: any(t > t_stuck and v == 0.0
+                                             for t, v in wall.voltages), 10)
+    t_safe = next(t for t, v in wall.voltages if t > t_stuck and v == 0.0)
+    spin_rounds(ros_node, lambda: False, 0.3)               # the force relaxes
+    print(f'stuck sensor, wall mode: safe voltage {1e3 * (t_safe - t_stuck):.1f} ms after '
+          f'the fault; true force at most {1e3 * wall.true_after_stuck:.2f} mN')
+    assert wall.true_after_stuck < 0.02, wall.true_after_stuck
+    assert t_safe - t_stuck < 0.5                              # generous (wall clock)
+    assert 'stuck force sensor' in node.output()              # said in the log too
+    wall.timer.cancel()
+    result = launcher.stop_process(node)
+    assert result.returncode == 0, node.output()

@@ -106,3 +106,48 @@ def test_a_run_leaving_the_envelope_stops_with_the_reason_exit_1(tmp_path):
     assert error and 'safety envelope' in error[0], proc.stderr
     assert f'controller tripped at sample {over[0]} ' in error[0], (over[0], error[0])
     assert 'Traceback' not in proc.stderr
+
+
+@pytest.mark.ros
+def test_a_trip_while_holding_aborts_the_grasp_and_refuses_the_next(ros_env, ros_node,
+                                                                   tmp_path):
+    """The issue's case on the commanded graph: the controller's max_force lowered below
+    the held force trips the envelope; grasp/phase goes to 'aborted: controller tripped:
+    ...' (it stayed 'hold'), the grasp's result is 'aborted' with the reason (it was
+    'released'), the next grasp is refused naming ~/enable true (it was accepted and
+    'reached' 0.40 mN), and after ~/enable true a grasp is accepted again."""
+    from std_srvs.srv import SetBool
+    from test_ros_commanded import COMMANDED, _Client, graph_in_background
+
+    from piezo_force_control.bringup.setup import GripperSetup
+    setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
+                                 overrides={'controller': COMMANDED})
+    with graph_in_background(setup, ros_env, tmp_path / 'logs') as (procs, out):
+        gripper = _Client(ros_node)
+        reply = gripper.trigger(gripper.grasp)
+        assert reply.success, reply.message
+        assert gripper.result(1, 'reached')['outcome'] == 'reached'
+        assert gripper.spin_until(lambda: gripper.phases[-1:] == ['hold'])
+        lowered = gripper.set_force('max_force', 4e-3)          # below the held 8 mN
+        assert lowered.successful, lowered.reason
+        aborted = gripper.result(1, 'aborted')
+        assert aborted['outcome'] == 'aborted', aborted
+        assert 'controller tripped' in aborted['reason'] and 'max_force' in \
+            aborted['reason']
+        assert gripper.spin_until(lambda: gripper.phases[-1].startswith(
+            'aborted: controller tripped: '))
+        assert not any(r['outcome'] == 'released' for r in gripper.results)
+        again = gripper.trigger(gripper.grasp)
+        assert not again.success and '~/enable true' in again.message, again.message
+        # (the next grasp below the lowered limit: the test is the trip's, not the
+        # retune's)
+        assert gripper.set_force('grasp.force_setpoint', 3e-3).successful
+        enable = ros_node.create_client(SetBool, '/controller/enable')
+        cleared = gripper.call(enable, SetBool.Request(data=True))
+        assert cleared.success, cleared.message
+        reply = gripper.trigger(gripper.grasp)
+        assert reply.success and 'grasp 2 started' in reply.message, reply.message
+        second = gripper.result(2, 'reached')
+        assert second['outcome'] == 'reached', (second, gripper.phases[-5:])
+    result = out['result']
+    assert result.ok or 'trip' in result.error, result.error

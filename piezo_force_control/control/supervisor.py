@@ -35,7 +35,8 @@ really jumped is followed again after :data:`RESYNC_SAMPLES` consecutive samples
 continue the jumped time line (counted as ``stamp_resyncs``).
 
 A stuck sensor (:meth:`applied`), latched trip with the reason:
-    - the reading repeats exactly for ``stuck_time`` (at least one repeat) while the
+    - the reading repeats exactly for ``stuck_time`` (and :data:`STUCK_MIN_REPEATS`
+      times) while the
       voltage applied since its first occurrence moved by ``stuck_voltage`` or more (a
       working sensor follows a moving voltage within the plant's response time: 1 mm
       of piezo travel at 5 V moves the force by ~1 mN, 500 times its noise);
@@ -45,8 +46,9 @@ A stuck sensor (:meth:`applied`), latched trip with the reason:
       repeats a reading with a probability of ~1.4 %: 100 in a row never happen).
 
 The voltage at the rail (:meth:`applied`): regulating, the voltage clamped at
-``voltage_max`` or ``voltage_min`` for ``rail_time`` without the force error having
-shrunk by ``rail_force`` since the voltage reached the rail: latched trip. (A set-point
+``voltage_max`` or ``voltage_min`` for ``rail_time`` (at least the time-out in force: a
+slow sensor needs a few of its periods to show the force following) without the force
+error having shrunk by ``rail_force`` since the voltage reached the rail: latched trip. (A set-point
 beyond what the rail can reach trips too, once the force has stopped following: the
 limit is then the fault, and it is said.)
 
@@ -80,6 +82,10 @@ STEP, HOLD, SAFE = 0, 1, 2
 SENSOR_STATES = ('waiting', 'ok', 'invalid', 'timeout')
 #: why :meth:`SensorSupervisor.accept` refuses a sample (the counters' names)
 REFUSALS = ('zero', 'backwards', 'future', 'jump')
+#: exact repeats (besides ``stuck_time``) that make a reading under a moving voltage
+#: stuck: 2 uN of noise on a 0.1 uN quantization repeats with ~1.4 % per sample, three in
+#: a row with ~3e-6 (a slow sensor's one repeat already spans stuck_time)
+STUCK_MIN_REPEATS = 3
 #: s, the controller node's default ``sensor_timeout`` (5 periods at 10 kHz)
 SENSOR_TIMEOUT = 5e-4
 #: consecutive samples continuing a jumped time line after which it is followed
@@ -399,7 +405,8 @@ class SensorSupervisor:
             self._vlo = voltage
         if voltage > self._vhi:
             self._vhi = voltage
-        if self._run and self.stuck_ns and self._vhi - self._vlo >= self.stuck_voltage \
+        if self._run >= STUCK_MIN_REPEATS and self.stuck_ns and \
+                self._vhi - self._vlo >= self.stuck_voltage \
                 and self._now - self._run_since >= self.stuck_ns and self.trip is None:
             self._stuck(f'stuck force sensor: the reading {value:.6g} N unchanged for '
                         f'{(self._now - self._run_since) * 1e-9:.4g} s while the voltage '
@@ -413,7 +420,8 @@ class SensorSupervisor:
             if self._rail_since is None:
                 self._rail_since, self._rail_error = self._now, error
                 self._rail_checked = False
-            elif not self._rail_checked and self._now - self._rail_since >= self.rail_ns:
+            elif not self._rail_checked and \
+                    self._now - self._rail_since >= max(self.rail_ns, self.timeout_ns):
                 self._rail_checked = True
                 if self._rail_error - error < self.rail_force and self.trip is None:
                     self.rail_trips += 1

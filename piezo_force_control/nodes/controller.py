@@ -240,6 +240,7 @@ class ControllerNode(ManagedNode):
             sequencer=self.sequencer, notify=self._diag_event.set, context=self.context,
             matcher=self.matcher, supervisor_params=self.node_params)
         self._notes_logged = 0
+        self._trip_logged = None
         self.loop.reference_table = reference_table
         inner = add_param_validator(self, self.specs, self._apply_changes,
                                     refused=self._count_refusal)
@@ -517,6 +518,12 @@ class ControllerNode(ManagedNode):
             while self._notes_logged < len(notes):        # said once each
                 self.get_logger().warning(f'force sensor: {notes[self._notes_logged]}')
                 self._notes_logged += 1
+            trip = self.loop.trip
+            if trip is not self._trip_logged:
+                self._trip_logged = trip
+                if trip is not None:
+                    self.get_logger().error(f'tripped at sample {trip["sample"]}: '
+                                            f'{trip["reason"]} (~/enable true resumes)')
             try:
                 self.publish_diagnostics()
             except Exception as exc:  # noqa: BLE001 - context going down at shutdown

@@ -41,10 +41,17 @@ Clock modes (``clock_mode``, fixed while running):
     A steady timer at the controller's rate (``loop_rate``) steps on the latest sample
     (hardware).
 
-Sensor supervision: a NaN force holds the last voltage; no valid sample for
+Sensor supervision (:mod:`~piezo_force_control.control.supervisor`, parameters
+``supervisor.*``): a NaN force holds the last voltage; no valid sample for
 ``sensor_timeout`` (sample/sim time in lockstep, wall time in wall mode) applies
 ``safe_voltage`` and reports ERROR on /diagnostics with the reason; the next valid sample
-resumes bumplessly.
+resumes bumplessly. A sample stamped zero, backwards, far in the future or jumping is
+refused and counted (``stamps_*``); a stuck sensor or the voltage at the rail with the
+force not following trips like the envelope (``~/enable`` true clears both), and a trip
+aborts the grasp under way and refuses new ones until cleared; a sensor slower than
+``sensor_timeout`` allows is said once (log, ``sensor_notes``) and the time-out in force
+(``sensor_timeout_effective_s``) is at least ``supervisor.timeout_periods`` of its
+periods.
 
 Parameters: every controller parameter (:func:`controller_parameter_specs`, from
 ``config/controller.yaml``, section ``controller:``) and the node's own

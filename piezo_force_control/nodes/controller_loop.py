@@ -88,6 +88,28 @@ def _frame_id(data: bytes) -> str:
     return data[16:15 + length].decode('utf-8', 'replace')
 
 
+class _FrameCheck:
+    """The frame_id of each force sample for the supervisor, cheaply: a sample whose
+    serialized frame_id is the expected one's (a byte prefix compare) is not decoded."""
+
+    __slots__ = ('prefix', 'expected')
+
+    def __init__(self) -> None:
+        self.prefix = b''
+        self.expected: str | None = None
+
+    def __call__(self, data: bytes, sup) -> str | None:
+        """None: the expected frame (nothing to check), else the sample's frame_id."""
+        if self.prefix and data.startswith(self.prefix, 12):
+            return None
+        frame = _frame_id(data)
+        expected = sup.frame_id if sup.frame_id is not None else frame
+        if expected != self.expected and data[1] == 1:      # little endian (CDR_LE)
+            raw = expected.encode('utf-8') + b'\x00'
+            self.prefix, self.expected = len(raw).to_bytes(4, 'little') + raw, expected
+        return frame
+
+
 def _json_value(value):
     """numpy scalars in a result as plain numbers."""
     return value.item() if hasattr(value, 'item') else str(value)
@@ -261,6 +283,7 @@ class ControlLoop(Node):
         #: the sensor supervision (one state machine, also the in-process gripper's)
         self.sup = SensorSupervisor(sensor_timeout, mode, supervisor_params, notify,
                                     ctrl=controller)
+        self._frame = _FrameCheck()
         self.reference = float(reference)        # N, latest set-point (param or topic)
         self.reference_table: tuple[list[float], list[float]] | None = None
         self.enabled = bool(enabled)
@@ -576,7 +599,7 @@ class ControlLoop(Node):
         t0 = time.perf_counter_ns()
         stamp, fx = force_from_cdr(data)
         sup = self.sup
-        if not sup.accept(stamp, fx, stamp, _frame_id(data)):
+        if not sup.accept(stamp, fx, stamp, self._frame(data, sup)):
             return                                           # refused: counted, unanswered
         k = self._take_sample(stamp)
         if k is None:
@@ -598,7 +621,7 @@ class ControlLoop(Node):
     def _on_force_grasp(self, data: bytes) -> None:
         """Lockstep with the grasp sequence: as run_gripper, sample for sample."""
         stamp, fx = force_from_cdr(data)
-        if not self.sup.accept(stamp, fx, stamp, _frame_id(data)):
+        if not self.sup.accept(stamp, fx, stamp, self._frame(data, self.sup)):
             return                                           # refused: counted, unanswered
         matching = self.matching
         if matching.matcher is not None and matching.defer(self.samples + len(matching.held),
@@ -797,7 +820,7 @@ class ControlLoop(Node):
     def _on_force_wall(self, data: bytes) -> None:
         stamp, fx = force_from_cdr(data)
         now = time.monotonic_ns()
-        if not self.sup.accept(stamp, fx, now, _frame_id(data)):
+        if not self.sup.accept(stamp, fx, now, self._frame(data, self.sup)):
             return                                      # refused: counted
         self.samples += 1
         if self.last_stamp_ns is not None:

@@ -48,9 +48,10 @@ A stuck sensor (:meth:`applied`), latched trip with the reason:
 The voltage at the rail (:meth:`applied`): regulating, the voltage clamped at
 ``voltage_max`` or ``voltage_min`` for ``rail_time`` (at least the time-out in force: a
 slow sensor needs a few of its periods to show the force following) without the force
-error having shrunk by ``rail_force`` since the voltage reached the rail: latched trip. (A set-point
-beyond what the rail can reach trips too, once the force has stopped following: the
-limit is then the fault, and it is said.)
+error having shrunk by ``rail_force`` since the voltage reached the rail: latched trip.
+The check is made once per stay at the rail: a set-point beyond the rail's reach, where
+the force followed the voltage up to the rail and then stays, does not trip (it is said
+as ``voltage saturated`` on /diagnostics).
 
 A sensor slower than the time-out (:attr:`timeout_ns`): the time-out in force is at
 least ``timeout_periods`` periods of the sensor seen (the median stamp interval of each

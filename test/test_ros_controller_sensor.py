@@ -416,3 +416,33 @@ def test_wall_mode_a_stuck_sensor_trips_before_the_force_exceeds_max_force(launc
     wall.timer.cancel()
     result = launcher.stop_process(node)
     assert result.returncode == 0, node.output()
+
+
+@pytest.mark.ros
+def test_wall_mode_a_sensor_slower_than_the_timeout_is_said_once_and_does_not_chatter(
+        launcher, ros_node):
+    """The issue's case: the default 0.5 ms sensor_timeout against a slower sensor (here
+    500 Hz) chattered between the safe voltage and regulation (650 time-outs in 4.5 s,
+    never said why). Now the rate seen is said once (log, /diagnostics) and the time-out
+    in force is 3 of its periods."""
+    diag = DiagnosticsLog(ros_node)
+    sensor = WallSensor(ros_node)
+    # (the fake sensor reads a constant: the stuck-sensor rules are off, as above)
+    node = launcher.start('controller', params_file=CONTROLLER, parameters={
+        'clock_mode': 'wall', 'reference': 4e-3, 'diagnostics_rate': 20.0,
+        'supervisor.stuck_time': 0.0, 'supervisor.stuck_repeats': 0,
+        'supervisor.rail_time': 0.0})
+    assert node.wait_for_output(READY, 60), node.output()
+    said = diag.wait(LOOP, lambda d: 'slower than sensor_timeout' in d['sensor_notes'], 60)
+    assert float(said['sensor_timeout_effective_s']) >= 3 * 1.5e-3, said
+    later = diag.wait(LOOP, lambda d: int(d['samples']) >= int(said['samples']) + 500, 60)
+    timeouts = int(later['sensor_timeouts']) - int(said['sensor_timeouts'])
+    print(f'500 Hz sensor, wall mode: {timeouts} time-outs in '
+          f'{int(later["samples"]) - int(said["samples"])} samples after the note; period '
+          f'seen {float(later["sensor_period_s"]) * 1e3:.3f} ms')
+    assert timeouts <= 25, later                 # a stalled test process, not chatter
+    assert node.output().count('slower than sensor_timeout') == 1
+    assert later['sensor_notes'].count('slower than sensor_timeout') == 1
+    sensor.timer.cancel()
+    result = launcher.stop_process(node)
+    assert result.returncode == 0, node.output()

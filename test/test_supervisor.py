@@ -232,3 +232,45 @@ def test_parameters_are_specified_checked_and_applied():
     assert sup.stuck_ns == 2_000_000 and sup.rail_ns == 0
     from piezo_force_control.bringup.setup import _CONTROLLER_NODE_NAMES
     assert {s.name for s in specs} <= set(_CONTROLLER_NODE_NAMES)
+
+
+def _closed_loop(sup, ctrl, n, gain=2.6e-4, reference=8e-3, on_sample=None, seed=9):
+    """A static plant (F = gain V, N/V: the rigid object's αO/sp) with 2 µN of sensor
+    noise under the PI and the supervisor; ``on_sample(k)`` may change limits or return
+    a reading that replaces the plant's (a broken sensor)."""
+    noise = 2e-6 * np.random.default_rng(seed).standard_normal(n)
+    v, forces = 0.0, []
+    for k in range(n):
+        t = k * T_NS
+        y = gain * v + noise[k]
+        if on_sample is not None:
+            replaced = on_sample(k)
+            if replaced is not None:
+                y = replaced + noise[k]
+        assert sup.accept(t, y, t)
+        d = sup.decide(t, y)
+        v = drive(ctrl, d, y, reference)
+        sup.applied(v, y, d)
+        forces.append(gain * v)
+    return np.array(forces)
+
+
+def test_a_voltage_limit_lowered_below_the_hold_does_not_trip_the_rail_rule():
+    """Holding 8 mN (31 V) and voltage_max lowered to 20 V: the voltage is clamped down
+    and the force follows it down, so the force is following; a sensor that reads nothing
+    while the voltage runs to the same rail trips."""
+    ctrl = _pi()
+    sup = SensorSupervisor(TIMEOUT, ctrl=ctrl, params={PREFIX + 'stuck_repeats': 0})
+
+    def lower(k):
+        if k == 3000:
+            ctrl.set_limits(-100.0, 20.0, ctrl.reference_min, ctrl.max_force)
+    forces = _closed_loop(sup, ctrl, 6000, on_sample=lower)
+    assert abs(forces[2999] - 8e-3) < 1e-4                    # held before
+    assert sup.trip is None and sup.rail_trips == 0
+    assert np.all(forces[3001:] <= 2.6e-4 * 20.0 + 1e-12)      # the new limit in force
+
+    ctrl = _pi()
+    broken = SensorSupervisor(TIMEOUT, ctrl=ctrl, params={PREFIX + 'stuck_repeats': 0})
+    _closed_loop(broken, ctrl, 6000, on_sample=lambda k: 0.0 if k >= 3000 else None)
+    assert broken.trip is not None and broken.rail_trips == 1

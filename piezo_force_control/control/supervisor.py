@@ -48,10 +48,13 @@ A stuck sensor (:meth:`applied`), latched trip with the reason:
 The voltage at the rail (:meth:`applied`): regulating, the voltage clamped at
 ``voltage_max`` or ``voltage_min`` for ``rail_time`` (at least the time-out in force: a
 slow sensor needs a few of its periods to show the force following) without the force
-error having shrunk by ``rail_force`` since the voltage reached the rail: latched trip.
-The check is made once per stay at the rail: a set-point beyond the rail's reach, where
-the force followed the voltage up to the rail and then stays, does not trip (it is said
-as ``voltage saturated`` on /diagnostics).
+error having shrunk by ``rail_force`` since the voltage reached the rail, and without
+the force having followed the applied voltage there (moved by ``rail_force`` or more the
+way the voltage moved when it was clamped: a limit lowered below the voltage a hold
+needs clamps it down, and a working sensor's force drops with it): latched trip. The
+check is made once per stay at the rail: a set-point beyond the rail's reach, where the
+force followed the voltage up to the rail and then stays, does not trip (it is said as
+``voltage saturated`` on /diagnostics).
 
 A sensor slower than the time-out (:attr:`timeout_ns`): the time-out in force is at
 least ``timeout_periods`` periods of the sensor seen (the median stamp interval of each
@@ -216,7 +219,10 @@ class SensorSupervisor:
         self._now = 0                          # ns, of the last decision
         self._rail_since: int | None = None
         self._rail_error = 0.0
+        self._rail_force = 0.0                 # N, the force when the voltage reached the rail
+        self._rail_step = 0.0                  # V, the applied voltage's move onto the rail
         self._rail_checked = False
+        self._v_last = math.nan                # V, the previous sample's applied voltage
 
     # --- configuration ----------------------------------------------------------------
     def configure(self, params: Mapping[str, Any], where: str = '') -> None:
@@ -413,6 +419,7 @@ class SensorSupervisor:
                         f'{(self._now - self._run_since) * 1e-9:.4g} s while the voltage '
                         f'moved {self._vhi - self._vlo:.4g} V', value)
         ctrl = self.ctrl
+        v_before, self._v_last = self._v_last, voltage
         if decision != STEP or not self.rail_ns or ctrl is None:
             self._rail_since = None
             return
@@ -420,11 +427,16 @@ class SensorSupervisor:
             error = abs(ctrl.reference - value)
             if self._rail_since is None:
                 self._rail_since, self._rail_error = self._now, error
+                self._rail_force = value
+                self._rail_step = voltage - v_before if v_before == v_before else 0.0
                 self._rail_checked = False
             elif not self._rail_checked and \
                     self._now - self._rail_since >= max(self.rail_ns, self.timeout_ns):
                 self._rail_checked = True
-                if self._rail_error - error < self.rail_force and self.trip is None:
+                moved = (value - self._rail_force) * math.copysign(1.0, self._rail_step)
+                followed = self._rail_step != 0.0 and moved >= self.rail_force
+                if self._rail_error - error < self.rail_force and not followed \
+                        and self.trip is None:
                     self.rail_trips += 1
                     self._trip(f'voltage at the rail ({voltage:g} V) for '
                                f'{(self._now - self._rail_since) * 1e-9:.4g} s and the '

@@ -1,4 +1,4 @@
-"""``piezo-force diagnose`` on the measured recordings of ``/work/shared/data/real``.
+"""``piezo-force diagnose`` on the measured recordings shipped in ``data/real/``.
 
 None of these was made by this project and none has a force sensor: all are voltage ->
 displacement. Each goes through the project's own chain, as a user's lab data would:
@@ -37,7 +37,9 @@ if ROOT not in sys.path:
 from piezo_force_control.cli import main  # noqa: E402
 from piezo_force_control.params import dump_params_file, load_params_sections  # noqa: E402
 
-REAL = os.environ.get('PIEZO_REAL_DATA', '/work/shared/data/real')
+#: the recordings shipped in data/real/ (PIEZO_REAL_DATA: another copy, same layout)
+REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA')
+                       or os.path.join(ROOT, 'data', 'real'))
 
 
 def _cli(args: list[str]) -> tuple[int, str, str]:

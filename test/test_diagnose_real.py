@@ -4,15 +4,12 @@ three tests take ~30 s together (the identification fits the simulator)."""
 import json
 import os
 
-import pytest
-
 from piezo_force_control.cli import main
 from piezo_force_control.params import dump_params_file, load_params_sections
 
-REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA', os.path.join(
-    os.path.dirname(__file__), '..', '..', 'shared', 'data', 'real')))
-
-pytestmark = pytest.mark.skipif(not os.path.isdir(REAL), reason=f'no real data at {REAL}')
+#: the recordings shipped in data/real/ (PIEZO_REAL_DATA: another copy, same layout)
+REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA') or os.path.join(
+    os.path.dirname(__file__), '..', 'data', 'real'))
 
 
 def identified_models(tmp_path, bag):

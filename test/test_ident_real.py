@@ -9,11 +9,9 @@ import pytest
 
 from piezo_force_control.cli import main
 
-REAL = os.environ.get('PIEZO_REAL_DATA', os.path.join(
-    os.path.dirname(__file__), '..', '..', 'shared', 'data', 'real'))
-REAL = os.path.abspath(REAL)
-
-pytestmark = pytest.mark.skipif(not os.path.isdir(REAL), reason=f'no real data at {REAL}')
+#: the recordings shipped in data/real/ (PIEZO_REAL_DATA: another copy, same layout)
+REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA') or os.path.join(
+    os.path.dirname(__file__), '..', 'data', 'real'))
 
 
 def import_and_identify(tmp_path, name, table, *flags):
@@ -87,3 +85,21 @@ def test_fine_steering_mirror_multisine_gives_a_resonance_not_a_loop(tmp_path):
     # a SISO second order of a 3x3 mirror with several modes fits poorly: reported, low
     assert math.isfinite(dyn['fit_percent']) and dyn['fit_percent'] < 50
     assert rep['simulator']['ok'] is False and 'slow-sine' in rep['simulator']['reason']
+
+
+def test_real_recordings_ship_with_their_source_and_licence():
+    """The three recordings travel with the repository (data/real/), each beside the
+    SOURCE file that names its origin and the licence it is published under, and the
+    attribution file credits each one (MIT notices, CC BY 4.0 credit and link)."""
+    attribution = open(os.path.join(REAL, 'ATTRIBUTION.md'), encoding='utf-8').read()
+    for folder, data, licence in (
+            ('piezo-actuator-150V-1Hz', 'hysteresis_v_150_1hz.csv', 'MIT License'),
+            ('piezo-micromanipulator', 'Test_Vi_Do_Di.dat', 'MIT License'),
+            ('fsm-piezo-mirror', 'y_300mV_train.npy', 'CC BY 4.0')):
+        files = os.listdir(os.path.join(REAL, folder))
+        assert data in files and 'SOURCE.txt' in files, folder
+        texts = [open(os.path.join(REAL, folder, f), encoding='utf-8').read()
+                 for f in files if f.startswith('LICENSE')]
+        assert any(licence in t or 'Creative Commons Attribution 4.0' in t for t in texts)
+        assert f'`{folder}/`' in attribution
+    assert 'https://creativecommons.org/licenses/by/4.0/' in attribution

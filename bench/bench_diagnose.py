@@ -13,8 +13,8 @@
   every case's verdict and held-out fits, and the wall time (goal: 30 minutes);
 - ``performance``: a 60 s recording at 10 kHz diagnosed through the command line (bag in,
   report and JSON out), wall time and the time inside the diagnosis;
-- ``real_data``: the measured recordings of ``/work/shared/data/real`` (see
-  ``bench/real_data_diagnose.py``), when present.
+- ``real_data``: the measured recordings shipped in ``data/real/`` (see
+  ``bench/real_data_diagnose.py``).
 
 Cases run two at a time (one process each, the diagnosis inside single-process), which
 uses the 2 cores better than parallel candidate fits within one case.
@@ -75,7 +75,7 @@ def run_case(spec: CaseSpec) -> dict:
 
 def confusion(rows: list[dict]) -> dict:
     """True effect (single-effect and clean cases) x named effect (first of the verdict)."""
-    labels = list(VOCABULARY)
+    labels = list(VOCABULARY) + ['unexplained']
     table = {t: {n: 0 for n in labels} for t in labels}
     for r in rows:
         if len(r['truth']) != 1:
@@ -85,10 +85,10 @@ def confusion(rows: list[dict]) -> dict:
 
 
 def confusion_markdown(table: dict, pairs: list[dict]) -> str:
-    labels = list(VOCABULARY)
+    labels = list(VOCABULARY) + ['unexplained']
     short = {'object_dynamics': 'object', 'second_mode': 'mode2', 'thermal_drift': 'thermal',
              'sensor_dynamics': 'sensor', 'contact_nonlinearity': 'contact_nl',
-             'hysteresis': 'hyst', 'amplifier': 'amp'}
+             'hysteresis': 'hyst', 'amplifier': 'amp', 'unexplained': 'unexpl.'}
     head = '| true \\ named | ' + ' | '.join(short.get(n, n) for n in labels) + ' | rate |'
     lines = [head, '|' + '---|' * (len(labels) + 2)]
     for t in labels:
@@ -139,6 +139,7 @@ def run_suite(specs: list[CaseSpec], processes: int = 2) -> dict:
             'both_found_pairs': rate(pairs, lambda r: set(r['truth']) <= set(r['verdict'])),
             'held_out_improved': rate(effect_rows, lambda r: r['improved']),
             'none_on_clean': rate(clean, lambda r: r['verdict'] == ['none']),
+            'unexplained_on_clean': rate(clean, lambda r: r['verdict'] == ['unexplained']),
             'spurious_extra_effect': rate(effect_rows,
                                           lambda r: bool(set(r['verdict']) - set(r['truth']))),
         },
@@ -217,12 +218,15 @@ def independent_suite(seed: int = 0) -> dict:
               'time_base': c['case']['time_base'], 'first': c['first'], 'named': c['named'],
               'verdict': c['verdict'], 'fit_before': c['fit_before'],
               'fit_after': c['fit_after'], 'simulator_fit': c['identified'].get(
-                  'simulator_fit'), 'seconds': c['seconds'], 'error': c['error']}
+                  'simulator_fit'), 'residual': c.get('residual'),
+              'seconds': c['seconds'], 'error': c['error']}
              for c in result['cases']]
     e, c = conf['effect_rate'], conf['clean_none_rate']
-    return {'rates': {'named_first': e, 'none_on_clean': c,
+    x = conf['unexplained_rate']
+    return {'rates': {'named_first': e, 'none_on_clean': c, 'unexplained_outside': x,
                       'named_first_percent': 100.0 * e[0] / max(e[1], 1),
-                      'none_on_clean_percent': 100.0 * c[0] / max(c[1], 1)},
+                      'none_on_clean_percent': 100.0 * c[0] / max(c[1], 1),
+                      'unexplained_outside_percent': 100.0 * x[0] / max(x[1], 1)},
             'confusion': conf['table'], 'cases': cases, 'markdown': markdown,
             'seconds': result['seconds']}
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from . import outside
 from .acquisition import Amplifier, Channel
 from .mechanics import MicroObject
 from .recordings import MULTISINE_TONES, calibration_program, record, test_program, \
@@ -38,6 +39,8 @@ from .reference_device import WEIGHT_FORCE, ReferenceDevice, SecondModeSpec, \
 
 EFFECTS = ('hysteresis', 'creep', 'object_dynamics', 'second_mode', 'delay', 'amplifier',
            'thermal_drift', 'sensor_dynamics', 'contact_nonlinearity')
+#: effects outside the vocabulary (:mod:`proof.outside`): the right verdict is unexplained
+OUTSIDE = tuple(outside.OUTSIDE)
 CAL_VARIANTS = ('topic', 'force', 'flag', 'no_sine', 'short_hold')
 ROOT = Path(__file__).resolve().parents[1]
 CLI = ROOT / '.venv' / 'bin' / 'piezo-force'
@@ -57,6 +60,7 @@ EFFECT_TEST = {
     'sensor_dynamics': ('object_multisine', None),
     'contact_nonlinearity': ('object_staircase', None),
     'none': ('multisine', None),
+    **{kind: ('multisine', None) for kind in OUTSIDE},
 }
 
 
@@ -66,7 +70,7 @@ class Case:
 
     name: str
     seed: int
-    effect: str                    #: concealed effect or 'none'
+    effect: str                    #: concealed effect, one of OUTSIDE, or 'none'
     calibration: str               #: one of CAL_VARIANTS
     test: str                      #: test recording kind (recordings.test_program)
     time_base: str = 'sim'         #: 'sim' or 'wall' (ros2 bag record) for the test bag
@@ -89,6 +93,7 @@ class Outcome:
     model_edits: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     error: str | None = None
+    residual: dict | None = None
 
 
 def _log(msg: str) -> None:
@@ -160,6 +165,9 @@ def devices(case: Case):
         true_obj = hertz_object(obj, base.alpha_o, base.sp)
         test = test.with_(obj=true_obj)
         truth['object'] = asdict(true_obj)
+    elif e in OUTSIDE:
+        truth.update({'share_of_rms': float(rng.uniform(0.04, 0.06)),
+                      'band_hz': list(outside.OUTSIDE[e])})
     if obj is not None:
         truth['user_object'] = asdict(obj)
     return cal, test, obj, truth
@@ -271,6 +279,9 @@ def run_case(case: Case, work: Path, cache: dict) -> Outcome:
         t0 = time.perf_counter()
         prog = test_program(case.test, case.test_duration, seed=case.seed)
         sig = record(ReferenceDevice(test_spec), prog)
+        if case.effect in OUTSIDE:
+            sig = outside.apply(case.effect, sig, truth['share_of_rms'], case.seed,
+                                test_spec.a, test_spec.b)
         write_bag(d / 'bag', sig, force=True, time_base=case.time_base, seed=case.seed)
         t1 = time.perf_counter()
         out.seconds['record_test'] = t1 - t0
@@ -287,6 +298,7 @@ def run_case(case: Case, work: Path, cache: dict) -> Outcome:
         out.findings = [{k: f.get(k) for k in ('effect', 'confidence', 'fit_gain')}
                         for f in j.get('findings') or []]
         out.first, out.named = _first(j)
+        out.residual = j.get('residual')
         out.fit_before, out.fit_after = j.get('fit_before'), j.get('fit_after')
     except Exception as exc:          # a case that crashes is a result, not the end
         out.error = f'{type(exc).__name__}: {exc}'
@@ -317,6 +329,10 @@ def full_cases(seed: int = 0, seeds_per_effect: int = 2) -> list[Case]:
     cases.append(Case(f'object_dynamics_s{seed}_wall', seed, 'object_dynamics',
                       rot[EFFECTS.index('object_dynamics') % 3], 'object_multisine',
                       time_base='wall'))
+    for i in range(seeds_per_effect):
+        s = seed + i
+        for j, kind in enumerate(OUTSIDE):
+            cases.append(Case(f'{kind}_s{s}', s, kind, rot[(i + j) % 3], 'multisine'))
     return cases
 
 
@@ -332,7 +348,7 @@ def quick_cases(seed: int = 0) -> list[Case]:
 
 def confusion(outcomes: list[Outcome]) -> dict:
     """Confusion counts (true effect -> named first or 'none'), and the rates."""
-    cols = list(EFFECTS) + ['none', 'error']
+    cols = list(EFFECTS) + ['none', 'unexplained', 'error']
     table: dict = {}
     for o in outcomes:
         true = o.case['effect']
@@ -341,12 +357,15 @@ def confusion(outcomes: list[Outcome]) -> dict:
             cols.append(named)
         table.setdefault(true, {})
         table[true][named] = table[true].get(named, 0) + 1
-    eff = [o for o in outcomes if o.case['effect'] != 'none']
+    eff = [o for o in outcomes if o.case['effect'] in EFFECTS]
     clean = [o for o in outcomes if o.case['effect'] == 'none']
+    out_ = [o for o in outcomes if o.case['effect'] in OUTSIDE]
     hit = sum(1 for o in eff if o.diagnose_ok and o.first == o.case['effect'])
     ok_none = sum(1 for o in clean if o.diagnose_ok and not o.first)
+    ok_unexplained = sum(1 for o in out_ if o.diagnose_ok and o.first == 'unexplained')
     return {'columns': cols, 'table': table,
-            'effect_rate': [hit, len(eff)], 'clean_none_rate': [ok_none, len(clean)]}
+            'effect_rate': [hit, len(eff)], 'clean_none_rate': [ok_none, len(clean)],
+            'unexplained_rate': [ok_unexplained, len(out_)]}
 
 
 def _fit_str(fit) -> str:
@@ -363,21 +382,24 @@ def markdown(outcomes: list[Outcome], conf: dict) -> str:
     short = {'hysteresis': 'hyst', 'creep': 'creep', 'object_dynamics': 'object',
              'second_mode': 'mode2', 'delay': 'delay', 'amplifier': 'amp',
              'thermal_drift': 'thermal', 'sensor_dynamics': 'sensor',
-             'contact_nonlinearity': 'contact_nl', 'none': 'none', 'error': 'error'}
+             'contact_nonlinearity': 'contact_nl', 'none': 'none', 'error': 'error',
+             'unexplained': 'unexpl.'}
     cols = conf['columns']
     lines = ['| true \\ named | ' + ' | '.join(short.get(c, c) for c in cols) + ' | rate |',
              '|---|' + '---|' * (len(cols) + 1)]
-    for true in list(EFFECTS) + ['none']:
+    for true in list(EFFECTS) + ['none'] + list(OUTSIDE):
         row = conf['table'].get(true)
         if not row:
             continue
         n = sum(row.values())
-        good = row.get(true, 0)
+        good = row.get('unexplained' if true in OUTSIDE else true, 0)
         lines.append(f'| {true} | ' + ' | '.join(str(row.get(c, '.')) for c in cols)
                      + f' | {good}/{n} |')
     e, c = conf['effect_rate'], conf['clean_none_rate']
+    x = conf.get('unexplained_rate', [0, 0])
     lines += ['', f'Effect named first: {e[0]}/{e[1]}; `none` on clean devices: '
-                  f'{c[0]}/{c[1]}.', '',
+                  f'{c[0]}/{c[1]}; `unexplained` on effects outside the vocabulary: '
+                  f'{x[0]}/{x[1]}.', '',
               '| case | calibration | test | first named | all named | fit before | '
               'fit after | identify s | diagnose s | error |',
               '|---|---|---|---|---|---|---|---|---|---|']
@@ -415,6 +437,7 @@ def run_suite(cases: list[Case], out: Path) -> dict:
     (out / 'results.json').write_text(json.dumps(result, indent=1, default=str))
     (out / 'confusion.md').write_text(markdown(outcomes, conf))
     _log(f'effect named first {conf["effect_rate"]}, clean none {conf["clean_none_rate"]}, '
+         f'unexplained {conf["unexplained_rate"]}, '
          f'{result["seconds"]:.0f} s -> {out}')
     return result
 

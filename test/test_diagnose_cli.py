@@ -55,7 +55,7 @@ def test_diagnose_writes_json_report_and_a_loadable_augmented_model(case_dir, tm
     assert '[diagnose]' in err and '100.0%' in err              # progress was shown
     result = json.loads(js.read_text())
     assert list(result) == ['fit_before', 'fit_after', 'mismatch_windows', 'findings',
-                            'verdict', 'refinements']
+                            'verdict', 'refinements', 'residual', 'burn_in', 'summary']
     assert set(result['verdict']) == {'delay', 'thermal_drift'}
     assert result['fit_after']['deflection'] > result['fit_before']['deflection'] + 1.0
     assert {f['effect'] for f in result['findings']} == set(VOCABULARY)

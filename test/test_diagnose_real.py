@@ -4,6 +4,7 @@ three tests take ~30 s together (the identification fits the simulator)."""
 import json
 import os
 
+from admissible import outside_ranges
 from piezo_force_control.cli import main
 from piezo_force_control.params import dump_params_file, load_params_sections
 
@@ -61,24 +62,35 @@ def without_hysteresis(tmp_path, bag):
     return path
 
 
-def diagnose(tmp_path, bag, model, name, skip):
+def diagnose(tmp_path, bag, model, name, skip=None):
+    """``piezo-force diagnose`` as a user runs it (``skip`` None: no ``--skip``, the
+    burn-in is found from the recording)."""
     js = tmp_path / f'{name}.json'
     aug = tmp_path / f'{name}_augmented.yaml'
-    assert main(['diagnose', str(bag), '--model', str(model), '--skip', str(skip), '--json',
+    extra = [] if skip is None else ['--skip', str(skip)]
+    assert main(['diagnose', str(bag), '--model', str(model), *extra, '--json',
                  str(js), '--out', str(aug), '--report', str(tmp_path / name),
                  '--quiet']) == 0
     return json.loads(js.read_text())
 
 
 def test_actuator_150v_nominal_model_misses_the_hysteresis(tmp_path):
+    """The recording taken whole, as a user has it (at rest 3.3 s, then the sine starts
+    with a jump), no --skip: the burn-in is found from the recording and said."""
     bag = import_actuator(tmp_path)
     model, nominal = identified_models(tmp_path, bag)
-    d = diagnose(tmp_path, bag, nominal, 'nominal', 4.3)
+    d = diagnose(tmp_path, bag, nominal, 'nominal')
+    assert d['burn_in']['found_from_recording'] and 3.3 < d['burn_in']['seconds'] < 4.3
+    assert 'at rest for 3.257 s' in d['burn_in']['reason']
+    assert 'burn-in found from the recording' in (tmp_path / 'nominal' / 'summary.md'
+                                                  ).read_text()
     assert d['verdict'][0] == 'hysteresis'
-    assert d['fit_before']['deflection'] < 90 < 99 < d['fit_after']['deflection']
-    # the identified simulator (Bouc-Wen + delay) leaves little: at most a small re-fit
-    d = diagnose(tmp_path, bag, model, 'identified', 4.3)
+    # measured 86.7 -> 98.8 % taken whole (99.4 % with --skip 4.3, a whole period more)
+    assert d['fit_before']['deflection'] < 90 < 98.5 < d['fit_after']['deflection']
+    # the identified simulator leaves little: `none` or refinements only, never worse
+    d = diagnose(tmp_path, bag, model, 'identified')
     assert d['fit_before']['deflection'] > 99
+    assert d['verdict'] == ['none'], d['summary']
     assert d['fit_after']['deflection'] >= d['fit_before']['deflection']
 
 
@@ -98,8 +110,12 @@ def test_identified_models_without_hysteresis_are_diagnosed_hysteresis(tmp_path)
     refinement), with a held-out gain (measured: actuator 85.6 -> 99.5 %,
     micromanipulator 67.7 -> 97.0 %)."""
     bag = import_actuator(tmp_path)
-    d = diagnose(tmp_path, bag, without_hysteresis(tmp_path, bag), 'act_nohyst', 4.3)
-    assert d['verdict'][0] == 'hysteresis' and not d['refinements']
+    # taken whole (no --skip): a creep with a negative term and one twice the static gain
+    # once imitated the loop there (creep named first, +9.1 points); a creep's gains are
+    # now >= 0 and bounded, and the burn-in is found from the recording
+    d = diagnose(tmp_path, bag, without_hysteresis(tmp_path, bag), 'act_nohyst')
+    assert d['verdict'][0] == 'hysteresis' and not d['refinements'], d['summary']
+    assert outside_ranges(d['findings']) == []
     assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 5
     bags = import_micromanipulator(tmp_path)
     (tmp_path / 'mm').mkdir()
@@ -107,3 +123,28 @@ def test_identified_models_without_hysteresis_are_diagnosed_hysteresis(tmp_path)
     d = diagnose(tmp_path, bags['test_run'], model, 'mm_nohyst', 2.0)
     assert d['verdict'][0] == 'hysteresis' and not d['refinements']
     assert d['fit_after']['deflection'] > d['fit_before']['deflection'] + 10
+
+
+def test_fine_steering_mirror_is_unexplained_with_the_input_uncorrelated_share(tmp_path):
+    """The mirror's actuator 1 -> point 1 model, diagnosed on the 300 mV test: the other
+    two actuators drive most of the output; the verdict says so (`unexplained`, not
+    `none`) with the share another input or a disturbance drives."""
+    from bench.real_data_diagnose import _fix_model
+    fsm = os.path.join(REAL, 'fsm-piezo-mirror')
+    bags = {}
+    for name, level in (('train', '300mV_train'), ('test', '300mV_test')):
+        bags[name] = tmp_path / name
+        assert main(['import', os.path.join(fsm, f'u_{level}.npy'), '--out', str(bags[name]),
+                     '--deflection-npy', os.path.join(fsm, f'y_{level}.npy'), '--rate', '6400',
+                     '--channel', '0', '--realisation', '0', '--scale',
+                     'deflection=-1']) == 0
+    ident = tmp_path / 'ident.yaml'
+    assert main(['identify', str(bags['train']), '--out', str(ident)]) == 0
+    model = tmp_path / 'model.yaml'
+    _fix_model(str(ident), str(model), (str(bags['train']), 'deflection'))
+    d = diagnose(tmp_path, bags['test'], model, 'fsm')
+    assert d['verdict'] == ['unexplained'], d['summary']
+    r = d['residual']
+    assert r['material'] and r['structured_share_of_output'] > 0.9
+    assert r['uncorrelated_share_of_output'] > 0.5
+    assert 'another input or a disturbance drives' in d['summary']

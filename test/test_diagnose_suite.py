@@ -7,6 +7,7 @@ runs it and writes the confusion table."""
 import numpy as np
 import pytest
 
+from admissible import outside_ranges
 from piezo_force_control.diagnose import diagnose
 from piezo_force_control.diagnose.suite import (EFFECTS, generate_case, reduced_specs,
                                                 suite_specs)
@@ -33,6 +34,8 @@ def test_reduced_suite_case(spec):
     for effect, size in case.sizes.items():
         assert 0.018 <= size <= 0.055, (effect, size)          # small: 2-5 % of the RMS
     d = diagnose(case.recording, case.model, workers=2)
+    # every fitted value within the range its candidate declares (a real device's)
+    assert outside_ranges(d.to_json()['findings']) == [], case.describe()
     if not spec.effects:
         assert d.verdict == ['none'], case.describe()
         assert d.fit_after == d.fit_before
@@ -53,11 +56,13 @@ def test_reduced_suite_case(spec):
 @pytest.mark.slow
 @pytest.mark.timeout(1800)          # 112 diagnoses: 3-10 min, more on a loaded machine
 def test_full_suite_meets_the_rates():
-    """>= 90 % named first, held-out fit improved in each, >= 95 % none on clean."""
+    """>= 90 % named first, held-out fit improved in each, >= 95 % none on clean, and
+    no finding with a fitted value outside its declared range."""
     named = improved = effect_cases = clean_ok = clean = 0
     for spec in suite_specs(0):
         case = generate_case(spec)
         d = diagnose(case.recording, case.model, workers=2)
+        assert outside_ranges(d.to_json()['findings']) == [], case.describe()
         if spec.effects:
             effect_cases += 1
             named += d.verdict[0] in spec.effects

@@ -305,7 +305,7 @@ def test_json_has_exactly_the_contract_schema():
     d = diagnose(case.recording, case.model, workers=1)
     js = d.to_json()
     assert list(js) == ['fit_before', 'fit_after', 'mismatch_windows', 'findings', 'verdict',
-                        'refinements']
+                        'refinements', 'residual', 'burn_in', 'summary']
     assert set(js['fit_before']) == set(js['fit_after']) == {'deflection'}
     assert js['fit_after']['deflection'] > js['fit_before']['deflection']
     assert js['verdict'] == ['delay']
@@ -317,7 +317,7 @@ def test_json_has_exactly_the_contract_schema():
     assert set(names) == set(VOCABULARY)
     for f in js['findings']:
         assert list(f) == ['effect', 'evidence', 'confidence', 'parameters', 'fit_gain',
-                           'fit_gain_se', 'refinement']
+                           'fit_gain_se', 'refinement', 'ranges']
         assert 0.0 <= f['confidence'] <= 1.0 and isinstance(f['evidence'], str)
     first = js['findings'][0]
     assert first['parameters']['delay.time'] == pytest.approx(

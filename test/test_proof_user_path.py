@@ -9,6 +9,7 @@ import json
 
 import pytest
 
+from admissible import outside_ranges
 from proof import user_path as up
 from proof.recordings import calibration_program, record, write_bag
 from proof.reference_device import ReferenceDevice, draw_device
@@ -50,6 +51,7 @@ def test_one_clean_case_end_to_end(workdir):
     assert out.identify_ok and out.diagnose_ok
     j = json.loads((tmp_path / case.name / 'diagnose.json').read_text())
     assert 'verdict' in j and 'findings' in j
+    assert outside_ranges(j['findings']) == []
     # identify on the device: the paper's parameters within a few % of the drawn ones
     truth, found = out.truth, out.identified['summary']
     for name in ('alpha_o', 'a'):
@@ -85,12 +87,36 @@ def test_a_self_heating_device_is_named_thermal_drift(workdir):
     assert out.fit_after['deflection'] >= 99.0 > out.fit_before['deflection']
 
 
+def test_a_floor_vibration_outside_the_vocabulary_is_unexplained(workdir):
+    """The seed-0 device with its table shaking (15-60 Hz, 4-6 % of the output's RMS,
+    not driven by the voltage): no candidate has it, so the verdict is `unexplained`
+    (not `none`, not a name), located in its band and said to be driven by another
+    input or a disturbance, at about its size."""
+    tmp_path, cache = workdir
+    (case,) = [c for c in up.full_cases(0) if c.name == 'floor_vibration_s0']
+    assert case.calibration == 'topic'          # the clean case's calibration, cached
+    out = up.run_case(case, tmp_path, cache)
+    assert out.error is None, out.error
+    assert out.first == 'unexplained', out.named
+    r = out.residual
+    assert r['material'] and r['input_driven_share'] < 0.3
+    assert r['uncorrelated_share_of_output'] == pytest.approx(out.truth['share_of_rms'],
+                                                              rel=0.35)
+    lo, hi = out.truth['band_hz']
+    assert lo / 2 <= r['bands'][0]['f_peak'] <= hi, r['bands']
+    j = json.loads((tmp_path / case.name / 'diagnose.json').read_text())
+    assert 'another input or a disturbance drives' in j['summary']
+    assert outside_ranges(j['findings']) == []
+
+
 @pytest.mark.slow
 def test_whole_suite(tmp_path):
     """The whole independent suite: every case runs, the held-out fit improves in each
     effect case (on every output) and `none` holds on >= 95 % of the clean devices, and
     the concealed effect is named first in >= 90 % of the effect cases (issue 13's
-    goals; measured 18/19 on 2026-12-23, proof/BASELINE.md phase 7)."""
+    goals; measured 18/19 on 2026-12-23, proof/BASELINE.md phase 7); `unexplained` on
+    >= 90 % of the effects outside the vocabulary (proof/outside.py); no finding with a
+    fitted value outside its declared range."""
     result = up.run_suite(up.full_cases(0), tmp_path)
     cases = result['cases']
     assert len(cases) == len(up.full_cases(0))
@@ -99,7 +125,11 @@ def test_whole_suite(tmp_path):
     assert hit >= 0.9 * n and n == 19, result['confusion']
     ok, m = result['confusion']['clean_none_rate']
     assert ok >= 0.95 * m, result['confusion']
+    ok, m = result['confusion']['unexplained_rate']
+    assert ok >= 0.9 * m and m == 2 * len(up.OUTSIDE), result['confusion']
     for c in cases:
+        j = json.loads((tmp_path / 'work' / c['case']['name'] / 'diagnose.json').read_text())
+        assert outside_ranges(j['findings']) == [], c['case']['name']
         if c['case']['effect'] != 'none':
             gains = [c['fit_after'][k] - c['fit_before'][k] for k in c['fit_before']]
             assert min(gains) > -1e-6 and max(gains) > 0, c['case']['name']

@@ -7,6 +7,7 @@ improve; optionally writes the augmented params file, a report directory and the
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -57,9 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='interleaved estimation/held-out blocks (default 16: even ones '
                              'fit, odd ones held out). A single chirp gives the two parts '
                              'different bands: sweep up and down, or use more blocks')
-    parser.add_argument('--skip', type=float, default=0.0, metavar='S',
+    parser.add_argument('--skip', type=float, default=None, metavar='S',
                         help='simulate but do not score the first S seconds (a burn-in for '
-                             'an unknown initial state, e.g. hysteresis memory)')
+                             'an unknown initial state, e.g. hysteresis memory; default: '
+                             'found from the recording, when it starts at rest and then '
+                             'jumps into an excitation that is not a held step)')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
 
 
@@ -88,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
     min_gain = MIN_GAIN if args.min_gain is None else args.min_gain
     if not 0.0 < min_gain < 1.0:
         raise InputError(f'--min-gain: must be within (0, 1), got {min_gain}')
+    for option, value in (('--skip', args.skip), ('--preroll', args.preroll)):
+        if value is not None and not math.isfinite(value):
+            raise InputError(f'{option}: must be a finite number of seconds, got {value}')
     if args.blocks < 2:
         raise InputError(f'--blocks: must be >= 2, got {args.blocks}')
     if args.workers is not None and args.workers < 1:
@@ -116,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     fits = ', '.join(f'{k} {result.fit_before[k]:.2f} % -> {result.fit_after[k]:.2f} %'
                      for k in result.signals)
     print(f'verdict: {", ".join(result.verdict)} (held-out fit {fits}; '
-          f'{result.seconds:.1f} s)')
+          f'{result.seconds:.1f} s): {result.sentence}')
     if result.refinements:
         print(f'refinements (re-fits of blocks the model has, kept in the augmented model): '
               f'{", ".join(f"{f.effect} {f.fit_gain:+.2f} points" for f in result.refinements)}')

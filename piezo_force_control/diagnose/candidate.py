@@ -116,6 +116,25 @@ class CandidateEffect:
         """None if the recording can show the effect, else the reason it cannot."""
         return None
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """The range a real device can have for each parameter this candidate fits
+        (flat dotted names, SI units; a list-valued parameter: each element), inclusive.
+        A fit outside it is rejected (:meth:`inadmissible`), whatever it gains."""
+        return {}
+
+    def inadmissible(self, ctx: DiagnosisContext, fit: CandidateFit) -> str | None:
+        """Why ``fit`` is physically inadmissible (a fitted value outside
+        :meth:`ranges`), or None."""
+        for name, (lo, hi) in self.ranges(ctx).items():
+            if name not in fit.parameters:
+                continue
+            values = np.atleast_1d(np.asarray(fit.parameters[name], dtype=float))
+            bad = values[~np.isfinite(values) | (values < lo) | (values > hi)]
+            if bad.size:
+                return (f'{name} = {bad[0]:.4g} is outside what a real device can have '
+                        f'[{lo:.4g}, {hi:.4g}]')
+        return None
+
     def gate(self, ctx: DiagnosisContext) -> float | None:
         """Evidence score under which the simulator fit is skipped (None: always fit)."""
         return self.min_evidence

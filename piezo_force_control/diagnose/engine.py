@@ -64,6 +64,7 @@ from .context import DiagnosisContext
 from .localize import mismatch_bands, mismatch_windows, regimes, spectral_match
 from .metrics import residual_tests
 from .replay import Replay
+from .unexplained import ResidualAssessment, assess_residual
 
 #: an added block must remove at least this share of the held-out residual energy
 MIN_GAIN = 0.05
@@ -85,6 +86,8 @@ class CandidateResult:
     skipped: str = ''
     seconds: float = 0.0
     simulations: int = 0
+    #: the declared range of each fitted parameter (:meth:`CandidateEffect.ranges`)
+    ranges: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -102,13 +105,22 @@ class Finding:
     refinement: bool = False
     #: standard error of ``fit_gain`` (points)
     fit_gain_se: float = 0.0
+    #: the range a real device can have, per fitted parameter ([low, high], SI; in the
+    #: JSON an unbounded side is null)
+    ranges: dict = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {'effect': self.effect, 'evidence': self.evidence,
                 'confidence': round(float(self.confidence), 4),
                 'parameters': self.parameters, 'fit_gain': round(float(self.fit_gain), 4),
                 'fit_gain_se': round(float(self.fit_gain_se), 4),
-                'refinement': bool(self.refinement)}
+                'refinement': bool(self.refinement),
+                'ranges': {k: [_bound(v[0]), _bound(v[1])] for k, v in self.ranges.items()}}
+
+
+def _bound(value: float) -> float | None:
+    """A range bound for JSON: None for an unbounded side (JSON has no infinity)."""
+    return float(value) if math.isfinite(value) else None
 
 
 @dataclass
@@ -138,9 +150,26 @@ class Diagnosis:
     notes: list[str] = field(default_factory=list)
     #: significant re-fits of blocks the model already has (kept in ``changes``)
     refinements: list[Finding] = field(default_factory=list)
+    #: what the final model's held-out residual is (noise, a small rest, or material)
+    residual: ResidualAssessment | None = None
+
+    @property
+    def sentence(self) -> str:
+        """The verdict in one sentence (the report's and the command line's)."""
+        named = [v for v in self.verdict if v not in ('none', 'unexplained')]
+        rest = self.residual.sentence(named) if self.residual is not None else ''
+        if named:
+            head = f'missing physics: {", ".join(named)}'
+            return head + ('; ' + rest if rest and self.residual.material else '')
+        if self.verdict == ['unexplained']:
+            return f'unexplained: {rest}'
+        refined = (f' (re-fitted: {", ".join(f.effect for f in self.refinements)})'
+                   if self.refinements else '')
+        return f'none{refined}: {rest}' if rest else f'none{refined}'
 
     def to_json(self) -> dict:
-        """The contract's JSON (these keys, in this order; ``refinements`` added last)."""
+        """The contract's JSON (these keys, in this order; ``refinements``, ``residual``,
+        ``burn_in`` and ``summary`` added last)."""
         return {'fit_before': {k: round(v, 4) for k, v in self.fit_before.items()},
                 'fit_after': {k: round(v, 4) for k, v in self.fit_after.items()},
                 'mismatch_windows': [{'t_start': round(w['t_start'], 6),
@@ -148,7 +177,12 @@ class Diagnosis:
                                       'share': round(w['share'], 4)} for w in self.windows],
                 'findings': [f.to_json() for f in self.findings],
                 'verdict': list(self.verdict),
-                'refinements': [f.to_json() for f in self.refinements]}
+                'refinements': [f.to_json() for f in self.refinements],
+                'residual': self.residual.to_json() if self.residual is not None else None,
+                'burn_in': {'seconds': round(self.replay.n_skip / self.replay.sample_rate, 6),
+                            'found_from_recording': bool(self.replay.burn_in_found),
+                            'reason': self.replay.burn_in_found},
+                'summary': self.sentence}
 
     def augmented_params(self) -> dict[str, Any]:
         """The model's parameters with the accepted blocks (noise as in the model)."""
@@ -166,6 +200,7 @@ def _evaluate_candidate(name: str) -> CandidateResult:
     sims0 = ctx.simulations
     result = CandidateResult(effect=name)
     try:
+        result.ranges = {k: [float(lo), float(hi)] for k, (lo, hi) in cand.ranges(ctx).items()}
         result.evidence = cand.evidence(ctx)
         gate = cand.gate(ctx)
         if gate is not None and result.evidence.score < gate:
@@ -174,7 +209,11 @@ def _evaluate_candidate(name: str) -> CandidateResult:
             result.fit = None
         else:
             result.fit = cand.fit(ctx, result.evidence)
-            if result.fit is not None:
+            reason = cand.inadmissible(ctx, result.fit) if result.fit is not None else None
+            if reason:
+                result.skipped = f'fit rejected: {reason}'
+                result.fit = None
+            elif result.fit is not None:
                 result.score = cand.score(ctx, result.fit)
             else:
                 result.skipped = cand.why_not or 'nothing to fit'
@@ -325,6 +364,28 @@ def _linear_timing(r: CandidateResult) -> bool:
             and ('bandwidth' in r.fit.variant or 'filter' in r.fit.variant))
 
 
+#: effects whose residual is a lag of the input (rate-dependent), that a loop is told from
+_RATE_DEPENDENT = ('creep', 'delay', 'amplifier', 'sensor_dynamics', 'thermal_drift')
+
+
+def _rate_independent_loop(first: CandidateResult, paying: list[CandidateResult]
+                           ) -> CandidateResult | None:
+    """The hysteresis result, when a rate-dependent block ranks first but the residual
+    at the voltage's turning points has a loop's corner rather than a lag's slope
+    (:func:`~.candidates.hysteresis.turning_point_statistic`) and the loop removes at
+    least half the held-out residual energy the first does: at one rate a lag imitates
+    a loop, at the turning points it does not."""
+    if first.effect not in _RATE_DEPENDENT:
+        return None
+    loop = next((r for r in paying if r.effect == 'hysteresis'), None)
+    if loop is None or loop.evidence is None:
+        return None
+    turning = loop.evidence.statistics.get('turning') or {}
+    if turning.get('rate_independent') and loop.score['gain'] >= 0.5 * first.score['gain']:
+        return loop
+    return None
+
+
 def _best(ctx: DiagnosisContext, paying: list[CandidateResult]) -> CandidateResult:
     """The best of the paying candidates: lowest held-out BIC, except that among a delay
     and first-order lags the one whose predicted residual spectrum matches the
@@ -333,6 +394,9 @@ def _best(ctx: DiagnosisContext, paying: list[CandidateResult]) -> CandidateResu
     does (a lag's roll-off and a delay's flat magnitude differ where the residual is
     coherent with the input, even when their held-out gains are close)."""
     first = min(paying, key=_rank_key)
+    loop = _rate_independent_loop(first, paying)
+    if loop is not None:
+        return loop
     if not _linear_timing(first):
         return first
     family = [r for r in paying if _linear_timing(r)]
@@ -378,7 +442,7 @@ def _held_out_tests(ctx: DiagnosisContext, outputs: Mapping[str, np.ndarray],
 def diagnose(recording: Recording, model: Mapping[str, Any], *,
              candidates: list[str] | None = None, max_effects: int = 3,
              min_gain: float = MIN_GAIN, blocks: int = 16, workers: int | None = None,
-             preroll_s: float | None = None, skip_s: float = 0.0,
+             preroll_s: float | None = None, skip_s: float | None = None,
              progress: Callable[[float, str], None] | None = None,
              where: str = '') -> Diagnosis:
     """Diagnose why ``model`` does not match ``recording`` (see module docstring).
@@ -402,8 +466,11 @@ def diagnose(recording: Recording, model: Mapping[str, Any], *,
     preroll_s : float, optional
         Hold the first voltage this long before the recording (default: 0 when it starts
         near 0 V, else 2 s).
-    skip_s : float
-        Simulate but do not score the first ``skip_s`` seconds (burn-in).
+    skip_s : float, optional
+        Simulate but do not score the first ``skip_s`` seconds (burn-in). Default: the
+        burn-in the recording's voltage shows
+        (:func:`~piezo_force_control.diagnose.replay.find_burn_in`: at rest, then a jump
+        into an excitation that is not a held step), said in the notes; 0 when none.
     progress : callable, optional
         ``progress(fraction, message)``.
     """
@@ -706,8 +773,11 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
     after_tests = _held_out_tests(final, final.prediction.outputs, final.baseline.offsets)
     windows_after = mismatch_windows(final) if accepted else windows
     bands_after = mismatch_bands(final) if accepted else bands
-    ordered, refinements = _findings(search, base_ctx, final, before_tests, min_gain)
-    verdict = [r.effect for r in search.missing()] or ['none']
+    residual = assess_residual(final, windows_after, bands_after)
+    ordered, refinements = _findings(search, base_ctx, final, before_tests, min_gain,
+                                     residual)
+    verdict = ([r.effect for r in search.missing()]
+               or (['unexplained'] if residual.material else ['none']))
     sims = base_ctx.simulations + sum(c.simulations for it_ in iterations for c in it_)
     notes = _notes(recording, replay, base_ctx, search.dropped_effects, min_gain)
     say(1.0, f'done: verdict {", ".join(verdict)}')
@@ -719,16 +789,19 @@ def _diagnose(recording, model, *, candidates, max_effects, min_gain, blocks, wo
                      changes=_merge(search.accepted_changes), baseline=base_ctx,
                      final=final, iterations=iterations, tests_before=before_tests,
                      tests_after=after_tests, seconds=time.perf_counter() - t0,
-                     simulations=sims, notes=notes, refinements=refinements)
+                     simulations=sims, notes=notes, refinements=refinements,
+                     residual=residual)
 
 
 def _findings(search: _Search, base_ctx: DiagnosisContext, final: DiagnosisContext,
-              before_tests: dict, min_gain: float) -> tuple[list[Finding], list[Finding]]:
+              before_tests: dict, min_gain: float, residual: ResidualAssessment
+              ) -> tuple[list[Finding], list[Finding]]:
     """The findings in order, and the refinements.
 
     Findings: the accepted missing blocks first, then the refinements (re-fits of blocks
     the model has), then the others of the first iteration and 'none' by confidence;
-    without a missing block, 'none' first."""
+    without a missing block, 'none' first, or 'unexplained' when a material structured
+    residual remains (:mod:`.unexplained`)."""
     missing = search.missing()
 
     def accepted_finding(r: CandidateResult) -> Finding:
@@ -737,7 +810,7 @@ def _findings(search: _Search, base_ctx: DiagnosisContext, final: DiagnosisConte
                        parameters=dict(r.fit.parameters), fit_gain=r.score['fit_gain'],
                        accepted=True, variant=r.fit.variant,
                        refinement=search.is_refinement(r.effect),
-                       fit_gain_se=r.score.get('fit_gain_se', 0.0))
+                       fit_gain_se=r.score.get('fit_gain_se', 0.0), ranges=dict(r.ranges))
 
     findings = [accepted_finding(r) for r in missing]
     refinements = [accepted_finding(r) for r in search.refinements()]
@@ -766,14 +839,19 @@ def _findings(search: _Search, base_ctx: DiagnosisContext, final: DiagnosisConte
                      f'{100 * max(excess_share, 0):.1f} % above the sensor noise floor, '
                      f'whiteness max |acf| {t["whiteness"]["max_abs"]:.3g} '
                      f'(bound {t["bound"]:.3g})' + refined)
-    none_finding = Finding(effect='none', evidence=none_text, confidence=conf_none,
+    if not missing and residual.material:
+        none_text = f'{residual.sentence([])}; {none_text}'
+        conf_none = float(min(max(residual.excess_sigmas / 10.0, 0.5), 1.0))
+    none_finding = Finding(effect='unexplained' if not missing and residual.material
+                           else 'none', evidence=none_text, confidence=conf_none,
                            parameters={}, fit_gain=0.0, accepted=not missing)
     rest = [Finding(effect=r.effect, evidence=_evidence_text(r), confidence=r.confidence,
                     parameters=dict(r.fit.parameters) if r.fit else {},
                     fit_gain=r.score['fit_gain'] if r.score else 0.0,
                     variant=r.fit.variant if r.fit else '',
                     refinement=search.is_refinement(r.effect),
-                    fit_gain_se=r.score.get('fit_gain_se', 0.0) if r.score else 0.0)
+                    fit_gain_se=r.score.get('fit_gain_se', 0.0) if r.score else 0.0,
+                    ranges=dict(r.ranges))
             for r in others]
     if missing:
         return (findings + refinements

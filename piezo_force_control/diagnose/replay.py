@@ -69,6 +69,67 @@ def require_diagnosable(recording: Recording) -> None:
                              f'in the recording)')
 
 
+#: a leading rest: the voltage within this share of its range of its first value
+REST_TOLERANCE = 1e-3
+#: a jump: at least this share of the range in one sample ...
+JUMP_SHARE = 0.02
+#: ... into an excitation that does not hold (moves over this share of the range in
+#: ``HOLD_S``)
+HOLD_SHARE = 0.005
+#: s, the hold a step command keeps (every step test here holds 0.3 s or more)
+HOLD_S = 0.02
+#: the extremes count as reached within this share of the range
+EXTREME_SHARE = 0.02
+#: a burn-in longer than this share of the recording is cut to the rest alone
+MAX_BURN_IN_SHARE = 0.5
+
+
+def find_burn_in(u: np.ndarray, sample_rate: float) -> tuple[float, str]:
+    """The burn-in (s) a recording's own voltage shows, and why (``(0.0, '')`` if none).
+
+    A recording that starts at rest and then jumps into an excitation that is not a held
+    step (a sine started mid-swing, as a DAQ run started by hand records it) has an
+    unknown initial state: the hysteresis memory of whatever ran before, a drift of the
+    rest. The burn-in runs until the voltage, after the jump, has passed both its maximum
+    and its minimum (each within :data:`EXTREME_SHARE` of the range): a rate-independent
+    hysteresis has then forgotten its initial state (the wiping-out property of
+    Preisach-type loops) and the rest's drift has passed too. If that takes more than
+    :data:`MAX_BURN_IN_SHARE` of the recording, only the rest is the burn-in. A held step
+    (a creep or step test) is not a burn-in: its start is the experiment.
+    """
+    u = np.asarray(u, dtype=float)
+    n = u.size
+    span = float(np.ptp(u))
+    if n < 4 or span <= 0:
+        return 0.0, ''
+    moved = np.flatnonzero(np.abs(u - u[0]) > REST_TOLERANCE * span)
+    if not moved.size:
+        return 0.0, ''
+    i = int(moved[0])
+    if i < max(2, int(0.01 * n)):
+        return 0.0, ''
+    jump = float(u[i] - u[i - 1])
+    hold = max(2, int(round(HOLD_S * sample_rate)))
+    if abs(jump) < JUMP_SHARE * span or np.ptp(u[i:i + hold]) <= HOLD_SHARE * span:
+        return 0.0, ''
+    after = u[i:]
+    hi, lo = float(after.max()), float(after.min())
+    at_hi = np.flatnonzero(after >= hi - EXTREME_SHARE * span)
+    at_lo = np.flatnonzero(after <= lo + EXTREME_SHARE * span)
+    end = i + int(max(at_hi[0], at_lo[0])) + 1
+    rest_s = i / sample_rate
+    if end - i > MAX_BURN_IN_SHARE * n or end >= n - MIN_SAMPLES:
+        return rest_s, (f'at rest for {rest_s:.4g} s, then the voltage jumps by '
+                        f'{jump:+.4g} V into an excitation that is not a held step: the '
+                        f'rest is a burn-in')
+    seconds = end / sample_rate
+    return seconds, (f'at rest for {rest_s:.4g} s, then the voltage jumps by {jump:+.4g} V '
+                     f'into an excitation that is not a held step (an unknown initial '
+                     f'state): the first {seconds:.4g} s, until the voltage has passed its '
+                     f'maximum and minimum (which wipes out a hysteresis memory), are a '
+                     f'burn-in')
+
+
 class Replay:
     """The model, ready to replay one recording.
 
@@ -82,14 +143,16 @@ class Replay:
     preroll_s : float, optional
         Hold the first voltage this long (s) before the recording starts. Default: none if
         the recording starts near 0 V, else 2 s (enough for the transient and most creep).
-    skip_s : float
+    skip_s : float or None
         Simulate the first ``skip_s`` seconds of the recording but do not score them (a
         burn-in for an unknown initial state: hysteresis memory, a start transient);
-        :meth:`scored` is the recording that is compared.
+        :meth:`scored` is the recording that is compared. None: the burn-in the
+        recording shows (:func:`find_burn_in`), said in :attr:`notes`.
     """
 
     def __init__(self, model: Mapping[str, Any], recording: Recording,
-                 preroll_s: float | None = None, where: str = '', skip_s: float = 0.0):
+                 preroll_s: float | None = None, where: str = '',
+                 skip_s: float | None = 0.0):
         from ..physics.plant import NODE_SPECS
         require_diagnosable(recording)
         node_only = {s.name for s in NODE_SPECS}
@@ -110,6 +173,9 @@ class Replay:
             preroll_s = 0.0 if abs(u[0]) <= 0.01 * span else 2.0
         if preroll_s < 0:
             raise InputError(f'preroll: must be >= 0 s, got {preroll_s}')
+        found = ''
+        if skip_s is None:
+            skip_s, found = find_burn_in(u, self.sample_rate)
         if skip_s < 0:
             raise InputError(f'skip: must be >= 0 s, got {skip_s}')
         n_hold = int(round(preroll_s * self.sample_rate))
@@ -120,9 +186,14 @@ class Replay:
         if n_hold:
             self.notes.append(f'{n_hold / self.sample_rate:g} s pre-roll at the first '
                               f'voltage ({u[0]:.4g} V)')
-        if self.n_skip:
+        if found:
+            self.notes.append(f'burn-in found from the recording: {found}, simulated, not '
+                              f'scored (--skip overrides)')
+        elif self.n_skip:
             self.notes.append(f'first {self.n_skip / self.sample_rate:g} s simulated as a '
                               f'burn-in, not scored')
+        #: the burn-in found from the recording ('' when none or given)
+        self.burn_in_found = found
         self.voltage = np.concatenate((np.full(n_hold, u[0]), u))
         finger = recording.get('finger_position')
         self.finger = (None if finger is None

@@ -67,7 +67,7 @@ def augmented_params_file(diagnosis: Diagnosis, model_path: str, out_path: str,
     lines = [f'Augmented by piezo-force diagnose ({when}) from {source or "a recording"}',
              f'and {model_path}. Verdict: {verdict}.']
     for f in diagnosis.findings:
-        if f.accepted and f.effect != 'none':
+        if f.accepted and f.effect not in ('none', 'unexplained'):
             params = ', '.join(f'{k} = {_fmt(v)}' for k, v in f.parameters.items())
             lines.append(f'  {f.effect} (confidence {f.confidence:.2f}): {params}')
     dump_params_file(out_path, sections, header='\n'.join(lines))
@@ -249,13 +249,20 @@ def summary_markdown(d: Diagnosis, model_path: str = '', files: list[str] | None
                      for k in d.signals)
     lines.append(f'Held-out NRMSE fit (as MATLAB `compare`): {fits}.')
     lines.append('')
+    lines.append(f'**In one sentence**: {d.sentence}.')
+    lines.append('')
     if d.verdict == ['none']:
         lines.append('**No missing effect found**: no block of the library the model lacks '
-                     'removes enough of the held-out residual to be worth adding; the model '
-                     'is adequate for this recording at its noise level.')
+                     'removes enough of the held-out residual to be worth adding, and what '
+                     'remains is the sensor noise or below the practical floor.')
+    elif d.verdict == ['unexplained']:
+        lines.append('**Unexplained**: a material structured residual remains that no '
+                     'block of the library explains (see where it is below); the model '
+                     'lacks something outside this vocabulary, or another input or a '
+                     'disturbance drives the output.')
     else:
         for f in d.findings:
-            if f.accepted and f.effect != 'none' and not f.refinement:
+            if f.accepted and f.effect not in ('none', 'unexplained') and not f.refinement:
                 params = ', '.join(f'`{k}` = {_fmt(v)}' for k, v in f.parameters.items())
                 lines.append(f'- **{f.effect}** (confidence {f.confidence:.2f}, held-out fit '
                              f'{f.fit_gain:+.2f} points): {params}')
@@ -275,7 +282,7 @@ def summary_markdown(d: Diagnosis, model_path: str = '', files: list[str] | None
     for f in d.findings:
         ev = f.evidence.replace('|', '/')
         mark = ((' (re-fitted)' if f.refinement else ' (added)')
-                if f.accepted and f.effect != 'none' else '')
+                if f.accepted and f.effect not in ('none', 'unexplained') else '')
         lines.append(f'| {f.effect}{mark} | {f.confidence:.2f} | {f.fit_gain:+.3f} | {ev} |')
     lines.append('')
     lines.append('## Where the mismatch is')
@@ -346,7 +353,9 @@ def summary_markdown(d: Diagnosis, model_path: str = '', files: list[str] | None
 
 def details(d: Diagnosis) -> dict:
     """Every candidate of every iteration with its scores (for the curious)."""
-    out = {'verdict': d.verdict, 'refinements': [f.effect for f in d.refinements],
+    out = {'verdict': d.verdict, 'summary': d.sentence,
+           'residual': d.residual.to_json() if d.residual is not None else None,
+           'refinements': [f.effect for f in d.refinements],
            'signals': d.signals, 'noise_std': d.baseline.noise,
            'bands': d.bands, 'bands_after': d.bands_after, 'windows_after': d.windows_after,
            'regimes': d.regimes, 'tests_before': d.tests_before, 'tests_after': d.tests_after,

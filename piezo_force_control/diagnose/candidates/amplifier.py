@@ -41,6 +41,10 @@ class Amplifier(CandidateEffect):
     switch = 'amplifier.enabled'
     min_evidence = 0.01
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """An amplifier's bandwidth (Hz) and slew rate (V/s) are positive."""
+        return {'amplifier.bandwidth': (0.0, math.inf), 'amplifier.slew_rate': (0.0, math.inf)}
+
     def _model(self, ctx: DiagnosisContext) -> dict:
         p = ctx.replay.params_with(ctx.accepted)
         return {'on': bool(p['amplifier.enabled']), 'bw': float(p['amplifier.bandwidth']),

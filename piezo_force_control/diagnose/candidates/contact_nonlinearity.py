@@ -55,6 +55,12 @@ class ContactNonlinearity(CandidateEffect):
     relative_cost = 1.5
     switch = 'contact_nonlinearity.enabled'
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """A contact law's exponent lies between a linear spring (1) and 2.5 (Hertz is
+        1.5); its reference compression (m) is positive."""
+        return {'contact_nonlinearity.exponent': (1.0, 2.5),
+                'contact_nonlinearity.reference_compression': (0.0, math.inf)}
+
     def _object(self, ctx: DiagnosisContext):
         p = ctx.replay.params_with(ctx.accepted)
         preset = p['object.preset']

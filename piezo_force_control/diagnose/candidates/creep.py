@@ -13,6 +13,10 @@ from ..context import DiagnosisContext
 #: a model's creep term is re-fitted when its time constant is at most this many times
 #: the recording's duration (its curvature, not only its slope, is in the recording)
 REFIT_SPAN = 2.0
+#: creep terms together add at most this share of the static gain dp
+MAX_CREEP_SHARE = 0.5
+#: s, the slowest creep time constant
+MAX_CREEP_TAU_S = 1.0e5
 
 
 def creep_response(u: np.ndarray, tau: float, period: float) -> np.ndarray:
@@ -63,6 +67,33 @@ class Creep(CandidateEffect):
     switch = 'creep.enabled'
     min_evidence = 0.01
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """Each creep term (m/V) keeps moving the deflection the step's way: gain >= 0
+        (their total at most :data:`MAX_CREEP_SHARE` of the static gain,
+        :meth:`inadmissible`); time constants (s) from two samples to
+        :data:`MAX_CREEP_TAU_S`; ``dp`` (m/V) positive."""
+        return {'creep.gains': (0.0, math.inf),
+                'creep.time_constants': (2.0 * ctx.T, MAX_CREEP_TAU_S),
+                'dynamics.dp': (1e-30, math.inf)}
+
+    def inadmissible(self, ctx: DiagnosisContext, fit: CandidateFit) -> str | None:
+        """Also: the creep terms together at most :data:`MAX_CREEP_SHARE` of the static
+        gain (the fitted ``dp``, else the model's): real piezo creep adds a few per cent
+        per decade of time, never more than the deflection itself."""
+        reason = super().inadmissible(ctx, fit)
+        if reason:
+            return reason
+        gains = fit.parameters.get('creep.gains')
+        if gains is None:
+            return None
+        dp = float(fit.parameters.get('dynamics.dp',
+                                      ctx.replay.params_with(ctx.accepted)['dynamics.dp']))
+        total = float(np.sum(gains))
+        if total > MAX_CREEP_SHARE * dp:
+            return (f'creep.gains total {total * 1e9:.4g} nm/V is more than '
+                    f'{MAX_CREEP_SHARE:g} x the static gain dynamics.dp ({dp * 1e9:.4g} nm/V)')
+        return None
+
     def _model(self, ctx: DiagnosisContext) -> tuple[list[float], list[float], float, bool]:
         p = ctx.replay.params_with(ctx.accepted)
         gains = list(p['creep.gains']) if p['creep.enabled'] else []
@@ -108,7 +139,9 @@ class Creep(CandidateEffect):
                 if base_cols:
                     mat.insert(0, ctx.prediction.outputs[k] / dp)
                 cols[k] = np.column_stack(mat)
-            coef, share = ctx.linear_fit(cols)
+            # each term's gain >= 0 (dp free): an admissible creep only
+            coef, share = ctx.linear_fit(cols, lower=np.r_[np.full(len(base_cols), -np.inf),
+                                                            np.zeros(len(sub))])
             k_par = len(sub) * 2 + len(base_cols)
             crit = bic_delta(max(1.0 - share, 1e-12), 1.0, n_est, k_par)
             results.append((crit, share, sub, coef))
@@ -262,8 +295,9 @@ class Creep(CandidateEffect):
                 ch['dynamics.dp'] = float(dp * (1.0 + x[2 * m]))
             return ch
 
-        x0 = [kk / dp for kk in ks] + [math.log(t) for t in taus]
-        lo = [-1.0] * m + [math.log(max(10 * ctx.T, 1e-3))] * m
+        x0 = [max(kk, 0.0) / dp for kk in ks] + [math.log(t) for t in taus]
+        # a term's gain >= 0 (a negative one is not creep: see :meth:`ranges`)
+        lo = [0.0] * m + [math.log(max(10 * ctx.T, 1e-3))] * m
         hi = [1.0] * m + [math.log(10 * duration + 1.0)] * m
         steps = [2e-3] * m + [0.05] * m
         if refit_dp:

@@ -6,6 +6,9 @@ import numpy as np
 from ..candidate import CandidateEffect, CandidateFit, Evidence
 from ..context import DiagnosisContext
 
+#: s, the longest input delay an acquisition chain adds
+MAX_DELAY_S = 0.05
+
 
 def phase_delay(ctx: DiagnosisContext, k: str) -> tuple[float, float]:
     """Delay (s) from the slope of the phase of recording/model over the coherent band,
@@ -39,6 +42,12 @@ class Delay(CandidateEffect):
     summary = 'input transport delay (DAC, bus, amplifier latency)'
     relative_cost = 0.3
     switch = 'delay.enabled'
+
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """An input delay (s) is what an acquisition chain adds: a DAQ's buffering, a
+        digital filter's group delay, a driver's latency: at least 0, at most
+        :data:`MAX_DELAY_S`."""
+        return {'delay.time': (0.0, MAX_DELAY_S)}
 
     def _current_lag(self, ctx: DiagnosisContext) -> int:
         p = ctx.replay.params_with(ctx.accepted)

@@ -43,6 +43,61 @@ def direction_statistic(ctx: DiagnosisContext, k: str) -> dict:
             'falling': float(r[d < 0].mean()) if np.any(d < 0) else 0.0}
 
 
+def turning_point_statistic(ctx: DiagnosisContext, k: str) -> dict:
+    """What the residual does at the voltage's major turning points: a rate-independent
+    loop or a linear lag.
+
+    At a turning point ``t0`` the voltage is ``u0 + u''(t - t0)^2 / 2``. A lag (creep, a
+    filter, a delay) leaves a residual proportional to the rate, odd and *linear* in
+    ``tau = t - t0``; a rate-independent loop leaves one proportional to ``u - u0`` with
+    a different slope on the branch before and after the reversal (the loop's corner),
+    odd and *quadratic*: ``tau |tau|``. Around each major turning point (a voltage
+    extremum with a prominence of a fifth of the range), the residual is regressed on
+    ``(1, tau^2)`` (level and a gain error) and both shapes; the share of what the level
+    leaves that only ``tau`` explains (``lag_share``) and that only ``tau |tau|`` explains
+    (``loop_share``; the two are correlated) is pooled over the turning points.
+    ``rate_independent`` when the loop's own share is more than twice the lag's and at
+    least 1 %.
+    """
+    from scipy.signal import find_peaks
+    u = ctx.u
+    span = max(float(np.ptp(u)), 1e-12)
+    peaks = np.concatenate([find_peaks(s * u, prominence=0.2 * span)[0] for s in (1, -1)])
+    peaks.sort()
+    out = {'turning_points': int(peaks.size), 'lag_share': 0.0, 'loop_share': 0.0,
+           'rate_independent': False}
+    if peaks.size < 2:
+        return out
+    half = max(5, int(0.15 * float(np.min(np.diff(peaks)))))
+    r_all = ctx.residual[k]
+    unique = {'lag': 0.0, 'loop': 0.0}
+    base_total = 0.0
+
+    def sse(a, r):
+        e = r - a @ np.linalg.lstsq(a, r, rcond=None)[0]
+        return float(e @ e)
+
+    for p in peaks:
+        lo, hi = p - half, p + half + 1
+        if lo < 0 or hi > ctx.n:
+            continue
+        tau = (np.arange(lo, hi) - p) / half
+        r = r_all[lo:hi]
+        base = np.column_stack([np.ones_like(tau), tau ** 2])
+        lag, loop = tau, tau * np.abs(tau)
+        base_total += sse(base, r)
+        s_full = sse(np.column_stack([base, lag, loop]), r)
+        # what each shape explains that the other does not (the two are correlated)
+        unique['lag'] += sse(np.column_stack([base, loop]), r) - s_full
+        unique['loop'] += sse(np.column_stack([base, lag]), r) - s_full
+    if base_total <= 0:
+        return out
+    lag, loop = unique['lag'] / base_total, unique['loop'] / base_total
+    out.update(lag_share=float(lag), loop_share=float(loop),
+               rate_independent=bool(loop > 2.0 * lag and loop >= 0.01))
+    return out
+
+
 class Hysteresis(CandidateEffect):
     """Rate-independent hysteresis ``psi = dp (U - h)``: added as Bouc-Wen
     (``hysteresis.alpha``, ``beta``, ``gamma``), re-fitted in the model's own law.
@@ -63,6 +118,25 @@ class Hysteresis(CandidateEffect):
     relative_cost = 2.0
     switch = 'hysteresis.enabled'
     min_evidence = 0.01       # only when re-fitting a hysteresis the model has
+
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """Bouc-Wen: the hysteretic weight ``alpha`` within 0..3 of the static gain,
+        ``beta`` (1/V) positive, ``|gamma| <= beta`` (a loop that closes); play-operator
+        weights >= 0; ``dp`` (m/V) positive."""
+        return {'hysteresis.alpha': (0.0, 3.0), 'hysteresis.beta': (0.0, math.inf),
+                'hysteresis.play_weights': (0.0, math.inf),
+                'dynamics.dp': (1e-30, math.inf)}
+
+    def inadmissible(self, ctx: DiagnosisContext, fit: CandidateFit) -> str | None:
+        reason = super().inadmissible(ctx, fit)
+        if reason:
+            return reason
+        beta, gamma = fit.parameters.get('hysteresis.beta'), fit.parameters.get(
+            'hysteresis.gamma')
+        if beta is not None and gamma is not None and abs(gamma) > beta * (1 + 1e-9):
+            return (f'hysteresis.gamma = {gamma:.4g} exceeds beta = {beta:.4g} in size '
+                    f'(the Bouc-Wen loop would not close)')
+        return None
 
     def _model(self, ctx: DiagnosisContext) -> dict:
         p = ctx.replay.params_with(ctx.accepted)
@@ -92,10 +166,16 @@ class Hysteresis(CandidateEffect):
                 f'voltage change: mean {s["rising"]:+.3g} {unit} on rising, '
                 f'{s["falling"]:+.3g} {unit} on falling branches; direction explains '
                 f'{100 * s["share"]:.0f} % of the residual beyond the voltage level')
+        turning = turning_point_statistic(ctx, k)
+        if turning['turning_points'] >= 2:
+            text += (f'; at the {turning["turning_points"]} turning points the residual has '
+                     f'a loop\'s corner (tau |tau|: {100 * turning["loop_share"]:.0f} %) '
+                     f'{"rather than" if turning["rate_independent"] else "against"} a '
+                     f'lag\'s slope (tau: {100 * turning["lag_share"]:.0f} %)')
         # added with a re-fitted dp it also takes up a gain error; re-fitted, only the loop
         key = 'share' if self._model(ctx)['on'] else 'with_level'
         score = float(np.mean([v[key] for v in stats.values()]))
-        return Evidence(score=score, text=text, statistics=stats)
+        return Evidence(score=score, text=text, statistics={**stats, 'turning': turning})
 
     def _refit_play_weights(self, ctx: DiagnosisContext, m: dict,
                             evidence: Evidence) -> CandidateFit:

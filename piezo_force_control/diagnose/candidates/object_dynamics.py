@@ -46,6 +46,11 @@ class ObjectDynamics(CandidateEffect):
     summary = "micro-object's stiffness, damping and mass"
     relative_cost = 2.0
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """An object's stiffness (N/m), damping (N s/m) and mass (kg) are positive."""
+        return {'object.stiffness': (0.0, math.inf), 'object.damping': (0.0, math.inf),
+                'object.mass': (0.0, math.inf)}
+
     def _model(self, ctx: DiagnosisContext) -> tuple[float, float, float] | None:
         p = ctx.replay.params_with(ctx.accepted)
         preset = p['object.preset']

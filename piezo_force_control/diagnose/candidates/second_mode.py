@@ -10,6 +10,9 @@ from ..candidate import CandidateEffect, CandidateFit, Evidence
 from ..context import DiagnosisContext
 from ..localize import coherent_peaks
 
+#: at most this many input-coherent peaks of the residual are tried as the mode
+MAX_TONES = 12
+
 
 def zoh_second_order(a: float, b: float, period: float) -> tuple[np.ndarray, np.ndarray]:
     """Discrete (ZOH) ``1/(a s^2 + b s + 1)``: numerator and denominator in z^-1."""
@@ -64,6 +67,13 @@ class SecondMode(CandidateEffect):
     relative_cost = 1.5
     switch = 'second_mode.enabled'
     min_evidence = 0.01
+
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """A second bending mode lies above the first resonance (Hz) and below the
+        Nyquist frequency, is damped (0 < zeta <= 1) and carries a share of the static
+        gain (0..1)."""
+        return {'second_mode.frequency': (ctx.first_resonance_hz, 0.5 * ctx.fs),
+                'second_mode.damping': (1e-4, 1.0), 'second_mode.weight': (0.0, 1.0)}
 
     def _model(self, ctx: DiagnosisContext) -> dict:
         p = ctx.replay.params_with(ctx.accepted)
@@ -185,7 +195,9 @@ class SecondMode(CandidateEffect):
         f1 = ctx.first_resonance_hz
         peak = spectral_peak(ctx, ctx.primary, 1.2 * f1)
         hf = self.high_frequency_share(ctx)
-        tones = coherent_peaks(ctx, 1.2 * f1, 0.45 * ctx.fs)
+        # every tone where the residual is coherent with the input is tried (a lightly
+        # damped mode shows at one tone of a multisine, however small its share)
+        tones = coherent_peaks(ctx, 1.2 * f1, 0.45 * ctx.fs, count=MAX_TONES)
         # a peak counts when the residual there is mostly input-driven (a mode is linear)
         tones = [t for t in tones if t['coherence'] >= 0.5]
         share, f2, zeta, w = self._surrogate_search(ctx, m,

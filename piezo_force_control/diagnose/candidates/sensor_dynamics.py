@@ -32,6 +32,11 @@ class SensorDynamics(CandidateEffect):
     relative_cost = 0.4
     switch = 'sensor_dynamics.enabled'
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """A sensor's first-order bandwidth (Hz) is positive (the kernel's 'no filter'
+        is :data:`NO_FILTER_HZ`)."""
+        return {f'{s}.bandwidth': (0.0, NO_FILTER_HZ) for s in SENSOR.values()}
+
     def _true(self, ctx: DiagnosisContext, k: str) -> np.ndarray:
         pred = ctx.prediction
         return pred.force_true if k == 'force' else pred.deflection_true

@@ -49,6 +49,13 @@ class ThermalDrift(CandidateEffect):
     switch = 'thermal_drift.enabled'
     min_evidence = 0.01
 
+    def ranges(self, ctx: DiagnosisContext) -> dict[str, tuple[float, float]]:
+        """A thermal drift's relative gain change stays within -0.9..+5 and its time
+        constant (s) is at least :data:`MIN_TAU_S`; ``dp`` (m/V) positive."""
+        return {'thermal_drift.amplitude': (-0.9, 5.0),
+                'thermal_drift.time_constant': (MIN_TAU_S, math.inf),
+                'dynamics.dp': (1e-30, math.inf)}
+
     def _clock(self, ctx: DiagnosisContext) -> np.ndarray:
         # the kernel's time at the start of each period (pre-roll included)
         return (np.arange(ctx.n) - 1 + ctx.replay.n_pre).clip(0) * ctx.T

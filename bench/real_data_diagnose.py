@@ -12,7 +12,11 @@ gain of the identified D(s) on the identification recording.
 
 Each recording is diagnosed against the identified simulator model and, for the two slow
 sine recordings, also against the paper's nominal model (Eq. 18: alpha_o U through D(s),
-no hysteresis, creep or delay), whose missing physics the diagnosis should name.
+no hysteresis, creep or delay) and the identified model with only its hysteresis block
+switched off, whose missing physics the diagnosis should name. No ``--skip`` is passed:
+the recordings go through diagnose as a user has them (it finds a burn-in itself).
+
+``python bench/real_data_diagnose.py OUT_DIR`` reproduces the README's real-data table.
 
 ``run_real(out_dir)`` returns one entry per recording and model (verdict, findings,
 held-out fit before/after, notes) and leaves the reports (plots + summary.md) under
@@ -50,15 +54,18 @@ def _cli(args: list[str]) -> tuple[int, str, str]:
 
 
 def _fix_model(path: str, out: str, dp_from: tuple[str, str] | None = None,
-               nominal: bool = False) -> dict:
+               nominal: bool = False, no_hysteresis: bool = False) -> dict:
     """Copy an identified params file with ``object.preset: none`` (and ``dp`` fitted).
 
     ``nominal``: the paper's nominal model instead (Eq. 18: alpha_o U through D(s), no
-    hysteresis, creep or delay), with the identified alpha_o.
+    hysteresis, creep or delay), with the identified alpha_o. ``no_hysteresis``: the
+    identified model with only its hysteresis block switched off.
     """
     sections = load_params_sections(path)
     cant = dict(sections['cantilever'])
     changes = {'object.preset': 'none'}
+    if no_hysteresis:
+        changes['hysteresis.enabled'] = False
     if nominal:
         changes.update({'hysteresis.enabled': False, 'creep.enabled': False,
                         'delay.enabled': False,
@@ -84,12 +91,13 @@ def _fix_model(path: str, out: str, dp_from: tuple[str, str] | None = None,
 DATASETS = [
     {'name': 'piezo-actuator-150V-1Hz',
      'what': 'piezo actuator, 150 V 1 Hz sine, 5 kHz (identified and diagnosed on the same '
-             'recording; the first 4.3 s, rest then the first period after the voltage '
-             'jumps on, are a burn-in)',
+             'recording, taken whole: diagnose finds the burn-in, the rest then the '
+             'voltage passing its extremes, from the recording)',
      'import': [('act', 'piezo-actuator-150V-1Hz/hysteresis_v_150_1hz.csv',
                  ['--time', '2', '--deflection', '3', '--deflection-unit', 'um',
                   '--voltage', '4'])],
-     'identify': 'act', 'diagnose': [('act', 4.3)], 'nominal': True},
+     'identify': 'act', 'diagnose': [('act', None)], 'nominal': True,
+     'no_hysteresis': True},
     {'name': 'piezo-micromanipulator',
      'what': 'flexure micromanipulator, capacitive sensor, 200 Hz; identified on '
              'Model_Vi_Do (1 Hz sine), diagnosed on Test_Vi_Do_Di (the compensation run)',
@@ -99,8 +107,8 @@ DATASETS = [
                 ('mm_test', 'piezo-micromanipulator/Test_Vi_Do_Di.dat',
                  ['--rate', '200', '--voltage', '1', '--deflection', '5',
                   '--deflection-unit', 'um'])],
-     'identify': 'mm_model', 'diagnose': [('mm_test', 2.0), ('mm_model', 2.0)],
-     'nominal': True},
+     'identify': 'mm_model', 'diagnose': [('mm_test', None), ('mm_model', None)],
+     'nominal': True, 'no_hysteresis': True},
     {'name': 'fsm-piezo-mirror',
      'what': 'fine-steering mirror, actuator 1 -> point 1, 6.4 kHz multisines; identified '
              'on the 300 mV training realisation 0, diagnosed on the 300 mV and 100 mV test '
@@ -115,7 +123,7 @@ DATASETS = [
                 for name, lvl in (('fsm_train', '300mV_train'), ('fsm_test300', '300mV_test'),
                                   ('fsm_test100', '100mV_test'))],
      'identify': 'fsm_train', 'dp_fit': True,
-     'diagnose': [('fsm_test300', 0.2), ('fsm_test100', 0.2)]},
+     'diagnose': [('fsm_test300', None), ('fsm_test100', None)]},
 ]
 
 
@@ -156,21 +164,31 @@ def run_real(out_dir: str | None = None, only: list[str] | None = None) -> dict:
             nominal = os.path.join(out_dir, ds['name'] + '_nominal_model.yaml')
             entry['nominal_model'] = _fix_model(ident, nominal, nominal=True)
             runs += [(name, skip, nominal, '_nominal') for name, skip in ds['diagnose']]
+        if ds.get('no_hysteresis'):
+            nohyst = os.path.join(out_dir, ds['name'] + '_nohyst_model.yaml')
+            entry['nohyst_model'] = _fix_model(ident, nohyst, no_hysteresis=True)
+            runs += [(name, skip, nohyst, '_nohyst') for name, skip in ds['diagnose']]
+        labels = {'': 'identified', '_nominal': 'nominal (Eq. 18)',
+                  '_nohyst': 'identified, hysteresis off'}
         for name, skip, model, suffix in runs:
             report = os.path.join(out_dir, name + suffix)
             js = os.path.join(work, name + suffix + '.json')
             aug = os.path.join(out_dir, name + suffix + '_augmented.yaml')
+            # no --skip unless a dataset asks for one: diagnose finds the burn-in itself
+            skip_args = [] if skip is None else ['--skip', str(skip)]
             code, out, err = _cli(['diagnose', os.path.join(work, name), '--model', model,
-                                   '--skip', str(skip), '--report', report, '--json', js,
+                                   *skip_args, '--report', report, '--json', js,
                                    '--out', aug, '--quiet'])
-            run = {'recording': name, 'model': 'nominal (Eq. 18)' if suffix else 'identified',
+            run = {'recording': name, 'model': labels[suffix],
                    'skip_s': skip, 'returncode': code}
             if code:
                 run['error'] = err.strip()
             else:
                 d = json.load(open(js))
                 details = json.load(open(os.path.join(report, 'details.json')))
-                run.update({'verdict': d['verdict'], 'fit_before': d['fit_before'],
+                run.update({'verdict': d['verdict'], 'summary': d.get('summary'),
+                            'burn_in': d.get('burn_in'), 'residual': d.get('residual'),
+                            'fit_before': d['fit_before'],
                             'fit_after': d['fit_after'],
                             'improved': all(d['fit_after'][k] >= d['fit_before'][k]
                                             for k in d['fit_before']),

@@ -1,6 +1,7 @@
 # piezo_force_control: two commands for a newcomer (see README.md)
 #   make demo   the simulated gripper through the paper's experiments
 #   make test   the whole default test suite
+#   make test-fast  the in-process tests only (no node processes, no end-to-end suites)
 # Both set themselves up on first use: .venv (pinned PyPI packages) and the colcon build.
 
 # The first of these that really runs and is 3.11 or 3.12 (the ROS 2 wheels' versions).
@@ -16,7 +17,7 @@ PYTEST_ARGS ?=
 # tiny matrices: BLAS threads only cost (see piezo_force_control/__init__.py)
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: setup build demo test test-all bench clean distclean
+.PHONY: setup build demo test test-fast test-all bench clean distclean
 
 setup: $(STAMP) $(BUILD_STAMP) $(VENV)/bin/piezo-force
 
@@ -55,6 +56,10 @@ RUN_IN_ENV := unset _ROS_WHEELS_BOOTSTRAP_COMPLETE; AMENT_TRACE_SETUP_FILES= COL
 
 test: setup
 	@$(RUN_IN_ENV) $(PY) -m pytest $(PYTEST_ARGS)
+
+# while working: no node processes (ros), no identify/diagnose end to end (heavy)
+test-fast: setup
+	@$(RUN_IN_ENV) $(PY) -m pytest -m 'not ros and not heavy' $(PYTEST_ARGS)
 
 test-all: setup
 	@$(RUN_IN_ENV) $(PY) -m pytest --run-slow $(PYTEST_ARGS)

@@ -1,6 +1,7 @@
 """Shared pytest options and fixtures (generic; rclpy is imported lazily, inside fixtures).
 
 - ``--run-slow``: run tests marked ``slow`` (skipped otherwise).
+- a test that uses ``ros_env``, ``launcher`` or ``ros_node`` is marked ``ros``.
 - ``ros_env``: a unique ``ROS_DOMAIN_ID`` and a ``ROS_LOG_DIR`` in ``tmp_path``; the
   environment dict for child processes.
 - ``launcher``: a :class:`piezo_force_control.bringup.launch.Launcher` on that environment;
@@ -31,7 +32,15 @@ def pytest_addoption(parser):
                      help='also run tests marked slow')
 
 
+#: fixtures that start ROS: a test using any of them is marked ``ros`` (make test-fast
+#: leaves it out) whether or not its module says so
+_ROS_FIXTURES = frozenset({'ros_env', 'launcher', 'ros_node'})
+
+
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _ROS_FIXTURES.intersection(getattr(item, 'fixturenames', ())):
+            item.add_marker(pytest.mark.ros)
     if config.getoption('--run-slow'):
         return
     skip = pytest.mark.skip(reason='slow: run with --run-slow')

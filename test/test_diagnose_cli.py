@@ -41,6 +41,7 @@ def test_help_exits_zero(capsys):
     assert '--model' in capsys.readouterr().out
 
 
+@pytest.mark.heavy
 def test_diagnose_writes_json_report_and_a_loadable_augmented_model(case_dir, tmp_path,
                                                                     capsys):
     base, case = case_dir

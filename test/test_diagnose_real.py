@@ -4,9 +4,15 @@ three tests take ~30 s together (the identification fits the simulator)."""
 import json
 import os
 
+import pytest
+
 from admissible import outside_ranges
 from piezo_force_control.cli import main
 from piezo_force_control.params import dump_params_file, load_params_sections
+
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
 
 #: the recordings shipped in data/real/ (PIEZO_REAL_DATA: another copy, same layout)
 REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA') or os.path.join(

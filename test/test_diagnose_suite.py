@@ -12,6 +12,10 @@ from piezo_force_control.diagnose import diagnose
 from piezo_force_control.diagnose.suite import (EFFECTS, generate_case, reduced_specs,
                                                 suite_specs)
 
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
+
 REDUCED = reduced_specs(0)
 
 

@@ -13,6 +13,10 @@ from piezo_force_control.ident.experiments import (IdentificationExperiment,
 from synthetic_cantilevers import draw_parameters, true_slopes, write_rosbags_bag
 from piezo_force_control.params import load_params_file
 
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
+
 TOLERANCE = {'alpha_o': 0.02, 'alpha_e': 0.10, 'sp': 0.02, 'a': 0.05, 'b': 0.05}
 
 

@@ -9,6 +9,10 @@ import pytest
 
 from piezo_force_control.cli import main
 
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
+
 #: the recordings shipped in data/real/ (PIEZO_REAL_DATA: another copy, same layout)
 REAL = os.path.abspath(os.environ.get('PIEZO_REAL_DATA') or os.path.join(
     os.path.dirname(__file__), '..', 'data', 'real'))

@@ -9,6 +9,10 @@ from proof import user_path as up
 from proof.recordings import calibration_program, record, write_bag
 from proof.reference_device import ReferenceDevice
 
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
+
 
 @pytest.fixture(scope='module')
 def identified(tmp_path_factory):

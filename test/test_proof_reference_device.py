@@ -15,6 +15,10 @@ from proof.mechanics import MicroObject
 from proof.reference_device import PAPER, WEIGHT_FORCE, DeviceSpec, ReferenceDevice, \
     draw_device, resonance_hz
 
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
+
 FS = 10000.0
 IDEAL = dict(deflection_channel=Channel(anti_alias=None),
              force_channel=Channel(anti_alias=None))

@@ -14,6 +14,10 @@ from proof import user_path as up
 from proof.recordings import calibration_program, record, write_bag
 from proof.reference_device import ReferenceDevice, draw_device
 
+#: identify/diagnose end to end on drawn devices or real recordings: make test, not
+#: make test-fast
+pytestmark = pytest.mark.heavy
+
 
 def test_bags_are_read_with_the_contract_topics(tmp_path):
     """A bag written by the proof (rosbags) holds the contract's topics and types."""

@@ -53,6 +53,7 @@ def test_ros2_bag_record_style_bag_loads_to_its_sim_time_twins_grid(twins):
         assert nrmse_fit(ya, yb) > 99.99
 
 
+@pytest.mark.heavy
 def test_diagnose_gives_the_twins_the_same_verdict(twins, tmp_path):
     sim_time, record_style, base = twins
     verdicts = []

@@ -324,11 +324,8 @@ def test_a_nodes_params_files_are_read_by_the_same_rule(tmp_path):
 # ---------------------------------------------------------------- non-finite numbers
 
 def _float_options():
-    """(subcommand, option) of every option with a float type, diagnose and bringup
-    aside (their helpers own them)."""
+    """(subcommand, option) of every option of every subcommand."""
     for name in SUBCOMMANDS:
-        if name in ('diagnose', 'bringup'):
-            continue
         parser = build_parser(name)
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         for action in sub.choices[name]._actions:
@@ -339,6 +336,7 @@ def test_every_float_option_uses_the_shared_finite_type():
     typed = [(name, a.option_strings[0]) for name, a in _float_options()
              if a.type is _common.finite_float]
     assert ('identify', '--weight-force') in typed and ('import', '--rate') in typed
+    assert ('diagnose', '--skip') in typed and ('bringup', '--duration') in typed
     plain = [(name, a.option_strings) for name, a in _float_options() if a.type is float]
     assert plain == []
 

@@ -119,9 +119,12 @@ def test_the_command_line_says_the_verdict_in_one_sentence(tmp_path, capsys):
 @pytest.mark.parametrize('value', ['nan', 'inf', '-inf'])
 def test_skip_and_preroll_refuse_non_finite_values(option, value, tmp_path, capsys):
     bag, model = write_bag(*recorded(seconds=0.5), tmp_path)
-    assert main(['diagnose', bag, '--model', model, f'{option}={value}', '--quiet']) == 2
+    with pytest.raises(SystemExit) as exit_:          # argparse: usage, then one error line
+        main(['diagnose', bag, '--model', model, f'{option}={value}', '--quiet'])
+    assert exit_.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and option in err[0] and 'finite' in err[0], err
+    assert err[-1].startswith('piezo-force diagnose: error: argument ' + option), err
+    assert 'finite' in err[-1], err
 
 
 # ---------------------------------------------------------------- admissible fits

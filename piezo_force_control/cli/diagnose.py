@@ -7,7 +7,6 @@ improve; optionally writes the augmented params file, a report directory and the
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 
@@ -15,7 +14,7 @@ from .. import contract
 from ..errors import InputError
 from ..params import load_params_file
 from ..files import check_outputs, write_json
-from ._common import Progress
+from ._common import Progress, finite_float
 
 HELP = ('locate where a recording and the model differ, name the missing physics, fit it '
         'and show the held-out fit improve')
@@ -41,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'contact_nonlinearity)')
     parser.add_argument('--max-effects', type=int, default=3, metavar='N',
                         help='add at most N blocks (default 3)')
-    parser.add_argument('--min-gain', type=float, default=None, metavar='FRACTION',
+    parser.add_argument('--min-gain', type=finite_float, default=None, metavar='FRACTION',
                         help='share of the held-out residual energy a block must remove to '
                              'be added (default 0.05)')
     parser.add_argument('--workers', type=int, default=None, metavar='N',
@@ -51,14 +50,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--allow-damaged', action='store_true',
                         help='use the readable part of a truncated/corrupt bag (else it is '
                              'refused, naming the damage and what is readable)')
-    parser.add_argument('--preroll', type=float, default=None, metavar='S',
+    parser.add_argument('--preroll', type=finite_float, default=None, metavar='S',
                         help='hold the first voltage S seconds before the recording '
                              '(default: 0 if it starts near 0 V, else 2)')
     parser.add_argument('--blocks', type=int, default=16, metavar='N',
                         help='interleaved estimation/held-out blocks (default 16: even ones '
                              'fit, odd ones held out). A single chirp gives the two parts '
                              'different bands: sweep up and down, or use more blocks')
-    parser.add_argument('--skip', type=float, default=None, metavar='S',
+    parser.add_argument('--skip', type=finite_float, default=None, metavar='S',
                         help='simulate but do not score the first S seconds (a burn-in for '
                              'an unknown initial state, e.g. hysteresis memory; default: '
                              'found from the recording, when it starts at rest and then '
@@ -91,9 +90,6 @@ def run(args: argparse.Namespace) -> int:
     min_gain = MIN_GAIN if args.min_gain is None else args.min_gain
     if not 0.0 < min_gain < 1.0:
         raise InputError(f'--min-gain: must be within (0, 1), got {min_gain}')
-    for option, value in (('--skip', args.skip), ('--preroll', args.preroll)):
-        if value is not None and not math.isfinite(value):
-            raise InputError(f'{option}: must be a finite number of seconds, got {value}')
     if args.blocks < 2:
         raise InputError(f'--blocks: must be >= 2, got {args.blocks}')
     if args.workers is not None and args.workers < 1:

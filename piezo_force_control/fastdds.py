@@ -28,7 +28,8 @@ from typing import Iterable
 
 from .contract import FASTDDS_PROFILE_ENV
 
-__all__ = ['FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML', 'write_fastdds_profile',
+__all__ = ['gid_pid', 'gid_of_process', 'FASTDDS_PROFILE_ENV', 'FASTDDS_PROFILE_XML',
+           'write_fastdds_profile',
            'process_profile', 'own_profile_wanted', 'SHM_DIR', 'domain_shm_ports', 'shm_files_of',
            'shm_owned_by', 'shm_mapped', 'leaked_shm', 'clean_shm', 'leftover_candidates']
 
@@ -284,6 +285,40 @@ def own_profile_wanted() -> bool:
     if os.path.exists('DEFAULT_FASTRTPS_PROFILES.xml'):
         return False
     return os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp').startswith('rmw_fastrtps')
+
+
+#: the vendor id at the start of an eProsima Fast DDS GUID
+_FASTDDS_VENDOR = b'\x01\x0f'
+
+
+def gid_pid(gid: bytes) -> int | None:
+    """The PID of the process that owns the endpoint ``gid``, when the GID says it.
+
+    A Fast DDS GUID prefix holds the low 16 bits of its process's PID (bytes 4-5, little
+    endian); the PID returned is the one live process on this machine with those low bits
+    (exact where ``pid_max`` is 32768, Linux's default), else None (another vendor's GID,
+    a process gone or on another host, or several candidates)."""
+    gid = bytes(gid)
+    if len(gid) < 6 or gid[:2] != _FASTDDS_VENDOR:
+        return None
+    low = int.from_bytes(gid[4:6], 'little')
+    try:
+        pids = [int(name) for name in os.listdir('/proc') if name.isdigit()]
+    except OSError:
+        return None
+    found = [pid for pid in pids if pid & 0xFFFF == low]
+    return found[0] if len(found) == 1 else None
+
+
+def gid_of_process(pid: int):
+    """``mine(gid)``: whether the endpoint ``gid`` may be process ``pid``'s (a Fast DDS
+    GID with the low 16 bits of ``pid``, or another vendor's, which cannot be told)."""
+    low = (int(pid) & 0xFFFF).to_bytes(2, 'little')
+
+    def mine(gid: bytes) -> bool:
+        gid = bytes(gid)
+        return gid[:2] != _FASTDDS_VENDOR or gid[4:6] == low
+    return mine
 
 
 def domain_in_use(domain_id: int) -> bool:

@@ -43,3 +43,74 @@ class DiagnosticsLog:
         ok = self._spin(lambda: self.find(name, where) is not None, timeout)
         assert ok, f'{name}: no /diagnostics status satisfied the wait: {self.items[-2:]}'
         return self.find(name, where)
+
+
+#: ``python -c INTRUDER <node> <topic> <float64|nan-force> <subscribers> <every_s> <count>``:
+#: a foreign publisher on a gripper topic that a test can wait for. It advertises
+#: ``topic``, waits until ``subscribers`` readers are matched (the gripper's own, so that
+#: what it sends is delivered), then subscribes to ``cantilever/force`` (a bringup whose
+#: cantilever awaits one force listener more starts only now: the intruder is matched
+#: before the first sample), prints ``matched``, waits for force sample 10 (1 ms) and
+#: sends ``count`` messages (0: until killed) every ``every_s`` s: Float64 50.0, or a NaN
+#: force stamped 0 (a foreign stamp), printing ``sent N`` after each of the first 3.
+INTRUDER = r'''
+import sys, time, rclpy
+from geometry_msgs.msg import WrenchStamped
+from std_msgs.msg import Float64
+name, topic, kind = sys.argv[1:4]
+wanted, every, count = int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
+rclpy.init()
+node = rclpy.create_node(name)
+if kind == 'float64':
+    pub, msg = node.create_publisher(Float64, topic, 100), Float64(data=50.0)
+else:
+    pub, msg = node.create_publisher(WrenchStamped, topic, 100), WrenchStamped()
+    msg.wrench.force.x = float('nan')
+end = time.monotonic() + 120
+while pub.get_subscription_count() < wanted and time.monotonic() < end:
+    time.sleep(0.01)
+heard = []
+sub = node.create_subscription(WrenchStamped, 'cantilever/force',
+                               lambda m: heard.append(m), 100)
+sys.stdout.write(f'matched {pub.get_subscription_count()}\n'); sys.stdout.flush()
+def running():           # sample 10 or later heard: the run is going
+    return any(m.header.stamp.sec or m.header.stamp.nanosec >= 1_000_000 for m in heard)
+while not running() and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+sent = 0
+while count == 0 or sent < count:
+    pub.publish(msg)
+    sent += 1
+    if sent <= 3:
+        sys.stdout.write(f'sent {sent}\n'); sys.stdout.flush()
+    time.sleep(every)
+while True:
+    time.sleep(1.0)
+'''
+
+
+def start_intruder(env, name: str, topic: str, kind: str, subscribers: int,
+                   every: float = 0.002, count: int = 0):
+    """:data:`INTRUDER` as a process in ``env``'s domain (kill it when done); returns the
+    Popen (stdout piped)."""
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, '-c', INTRUDER, name, topic, kind,
+                             str(subscribers), str(every), str(count)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def read_until(stream, text: str, timeout: float) -> str:
+    """What ``stream`` (a pipe) gave until ``text`` appeared or ``timeout`` s passed."""
+    import os
+    import select
+    import time
+    seen, deadline = '', time.monotonic() + timeout
+    while text not in seen and time.monotonic() < deadline:
+        ready, _, _ = select.select([stream], [], [], 0.5)
+        if ready:
+            chunk = os.read(stream.fileno(), 65536).decode(errors='replace')
+            if not chunk:
+                break
+            seen += chunk
+    return seen

@@ -106,3 +106,65 @@ def test_the_paired_fingers_filter_names_its_own_topic():
     assert graph.logger.warnings == [
         '/finger/actuation: ignoring actuations from /intruder (gid '
         '10.11.12.13.14.15.16.17.18.19.1a.1b.1c.1d.1e.1f): only finger may drive the finger']
+
+
+SECOND_GID = bytes(range(32, 48))
+
+
+def test_one_instance_of_a_driver_a_second_controller_of_the_same_name_is_ignored():
+    """Two grippers on one namespace: two publishers named /controller. The first one
+    that sends is kept; the other, the same name, is ignored, counted and named with the
+    kept instance (the cross-driving of issue 21 item 5)."""
+    graph = _FakeGraph()
+    graph.publishers = {DRIVER_GID: 'controller', SECOND_GID: 'controller'}
+    drivers = DriverFilter(graph, ['controller'])
+    assert {k: sorted(v) for k, v in drivers.instances().items()} == {
+        '/controller': [DRIVER_GID, SECOND_GID]}
+    assert drivers.accepts(DRIVER_GID)
+    assert not drivers.accepts(SECOND_GID) and not drivers.accepts(SECOND_GID)
+    assert drivers.accepts(DRIVER_GID)
+    assert drivers.foreign == {SECOND_GID: 2} and drivers.ignored == 2
+    assert graph.logger.warnings == [
+        '/cantilever/voltage: ignoring voltages from /controller (gid 20.21.22.23.24.25.26.'
+        '27.28.29.2a.2b.2c.2d.2e.2f): only one instance, /controller (gid 00.01.02.03.04.'
+        '05.06.07.08.09.0a.0b.0c.0d.0e.0f), may drive the piezo (another gripper on the '
+        'same names?)']
+
+
+def test_a_driver_that_ended_gives_way_to_its_next_instance(monkeypatch):
+    clock = {'now': 0.0}
+    monkeypatch.setattr('piezo_force_control.nodes._drivers.time.monotonic',
+                        lambda: clock['now'])
+    graph = _FakeGraph()
+    graph.publishers = {DRIVER_GID: 'controller'}
+    drivers = DriverFilter(graph, ['controller'])
+    assert drivers.accepts(DRIVER_GID)
+    del graph.publishers[DRIVER_GID]                  # the controller restarted
+    graph.publishers[SECOND_GID] = 'controller'
+    assert drivers.accepts(SECOND_GID)
+    assert drivers.kept == {'/controller': SECOND_GID}
+    assert not drivers.accepts(DRIVER_GID)            # the old instance is no driver now
+
+
+def test_a_single_source_takes_only_the_publisher_it_keeps():
+    """The finger's filter of cantilever/force: any name, one publisher."""
+    from piezo_force_control import contract
+    graph = _FakeGraph()
+    graph.publishers = {DRIVER_GID: 'cantilever', INTRUDER_GID: 'cantilever'}
+    source = DriverFilter(graph, ['*'], contract.FORCE, 'the finger', 'force samples',
+                          single=True)
+    assert not source.accepts(DRIVER_GID)             # nothing kept yet: the node decides
+    source.keep(DRIVER_GID)
+    assert source.accepts(DRIVER_GID) and not source.accepts(INTRUDER_GID)
+    assert source.foreign == {DRIVER_GID: 1, INTRUDER_GID: 1}
+    assert 'ignoring force samples from /cantilever (gid 10.11.' in graph.logger.warnings[-1]
+
+
+def test_gid_pid_reads_the_process_id_of_a_fast_dds_gid():
+    import os
+
+    from piezo_force_control.fastdds import gid_pid
+    pid = os.getpid()
+    gid = b'\x01\x0f\x78\xfd' + (pid & 0xFFFF).to_bytes(2, 'little') + bytes(10)
+    assert gid_pid(gid) == pid
+    assert gid_pid(b'\x02\x0f' + gid[2:]) is None       # not a Fast DDS GID

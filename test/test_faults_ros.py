@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import select
 import signal
 import subprocess
@@ -134,58 +135,48 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
-_INTRUDER = r'''
-import sys, time, rclpy
-from std_msgs.msg import Float64
-rclpy.init()
-node = rclpy.create_node('intruder')
-pub = node.create_publisher(Float64, sys.argv[2], 100)
-sys.stdout.write('intruding\n'); sys.stdout.flush()
-end = time.monotonic() + float(sys.argv[1])
-while time.monotonic() < end:
-    pub.publish(Float64(data=50.0))
-    time.sleep(0.002)
-'''
-
-
 @pytest.mark.ros
 @pytest.mark.parametrize('topic, named', [
     ('cantilever/voltage', r'/cantilever/voltage: \d+ voltages from another publisher '
-     r'ignored \(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '
+     r'ignored \(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}, pid (\d+)\): \d+\); only '
      r'controller, identifier may drive the piezo'),
     ('finger/actuation', r'/finger/actuation: \d+ actuations from another publisher '
-     r'ignored \(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+\); only '
+     r'ignored \(/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}, pid (\d+)\): \d+\); only '
      r'finger may drive the finger')])
 def test_an_intruder_on_a_command_topic_is_ignored_and_named_by_bringup(ros_env, tmp_path,
                                                                        topic, named):
     """Issue 11, one driver: a node publishing 50 (V on cantilever/voltage; m of psi_f on
-    the paired finger's finger/actuation) every 2 ms from the start of a bringup run to
-    its end. The cantilever ignores it (the bag's force is the in-process twin's to the
-    bit: the baseline), bringup's error names it (node and GID) and the run exits 1 (ok
-    false) with the bag finalized."""
-    import re
-
+    the paired finger's finger/actuation) every 2 ms through the run. The cantilever
+    ignores it (the bag's force is the in-process twin's to the bit: the baseline),
+    bringup's error names it (node, GID, PID) and the run exits 1 (ok false) with the bag
+    finalized. The intruder is matched before the lockstep starts (the cantilever awaits
+    its force subscription, which it makes once the gripper's readers of its topic are
+    matched): it is seen whatever the machine's load (issue 25: with another graph
+    running beside it, it was not yet matched when the short run ended)."""
     import numpy as np
 
     from piezo_force_control.bag import read_bag
     from piezo_force_control.bringup.graph import run_graph
     from piezo_force_control.bringup.setup import GripperSetup, run_in_process
+    from ros_probes import read_until, start_intruder
     duration = 0.3
     setup = GripperSetup.default(object_preset='flexible', grasp=False, duration=duration,
-                                 bag=str(tmp_path / 'bag'))
-    intruder = subprocess.Popen([sys.executable, '-c', _INTRUDER, '120', topic],
-                                env=ros_env, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT)
-    try:                        # up before the graph, publishing until the run is over
-        assert 'intruding' in _read_until(intruder.stdout, 'intruding', 60)
+                                 bag=str(tmp_path / 'bag'),
+                                 overrides={'cantilever': {'start_subscribers': 4}})
+    intruder = start_intruder(ros_env, 'intruder', topic, 'float64', 2)   # +recorder
+    try:
         result = run_graph(setup, domain_id=int(ros_env['ROS_DOMAIN_ID']),
                            log_dir=str(tmp_path / 'logs'))
+        said = read_until(intruder.stdout, 'sent 2\n', 10)
     finally:
         intruder.kill()
         intruder.wait(10)
     print('bringup error:', result.error)
+    assert 'matched 2' in said and 'sent 2\n' in said, said
     assert not result.ok
-    assert re.search(named, result.error), result.error
+    match = re.search(named, result.error)
+    assert match, result.error
+    assert int(match.group(2)) == intruder.pid
     assert result.counters.get('finger_stamp_mismatch', 0) == 0, result.counters
     force = read_bag(str(tmp_path / 'bag'), strict=True)['cantilever/force'].values
     twin, _ = run_in_process(setup, steps=force.size)

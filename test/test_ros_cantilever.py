@@ -320,11 +320,12 @@ def test_one_driver_an_intruder_before_and_during_the_run_is_named_and_ignored(
         diag = driver.final_diagnostics(n)
         assert int(diag['voltage_foreign']) >= n // 10, diag
         assert diag['voltage_late'] == '0' and diag['voltage_received'] == str(n)
-        assert re.search(r'/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}\): \d+',
-                         diag['voltage_foreign_publishers']), diag
+        named = re.search(r'/intruder \(gid ([0-9a-f]{2}\.){15}[0-9a-f]{2}, pid (\d+)\): '
+                          r'\d+', diag['voltage_foreign_publishers'])
+        assert named and int(named.group(2)) == os.getpid(), diag   # its process
         assert diag['_level'] == 1                           # WARN
-        assert re.search(r'ignoring voltages from /intruder \(gid [0-9a-f.]+\): only '
-                         r'test_probe may drive the piezo', node.output()), node.output()
+        assert re.search(r'ignoring voltages from /intruder \(gid [0-9a-f.]+, pid \d+\): '
+                         r'only test_probe may drive the piezo', node.output()), node.output()
     finally:
         ros_node.executor.remove_node(intruder)
         intruder.destroy_node()

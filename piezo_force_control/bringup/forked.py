@@ -36,7 +36,7 @@ import time
 import traceback
 from typing import Mapping, Sequence
 
-__all__ = ['ForkedProcess', 'entry_point', 'can_fork']
+__all__ = ['ForkedProcess', 'entry_point', 'can_fork', 'call_in_child']
 
 _PR_SET_NAME = 15
 
@@ -79,6 +79,60 @@ def _load(entry: str):
     for part in function.split('.'):
         target = getattr(target, part)
     return target
+
+
+def call_in_child(function, *args) -> str:
+    """``function(*args)`` (which returns None or raises) in a forked child, so that what
+    it imports stays there (rclpy's threads would forbid this process's next fork).
+    Returns '' if it returned, else the first line of the exception it raised (its
+    message for an :class:`~piezo_force_control.errors.InputError`, else type and
+    message). Without fork (another platform, or threads here already) it runs here."""
+    from ..errors import InputError
+    if not can_fork():
+        try:
+            function(*args)
+        except InputError as exc:
+            return str(exc).splitlines()[0] if str(exc) else 'InputError'
+        return ''
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:                              # the child: never returns
+        code = 0
+        try:
+            os.close(read)
+            try:
+                function(*args)
+                answer = ''
+            except InputError as exc:
+                answer = str(exc).splitlines()[0] if str(exc) else 'InputError'
+            except BaseException as exc:  # noqa: BLE001 - said to the parent, one line
+                answer = f'{type(exc).__name__}: {exc}'.splitlines()[0]
+            os.write(write, ('.' + answer).encode('utf-8', errors='replace'))
+        except BaseException:  # noqa: BLE001 - the child must end here
+            code = 1
+        finally:
+            os._exit(code)
+    os.close(write)
+    chunks = []
+    try:
+        while True:
+            chunk = os.read(read, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(read)
+        os.waitpid(pid, 0)
+    answer = b''.join(chunks).decode('utf-8', errors='replace')
+    if not answer.startswith('.'):
+        raise RuntimeError(f'{getattr(function, "__name__", function)}: the checking '
+                           f'process ended without an answer')
+    return answer[1:]
 
 
 class ForkedProcess:

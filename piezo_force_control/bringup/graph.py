@@ -6,8 +6,8 @@ on :class:`~piezo_force_control.bringup.launch.Launcher`, for one
 nodes as separate processes (or, ``composed=True``, the same node classes in one
 process) in one ``ROS_DOMAIN_ID``, with logs in a folder, in these steps:
 
-1. :func:`_prepare`: the domain, the log folder, the Fast DDS profile, the merged params
-   files;
+1. :func:`_prepare`: every node's params files checked, then the domain, the log
+   folder, the Fast DDS profile, the merged params files;
 2. :func:`_start_nodes`: every node at once (``fork_nodes``: forked from this process,
    :meth:`~piezo_force_control.bringup.launch.Launcher.forking`); each first message
    waits for its readers (the cantilever's first sample for a driver's voltage publisher
@@ -73,6 +73,8 @@ LOCKSTEP_COUNTERS = {
     'finger_steps': ('finger', 'finger', 'steps'),
     'finger_run_wall_s': ('finger', 'finger', 'run_wall_s'),
     'finger_stamp_mismatch': ('finger', 'finger', 'stamp_mismatch'),
+    'finger_force_foreign': ('finger', 'finger', 'force_foreign'),
+    'finger_force_foreign_stamps': ('finger', 'finger', 'force_foreign_stamps'),
     'finger_position_references_missing': ('finger', 'finger', 'position_reference_missing'),
     'finger_force_references_missing': ('finger', 'finger', 'force_reference_missing'),
     'controller_samples': ('controller', 'force loop', 'samples'),
@@ -118,6 +120,8 @@ class GraphResult:
     pids: dict[str, int] = field(default_factory=dict)
     #: the processes started by forking bringup's (``fork_nodes``), not exec'd
     forked: list[str] = field(default_factory=list)
+    #: the exit code a signal to bringup asks for (130 Ctrl-C, 143 SIGTERM), else 0
+    signal_exit: int = 0
 
     @property
     def steps_per_s(self) -> float:
@@ -150,6 +154,10 @@ class _GraphRun:
     t_first: float = field(default_factory=time.monotonic)
     t_run: float | None = None       #: monotonic s when every connection was matched
     t_end: float | None = None
+    #: the main process ended the run by exiting by itself (the cantilever's duration)
+    main_exited: bool = False
+    #: 130 (Ctrl-C) or 143 (SIGTERM) when a signal ended the run, else 0
+    signal_exit: int = 0
 
     @property
     def main(self):
@@ -227,8 +235,11 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
         _watch(run, say)
     except (GraphError, LaunchError, InputError) as exc:
         run.error = str(exc).splitlines()[0]
-    except KeyboardInterrupt:
-        run.error = 'interrupted'
+    except KeyboardInterrupt as exc:      # Ctrl-C, or SIGTERM (files.Terminated)
+        from ..files import Terminated
+        terminated = isinstance(exc, Terminated)
+        run.error = 'terminated (SIGTERM)' if terminated else 'interrupted (SIGINT)'
+        run.signal_exit = 143 if terminated else 130
     finally:
         if run.t_end is None:
             run.t_end = time.monotonic()
@@ -248,9 +259,15 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
 def _prepare(setup: GripperSetup, composed: bool, domain_id: int | None,
              log_dir: str | None, timeout: float | None,
              env: Mapping[str, str] | None) -> _GraphRun:
-    """Step 1: the domain (leased unless given), the log folder with the Fast DDS profile
-    and the merged params files, the launcher with the nodes' environment."""
+    """Step 1: every params file checked (:meth:`GripperSetup.check_params_files`, before
+    anything is written or started), the domain (leased unless given), the log folder
+    with the Fast DDS profile and the merged params files, the launcher with the nodes'
+    environment."""
     from ..fastdds import write_fastdds_profile
+    from .forked import call_in_child
+    refused = call_in_child(setup.check_params_files)   # (the controller's imports rclpy)
+    if refused:
+        raise InputError(refused)
     lease = None
     if domain_id is None:
         lease = DomainLease()
@@ -316,11 +333,84 @@ def _start_nodes(run: _GraphRun, say: Callable[[str], None]) -> None:
                                              **setup.start_kwargs(node))
 
 
+#: the topics whose publishers tell one gripper's nodes from another's on the same names
+_GRIPPER_TOPICS = (contract.FORCE, contract.VOLTAGE, contract.FINGER_ACTUATION)
+
+
+def _started_at(pid: int) -> int | None:
+    """The start time of process ``pid`` (clock ticks since boot), None if unknown."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii', errors='replace') as stat:
+            return int(stat.read().rsplit(')', 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def other_gripper(node, namespace: str, own_pids) -> tuple[str, bool]:
+    """Another gripper's nodes on this gripper's names (same domain and namespace), seen
+    through ``node``'s graph: the publishers of :data:`_GRIPPER_TOPICS` whose node has one
+    of the gripper's names but whose process (its PID, read from the GID,
+    :func:`~piezo_force_control.fastdds.gid_pid`) is none of ``own_pids``, or, the PID
+    unknown, a second publisher of one node name.
+
+    Returns
+    -------
+    reason : str
+        '' if none, else one line naming them (node, PID, GID).
+    first : bool
+        Whether the other gripper's processes started before every one of ``own_pids``
+        (it was there first: this one must give way).
+    """
+    from ..fastdds import gid_pid
+    from ..nodes._attributed import gid_text
+    from ..nodes._drivers import publishers_of
+    ns = namespace.rstrip('/')
+    ours = {f'{ns}/{name}' for name in ('cantilever', 'finger',
+                                        *contract.driver_node_names('controller'))}
+    own = set(own_pids)
+    found: dict[bytes, tuple[str, int | None]] = {}
+    for topic in _GRIPPER_TOPICS:
+        publishers = [(gid, fqn) for gid, fqn in
+                      publishers_of(node, contract.absolute(topic, namespace)) if fqn in ours]
+        for gid, fqn in publishers:
+            pid = gid_pid(gid)
+            if pid in own or (pid is None and sum(f == fqn for _, f in publishers) < 2):
+                continue
+            found[gid] = (fqn, pid)
+    if not found:
+        return '', False
+    starts = [_started_at(p) for p in own]
+    theirs = [_started_at(pid) for _, pid in found.values() if pid is not None]
+    first = bool(theirs) and None not in theirs and None not in starts and starts and \
+        max(theirs) <= min(starts)
+    names = ', '.join(f'{fqn} (pid {pid if pid is not None else "unknown"}, gid '
+                      f'{gid_text(gid)})' for gid, (fqn, pid) in sorted(
+                          found.items(), key=lambda item: item[1][0]))
+    return (f'another gripper on the same names (namespace "{ns or "/"}"): {names}: one '
+            f'gripper per namespace and domain (stop it, or give this one another '
+            f'--namespace or --domain-id)'), first
+
+
+def _check_alone(run: _GraphRun) -> bool:
+    """Step 3's guard: raise :class:`GraphError` if another gripper runs on this one's
+    names and was there first (or cannot be told apart); True while none is seen."""
+    reason, first = other_gripper(run.probe.node, run.setup.ns, run.launcher.pids)
+    if reason and (first or not run.launcher.pids):
+        raise GraphError(reason)
+    return True
+
+
 def _wait_for_connections(run: _GraphRun, say: Callable[[str], None]) -> None:
-    """Step 3: every expected connection in the graph (bounded); the run starts now."""
+    """Step 3: every expected connection in the graph (bounded); the run starts now.
+    Meanwhile, another gripper on the same names that was there first ends it
+    (:func:`other_gripper`: this one gives way, naming the other's nodes, PIDs and GIDs);
+    one that came later is refused by its own bringup, and ignored and named by this
+    one's cantilever and finger (one instance of each driver)."""
     wanted = run.setup.expected_connections()
-    ok, run.connections = run.probe.wait_for(wanted, CONNECT_TIMEOUT,
-                                             alive=lambda: not run.launcher.exited())
+    ok, run.connections = run.probe.wait_for(
+        wanted, CONNECT_TIMEOUT,
+        alive=lambda: _check_alone(run) and not run.launcher.exited())
+    _check_alone(run)
     finished_early = run.main.poll() == 0      # a short composed run may end meanwhile
     if not finished_early:
         _raise_if_exited(run.launcher)
@@ -365,6 +455,7 @@ def _watch(run: _GraphRun, say: Callable[[str], None]) -> None:
             raise GraphError('; '.join(_one_line(r) for r in crashed))
         if code is not None:
             launcher.wait_for_exit(main, 0)
+            run.main_exited = True
             break
         if probe.phase.finished and not run.setup.commanded:
             break                       # (commanded: the next grasp may come)
@@ -465,12 +556,26 @@ def envelope_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
 def driver_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
                  namespace: str = '') -> str:
     """'' if only the drivers published on the cantilever's command topics (the piezo's
-    voltage, the paired finger's actuation), else the one-line reason naming the other
-    publishers (node, GID) whose messages the cantilever ignored (its final
-    ``/diagnostics`` status, as :func:`lockstep_counters` reads them)."""
+    voltage, the paired finger's actuation) and only the cantilever, each sample once, on
+    the finger's force, else the one-line reason naming the other publishers (node, GID,
+    PID) whose messages the cantilever or the finger ignored, and the first force sample
+    the finger refused for its stamp (their final ``/diagnostics`` statuses, as
+    :func:`lockstep_counters` reads them)."""
     ns = namespace.rstrip('/')
     plant = statuses.get(f'{ns}/cantilever', {}).get('cantilever: plant', {})
+    finger = statuses.get(f'{ns}/finger', {}).get('finger: finger', {})
     reasons = []
+    ignored = int(finger.get('force_foreign', '0') or 0)
+    if ignored:
+        reasons.append(f'{contract.absolute(contract.FORCE, namespace)}: {ignored} force '
+                       f'samples from another publisher ignored by the finger '
+                       f'({finger.get("force_foreign_publishers", "")}): only the '
+                       f'cantilever may publish them: stop it')
+    refused = int(finger.get('force_foreign_stamps', '0') or 0)
+    if refused:
+        reasons.append(f'{contract.absolute(contract.FORCE, namespace)}: {refused} force '
+                       f'samples refused by the finger for their stamp (the first: '
+                       f'{finger.get("force_foreign_stamp_first", "")})')
     for prefix, topic, items, default, drives in (
             ('voltage', contract.VOLTAGE, 'voltages', 'the controller', 'the piezo'),
             ('finger', contract.FINGER_ACTUATION, 'actuations', 'the finger', 'the finger')):
@@ -495,6 +600,8 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
     if not phase and loop.get('grasp_phase', 'off') != 'off':
         phase, reason = loop['grasp_phase'], loop.get('grasp_reason', '')
     error = run.error
+    if not error:
+        error = _cut_short(run, counters)
     if not error:
         failed = [r for r in report.results if not r.ok]
         broken = {k: counters[k] for k in BROKEN_LOCKSTEP if counters.get(k)}
@@ -529,7 +636,25 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
         shm_files=sorted(set().union(*(p.shm_files for p in launcher.processes))),
         shm_removed=list(report.shm_removed),
         pids={p.name: p.pid for p in launcher.processes},
-        forked=[p.name for p in launcher.processes if p.forked])
+        forked=[p.name for p in launcher.processes if p.forked],
+        signal_exit=run.signal_exit)
+
+
+def _cut_short(run: _GraphRun, counters: Mapping[str, Any]) -> str:
+    """'' unless the cantilever (or the composed process) ended the run by exiting
+    before its ``duration`` (a signal, a kill from outside): then the one line that says
+    so, with the steps it took of those wanted."""
+    if not run.main_exited or run.main.name not in ('cantilever', 'composed'):
+        return ''
+    steps = counters.get('cantilever_steps')
+    wanted = max(1, int(round(run.duration / run.setup.sample_period())))
+    if steps is None or steps >= wanted:
+        return ''
+    main = run.main
+    return (f'run cut short: {main.name} (pid {main.pid}) ended after {steps} of '
+            f'{wanted} steps ({steps * run.setup.sample_period():.4f} of '
+            f'{run.duration:g} s of sim time), exit code {main.returncode}, not at its '
+            f'duration')
 
 
 def _one_line(result) -> str:

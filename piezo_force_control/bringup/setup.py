@@ -29,7 +29,7 @@ from ..physics import (NODE_SPECS as CANTILEVER_NODE_SPECS, CantileverPlant, Pai
 from ..sim.gripper import FINGER_NODE_SPECS, Finger
 
 __all__ = ['GripperSetup', 'run_in_process', 'config_path', 'NODE_ORDER',
-           'LOCKSTEP_TIMEOUT', 'MANAGED_ORDER']
+           'LOCKSTEP_TIMEOUT', 'MANAGED_ORDER', 'node_parameter_specs']
 
 #: s of sim time of a commanded run without a duration: until it is stopped
 COMMANDED_DURATION = 3600.0
@@ -58,18 +58,47 @@ def config_path(name: str) -> str:
     return os.path.join(get_package_share_directory('piezo_force_control'), 'config', name)
 
 
+#: parameters every ROS node has (not declared by the package's nodes)
+_ROS_OWN_PARAMETERS = frozenset({'use_sim_time'})
+
+
+def node_parameter_specs(node: str) -> list:
+    """Every parameter ``node`` (cantilever, finger, controller) declares, its own and
+    its core's: the list the node checks its parameters against when it starts, and
+    :meth:`GripperSetup.check_params_files` before any node starts. The controller's
+    imports rclpy (its node module): call it where that is harmless
+    (:func:`~piezo_force_control.bringup.forked.call_in_child`)."""
+    if node == 'cantilever':
+        return list(CANTILEVER_NODE_SPECS) + list(CantileverPlant.parameter_specs())
+    if node == 'finger':
+        from ..sim.gripper import finger_parameter_specs
+        return list(FINGER_NODE_SPECS) + list(finger_parameter_specs())
+    if node == 'controller':
+        from ..control.grasp import grasp_parameter_specs
+        from ..control.parameters import controller_parameter_specs
+        from ..nodes.controller import NODE_SPECS
+        return list(NODE_SPECS) + list(controller_parameter_specs()) + list(
+            grasp_parameter_specs())
+    raise InputError(f'unknown node {node!r} (cantilever, finger, controller)')
+
+
+def _sections_of(path: str, node: str) -> list[dict[str, Any]]:
+    """The sections of params file ``path`` that apply to ``node`` (``/**``, its name)."""
+    sections = load_params_sections(path)
+    return [sections[key] for key in ('**', *[k for k in sections if k != '**'])
+            if key in sections and (key == '**' or key == node or
+                                    key.rsplit('/', 1)[-1] == node)]
+
+
 def _merged(files: Sequence[str], node: str) -> dict[str, Any]:
     """The flat parameters of ``node`` from ``files`` in order (later ones win); files
     without a section for it are skipped, but one of them must have it."""
     out: dict[str, Any] = {}
     found = False
     for path in files:
-        sections = load_params_sections(path)
-        for key in ('**', *[k for k in sections if k != '**']):
-            if key in sections and (key == '**' or key == node or
-                                    key.rsplit('/', 1)[-1] == node):
-                out.update(sections[key])
-                found = True
+        for section in _sections_of(path, node):
+            out.update(section)
+            found = True
     if files and not found:
         raise InputError(f'{files[0]}: no section for node "{node}"')
     return out
@@ -226,6 +255,47 @@ class GripperSetup:
         ns = self.namespace
         if ns and not re.fullmatch(r'/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*/?', ns):
             raise InputError(f'namespace: {ns!r} is not a valid ROS namespace')
+
+    def check_params_files(self, specs_of: Callable[[str], list] = node_parameter_specs
+                           ) -> None:
+        """The one up-front check of every node's params files, before any process
+        starts (:func:`~piezo_force_control.bringup.graph.run_graph`): each name a
+        parameter the node declares (:func:`node_parameter_specs`), each value valid
+        for it (the node's own checks, :meth:`~piezo_force_control.params.ParamSpec.
+        coerce`), named in the file that set it; no ``clock_mode: wall`` (the graph runs
+        in lockstep sim time); the controller's ``loop_rate`` equal to the cantilever's
+        ``sample_rate`` (it answers every force sample). Raises InputError (one line)."""
+        origin: dict[str, dict[str, str]] = {}
+        for node, files in self.files.items():
+            specs = {spec.name: spec for spec in specs_of(node)}
+            seen = origin.setdefault(node, {})
+            for path in files:
+                for section in _sections_of(path, node):
+                    for name in section:
+                        if name not in specs and name not in _ROS_OWN_PARAMETERS:
+                            raise InputError(f'{path}: {name}: unknown parameter')
+                        seen[name] = path
+            values = _merged(files, node)
+            for name, value in values.items():
+                if name in specs:
+                    specs[name].coerce(value, where=seen[name])
+            for name, value in self.overrides.get(node, {}).items():
+                if name not in specs:
+                    raise InputError(f'{node} override: {name}: unknown parameter')
+                specs[name].coerce(value, where=f'{node} override')
+            if values.get('clock_mode') == 'wall':
+                raise InputError(f'{seen["clock_mode"]}: clock_mode: wall: bringup runs the '
+                                 f'graph in lockstep sim time (remove it; for wall time start '
+                                 f'the nodes with ros2 run)')
+        rate = float(self.params('cantilever').get('sample_rate', 10000.0))
+        loop = float(self.params('controller').get('loop_rate', rate))
+        if loop != rate:
+            where = {node: origin.get(node, {}).get(name, f'the {node} default')
+                     for node, name in (('controller', 'loop_rate'),
+                                        ('cantilever', 'sample_rate'))}
+            raise InputError(f'{where["controller"]}: loop_rate: {loop:g} Hz must equal '
+                             f'sample_rate {rate:g} Hz of {where["cantilever"]} (the '
+                             f'controller answers every force sample)')
 
     # --- the graph's ROS arguments -------------------------------------------------------
     @property

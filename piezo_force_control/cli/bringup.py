@@ -7,7 +7,8 @@ connected), waits until every connection is matched, runs the grasp sequence of
 ``config/gripper.yaml`` (or ``--duration`` seconds of sim time with the controller's
 constant set-point) in lockstep sim time, and stops every process it started (SIGINT,
 then the PIDs; no shared-memory file left behind). A node that fails during the run
-stops the others; the error is one line, the exit code 1, the bag finalized.
+stops the others; the error is one line, the exit code 1, the bag finalized; Ctrl-C and
+SIGTERM stop it the same way and exit 130 and 143.
 """
 from __future__ import annotations
 
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if not result.ok:
         print(f'piezo-force bringup: error: {result.error}', file=sys.stderr, flush=True)
         say(f'logs in {result.log_dir}' + (f'; bag {bag} finalized' if bag else ''))
-        return 1
+        return result.signal_exit or 1
     if setup.grasp and result.phase != 'done' and not (
             args.orchestrator and result.returncodes.get('orchestrator') == 0):
         print(f'piezo-force bringup: error: grasp {result.phase or "did not finish"}'

@@ -27,7 +27,10 @@ from typing import Callable
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.waitable import NumberOfEntities, Waitable
 
-__all__ = ['AttributedSubscription', 'attribution_available', 'gid_text', 'GID_SIZE']
+from ..fastdds import gid_pid
+
+__all__ = ['AttributedSubscription', 'attribution_available', 'gid_text', 'gid_pid',
+           'GID_SIZE']
 
 #: bytes of an rmw GID (RMW_GID_STORAGE_SIZE, Jazzy)
 GID_SIZE = 16
@@ -147,6 +150,8 @@ class AttributedSubscription(Waitable):
         super().__init__(node.default_callback_group)
         self.callback = callback
         self.msg_type = msg_type
+        from rclpy.type_support import check_is_valid_msg_type
+        check_is_valid_msg_type(msg_type)    # loads its type support (as rclpy does)
         with node.handle:
             self.handle = _rclpy.Subscription(node.handle, msg_type, topic,
                                               qos.get_c_qos_profile())

@@ -28,8 +28,11 @@ Clock modes (``clock_mode``):
     voltage sent (DDS source time) before the sample it would answer was published
     answers an earlier sample: it is dropped ("late"). The run starts when a voltage
     publisher and a force (or deflection) subscriber are matched, or after
-    ``start_timeout``. The samples are then exactly those of ``CantileverPlant.simulate``
-    for the same voltages and seed, whatever the machine load.
+    ``start_timeout``; not while two instances of one driver (two controllers of the
+    same name) or another node of this one's name are in the graph (another gripper on
+    the same names). Then only the first instance that sends drives the piezo, any other
+    is ignored and named (node, GID, PID: :class:`~._drivers.DriverFilter`). The samples are then exactly those of
+    ``CantileverPlant.simulate`` for the same voltages and seed, whatever the machine load.
 ``wall``
     Wall clock: samples at ``sample_rate`` (produced in ticks of at least 1 ms, each
     stamped with its own sample time), using the latest voltage.
@@ -50,6 +53,7 @@ the reason and the node runs on with the old values.
 from __future__ import annotations
 
 import math
+import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -64,8 +68,9 @@ from ..errors import InputError
 from ..physics import NODE_SPECS, CantileverPlant
 from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
-from ._attributed import AttributedSubscription, attribution_available
-from ._drivers import DriverFilter
+from ..fastdds import gid_of_process, gid_pid
+from ._attributed import AttributedSubscription, attribution_available, gid_text
+from ._drivers import DriverFilter, publishers_of
 from ._wire import DATA_QOS, OUTPUT_QOS, CdrTemplate, float64_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
@@ -201,6 +206,7 @@ class CantileverNode(ManagedNode):
 
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._created = time.monotonic()
+        self._twins_logged = False
         self._timer = None
         self._start_timer = self._steady_timer(0.005, self._try_start)
         self._diag_timer = self._steady_timer(1.0, self.publish_diagnostics)
@@ -296,7 +302,38 @@ class CantileverNode(ManagedNode):
                 not self.finger_drivers.driver_present():
             return False      # the finger's publisher resolved to its node first (as the
             #                   piezo's driver's): else its first answer may look foreign
-        return self.drivers.driver_present()
+        if self._other_cantilever():
+            return False
+        if self.drivers.any:
+            return self.drivers.driver_present()
+        instances = self.drivers.instances()
+        twins = {driver: gids for driver, gids in instances.items() if len(gids) > 1}
+        if twins:             # two instances of one driver: which one is this gripper's?
+            if not self._twins_logged:
+                self._twins_logged = True
+                self.get_logger().error(
+                    f'{self.drivers.topic}: not starting: two instances of a driver ('
+                    + '; '.join(f'{driver}: ' + ', '.join(self.drivers.who(g) for g in gids)
+                                for driver, gids in twins.items())
+                    + '): another gripper on the same names?')
+            return False
+        return bool(instances)
+
+    def _other_cantilever(self) -> bool:
+        """Another node of this one's name publishes this one's force (another gripper
+        on the same names, started first): this one does not start (said once, with the
+        other's PID and GID)."""
+        me, mine = self.get_fully_qualified_name(), gid_of_process(os.getpid())
+        others = [gid for gid, fqn in publishers_of(
+            self, self.resolve_topic_name(contract.FORCE.name))
+            if fqn == me and not mine(gid)]
+        if others and not self._twins_logged:
+            self._twins_logged = True
+            self.get_logger().error(
+                f'not starting: another {me} publishes {contract.FORCE} ('
+                + ', '.join(f'pid {gid_pid(gid)}, gid {gid_text(gid)}' for gid in others)
+                + '): one gripper per namespace and domain')
+        return bool(others)
 
     def _lifecycle_activate(self) -> str:
         """Resume a lockstep paused by a deactivation, if its inputs are all in."""

@@ -26,7 +26,12 @@ Clock modes (``clock_mode``, fixed while running):
     sequence, p_k and r_k). Nobody waits for a value that depends on its own answer, so
     the exchange cannot deadlock, and every value is matched to its sample by order (and
     the force by its stamp: a mismatch is counted as ``stamp_mismatch``), so arrival order
-    between topics does not matter. The result is the in-process
+    between topics does not matter. A force sample that is not the next one is refused
+    before it is queued, so that it cannot shift the pairing: one from another publisher
+    than the cantilever (the first publisher whose sample carries the expected stamp is
+    kept; any other is ignored, counted as ``force_foreign`` and named with its node,
+    GID and PID) or one whose stamp is not the next sample time (within half a period;
+    ``force_foreign_stamps``, the first one named in ``force_foreign_stamp_first``). The result is the in-process
     :func:`~piezo_force_control.sim.gripper.run_gripper`, sample for sample. A reference
     that does not come within ``lockstep_timeout`` (wall s) is replaced by the last one
     (``*_missing``).
@@ -55,6 +60,8 @@ from ..errors import InputError
 from ..sim.gripper import FINGER_NODE_SPECS, Finger, finger_parameter_specs
 from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
+from ._attributed import AttributedSubscription, attribution_available
+from ._drivers import DriverFilter
 from ._wire import DATA_QOS, OUTPUT_QOS, CdrTemplate, float64_from_cdr, force_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
@@ -117,6 +124,10 @@ class FingerNode(ManagedNode):
         self.steps = 0
         self.published = 0
         self.stamp_mismatch = 0
+        self.foreign_stamps = 0         # force samples refused: not the next sample time
+        self.foreign_stamp_first = ''
+        self._expected_ns = int(round(self.finger.time * 1e9))   # the next force's stamp
+        self._period_ns = self.finger.sample_period * 1e9
         self.extra_samples = 0
         self.skipped_samples = 0
         self.finished = False
@@ -132,8 +143,15 @@ class FingerNode(ManagedNode):
                                                    OUTPUT_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray,
                                                      contract.DIAGNOSTICS.name, 10)
-        self.force_sub = self.create_subscription(WrenchStamped, contract.FORCE.name,
-                                                  self._on_force, DATA_QOS, raw=True)
+        # one cantilever: force samples attributed to their publisher (GID)
+        self.force_source = DriverFilter(self, ['*'], contract.FORCE, 'the finger',
+                                         'force samples', single=True)
+        self._force_attributed = not attribution_available()
+        self.force_sub = (
+            AttributedSubscription(self, WrenchStamped, contract.FORCE.name, DATA_QOS,
+                                   self._on_force_from) if self._force_attributed else
+            self.create_subscription(WrenchStamped, contract.FORCE.name, self._on_force,
+                                     DATA_QOS, raw=True))
         self.position_sub = self.create_subscription(
             Float64, contract.FINGER_POSITION.name,
             self._on_position, DATA_QOS, raw=True)
@@ -177,6 +195,7 @@ class FingerNode(ManagedNode):
         self.finger.reconfigure(changes, where=self.get_name())   # or InputError
 
     def _changed(self, old: dict, node_changes: dict) -> None:
+        self._period_ns = self.finger.sample_period * 1e9
         if 'reference' in node_changes:
             self.streams['position_reference'].latest = float(node_changes['reference'])
         self._refresh_awaited()
@@ -198,11 +217,33 @@ class FingerNode(ManagedNode):
                               if duration > 0 else None)
 
     # --- inputs -----------------------------------------------------------------------
-    def _on_force(self, data: bytes) -> None:
+    def _on_force_from(self, data: bytes, gid: bytes, sent_ns: int) -> None:
+        """A force sample with its publisher's GID: only the cantilever's is taken (the
+        first publisher whose sample is the expected one, see the module docstring)."""
+        source = self.force_source
+        if gid in source._driver_gids:
+            self._on_force(data, gid)
+        elif not source.kept and (self.mode == 'wall' or self._next_sample(
+                force_from_cdr(data)[0])):
+            source.keep(gid)
+            self._on_force(data, gid)
+        else:
+            source.ignore(gid)
+
+    def _next_sample(self, stamp: int) -> bool:
+        """``stamp`` is the next sample's time (within half a period)."""
+        return abs(stamp - self._expected_ns) <= 0.5 * self._period_ns
+
+    def _on_force(self, data: bytes, gid: bytes | None = None) -> None:
         stamp, fx = force_from_cdr(data)
         if self.finished:
             self.extra_samples += 1
             return
+        if self.mode == 'lockstep':
+            if not self._next_sample(stamp):
+                self._refuse_stamp(stamp, gid)
+                return
+            self._expected_ns = stamp + self._period_ns
         if stamp <= self._last_force_stamp:
             self.stamp_mismatch += 1            # duplicated or reordered sample
         self._last_force_stamp = stamp
@@ -216,6 +257,20 @@ class FingerNode(ManagedNode):
         self.streams['force'].push(fx)
         self.stamps.append(stamp)
         self._advance()
+
+    def _refuse_stamp(self, stamp: int, gid: bytes | None) -> None:
+        """A force sample that is not the next one: refused (it would shift the pairing),
+        counted, the first ones logged with their sender."""
+        self.foreign_stamps += 1
+        who = self.force_source.who(gid) if gid is not None else 'its publisher'
+        text = (f'stamp {stamp} ns from {who}, expected {int(round(self._expected_ns))} ns '
+                f'(the next sample)')
+        if self.foreign_stamps == 1:
+            self.foreign_stamp_first = text
+        if self.foreign_stamps <= 5 or self.foreign_stamps % 1000 == 0:
+            self.get_logger().warning(
+                f'{self.force_source.topic}: refused a force sample: {text} '
+                f'({self.foreign_stamps} so far)')
 
     def _on_position(self, data: bytes) -> None:
         self._on_value('position', data)
@@ -380,6 +435,10 @@ class FingerNode(ManagedNode):
                'voltage_V': self.finger.loop.voltage,
                'saturated_samples': self.finger.loop.saturated_samples,
                'stamp_mismatch': self.stamp_mismatch, 'extra_samples': self.extra_samples,
+               'force_foreign': self.force_source.ignored,
+               'force_foreign_publishers': self.force_source.describe_foreign(),
+               'force_foreign_stamps': self.foreign_stamps,
+               'force_foreign_stamp_first': self.foreign_stamp_first,
                'skipped_samples': self.skipped_samples,
                'run_wall_s': (self._last_step - self._first_rx
                               if self._last_step is not None and self._first_rx is not None
@@ -393,7 +452,7 @@ class FingerNode(ManagedNode):
     def publish_diagnostics(self) -> None:
         c = self.counters()
         trouble = [k for k in c if k.endswith(('_rejected', '_missing')) or k in (
-            'stamp_mismatch', 'skipped_samples')]
+            'stamp_mismatch', 'skipped_samples', 'force_foreign', 'force_foreign_stamps')]
         self.diagnostics_pub.publish(diagnostics_array(
             f'{self.get_name()}: finger', self.get_fully_qualified_name(), c, trouble,
             'running' if self.steps else 'waiting for the first force sample',

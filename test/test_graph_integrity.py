@@ -204,12 +204,12 @@ def test_a_second_gripper_on_the_same_names_is_refused_and_the_first_keeps_its_l
     from piezo_force_control.bringup.graph import run_graph
     from piezo_force_control.bringup.setup import GripperSetup, run_in_process
     from ros_probes import read_until
-    a = _bringup(ros_env, tmp_path, 'a', '--duration', '4', '--object', 'flexible',
+    a = _bringup(ros_env, tmp_path, 'a', '--duration', '2.5', '--object', 'flexible',
                  '--bag', 'a_bag', '--json', 'a.json')
     try:
         seen = read_until(a.stderr, 'all connections matched', 120)
         assert 'all connections matched' in seen, seen
-        setup = GripperSetup.default(object_preset='flexible', grasp=False, duration=4.0)
+        setup = GripperSetup.default(object_preset='flexible', grasp=False, duration=2.5)
         b = run_graph(setup, domain_id=int(ros_env['ROS_DOMAIN_ID']),
                       log_dir=str(tmp_path / 'b_logs'))
         assert a.poll() is None, 'A ended before B was refused: no overlap tested'
@@ -229,10 +229,10 @@ def test_a_second_gripper_on_the_same_names_is_refused_and_the_first_keeps_its_l
     assert counters['finger_stamp_mismatch'] == 0, counters
     force = read_bag(str(tmp_path / 'a_bag'), strict=True)['cantilever/force'].values
     twin, _ = run_in_process(setup, steps=force.size)
-    assert force.size == 40000
+    assert force.size == 25000
     assert np.array_equal(force, twin.force)
     if summary['error']:      # B's controller or finger answered A's samples: named
-        assert re.search(rf'/(controller|finger) \(gid [0-9a-f.]+, pid '
+        assert re.search(rf'/(_controller_loop|finger) \(gid [0-9a-f.]+, pid '
                          rf'({b.pids["controller"]}|{b.pids["finger"]})\)',
                          summary['error']), summary['error']
         assert a.returncode == 1

@@ -85,18 +85,35 @@ class DiagnosticsWatcher:
     qualified name, e.g. ``/g1/cantilever``, and e.g. ``cantilever: plant``). Reliable,
     keep last :data:`DEPTH` (no key: one history for all nodes), so that the final
     statuses of every node stay queued while the bringup stops the others and does not
-    spin.
+    spin. With ``sender`` (``sender(gid) -> bool``), only the statuses of the publishers
+    it accepts are kept (each message attributed to its publisher's GID): another
+    gripper's nodes of the same names publish statuses of the same hardware ids.
     """
 
     #: messages kept unread: every node's 1 Hz status during a stop of several s, and more
     DEPTH = 1000
 
-    def __init__(self, node: Node, topic: str = contract.DIAGNOSTICS.name):
+    def __init__(self, node: Node, topic: str = contract.DIAGNOSTICS.name,
+                 sender: Callable[[bytes], bool] | None = None):
+        from ..nodes._attributed import AttributedSubscription, attribution_available
         self.statuses: dict[str, dict[str, dict[str, str]]] = {}
         self.received = 0
+        self.ignored = 0                 # messages of publishers ``sender`` refused
         qos = QoSProfile(depth=self.DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
-        self.sub = node.create_subscription(DiagnosticArray, topic, self._on_array, qos)
+        self._sender = sender
+        if sender is not None and not attribution_available():
+            self.sub = AttributedSubscription(node, DiagnosticArray, topic, qos,
+                                              self._on_attributed)
+        else:
+            self.sub = node.create_subscription(DiagnosticArray, topic, self._on_array, qos)
+
+    def _on_attributed(self, data: bytes, gid: bytes, sent_ns: int) -> None:
+        if not self._sender(gid):
+            self.ignored += 1
+            return
+        from rclpy.serialization import deserialize_message
+        self._on_array(deserialize_message(data, DiagnosticArray))
 
     def _on_array(self, msg: DiagnosticArray) -> None:
         self.received += 1
@@ -117,9 +134,13 @@ class GraphProbe:
     domain_id : int
     namespace : str
         The gripper's namespace ('' or '/ns'); topics given relative resolve in it.
+    own_pids : callable, optional
+        ``own_pids() -> PIDs`` of the gripper's processes: the statuses of others (another
+        gripper on the same names) are not taken (:class:`DiagnosticsWatcher`).
     """
 
-    def __init__(self, domain_id: int, namespace: str = ''):
+    def __init__(self, domain_id: int, namespace: str = '',
+                 own_pids: Callable[[], list[int]] | None = None):
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=int(domain_id))
         self.namespace = namespace.rstrip('/')
@@ -131,7 +152,13 @@ class GraphProbe:
             self.executor = make_executor('single', context=self.context)   # stderr fd
         self.executor.add_node(self.node)
         self.phase = PhaseWatcher(self.node, self.topic(contract.GRASP_PHASE.name))
-        self.diagnostics = DiagnosticsWatcher(self.node)
+        sender = None
+        if own_pids is not None:
+            from ..fastdds import gid_of_process
+
+            def sender(gid: bytes) -> bool:
+                return any(gid_of_process(pid)(gid) for pid in own_pids())
+        self.diagnostics = DiagnosticsWatcher(self.node, sender=sender)
         self._lifecycle_clients: dict[str, object] = {}
 
     def topic(self, name: str) -> str:

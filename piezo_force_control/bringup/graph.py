@@ -220,7 +220,8 @@ def run_graph(setup: GripperSetup, *, composed: bool = False, domain_id: int | N
         from ..fastdds import process_profile
         with (process_profile(run.child_env[contract.FASTDDS_PROFILE_ENV])
               if own_process_profile else contextlib.nullcontext()):
-            run.probe = GraphProbe(run.domain_id, setup.ns)
+            run.probe = GraphProbe(run.domain_id, setup.ns,
+                                   own_pids=lambda: run.launcher.pids)
         _wait_for_connections(run, say)
         if setup.orchestrator is not None:
             say('starting orchestrator' + (' (it configures and activates '
@@ -333,6 +334,10 @@ def _start_nodes(run: _GraphRun, say: Callable[[str], None]) -> None:
                                              **setup.start_kwargs(node))
 
 
+#: s between two looks for another gripper on this one's names during the run
+ALONE_CHECK_INTERVAL = 0.5
+#: s, spent discovering the rest of another gripper's nodes once one is seen (to name all)
+OTHER_GRIPPER_SETTLE = 0.5
 #: the topics whose publishers tell one gripper's nodes from another's on the same names
 _GRIPPER_TOPICS = (contract.FORCE, contract.VOLTAGE, contract.FINGER_ACTUATION)
 
@@ -396,7 +401,11 @@ def _check_alone(run: _GraphRun) -> bool:
     names and was there first (or cannot be told apart); True while none is seen."""
     reason, first = other_gripper(run.probe.node, run.setup.ns, run.launcher.pids)
     if reason and (first or not run.launcher.pids):
-        raise GraphError(reason)
+        settle = time.monotonic() + OTHER_GRIPPER_SETTLE
+        while time.monotonic() < settle:     # the rest of its nodes discovered: named too
+            run.probe.spin(0.05)
+        raise GraphError(other_gripper(run.probe.node, run.setup.ns,
+                                       run.launcher.pids)[0] or reason)
     return True
 
 
@@ -438,12 +447,17 @@ def _activate_managed(run: _GraphRun, say: Callable[[str], None]) -> None:
 
 def _watch(run: _GraphRun, say: Callable[[str], None]) -> None:
     """Step 4: spin the probe until the main process ends or the grasp sequence
-    finishes; any other node exiting, or the wall timeout, is a :class:`GraphError`."""
+    finishes; any other node exiting, the wall timeout, or another gripper on this one's
+    names that came first (:func:`_check_alone`), is a :class:`GraphError`."""
     probe, launcher, main = run.probe, run.launcher, run.main
     deadline = run.t_run + run.timeout
     last_phase = ''
+    next_check = time.monotonic() + ALONE_CHECK_INTERVAL
     while True:
         probe.spin(0.02)
+        if time.monotonic() >= next_check:      # another gripper came first: give way
+            next_check = time.monotonic() + ALONE_CHECK_INTERVAL
+            _check_alone(run)
         if probe.phase.phase != last_phase:
             last_phase = probe.phase.phase
             say(f'grasp: {last_phase}' + (f' ({probe.phase.reason})'

@@ -106,6 +106,10 @@ class DriverFilter:
         """``{driver: GID}`` of the instances kept so far."""
         return dict(self._kept)
 
+    def holds(self, gid: bytes) -> bool:
+        """``gid`` is a kept instance (no count, no look-up: the hot path)."""
+        return gid in self._driver_gids
+
     def keep(self, gid: bytes, driver: str = '*') -> None:
         """Take ``gid`` as the one instance of ``driver`` (``'*'``: the one publisher)."""
         self._kept[driver] = bytes(gid)
@@ -208,5 +212,9 @@ class DriverFilter:
                 + (f', pid {pid}' if pid is not None else '') + ')')
 
     def describe_foreign(self) -> str:
-        """The ignored publishers and their counts, one string ('' if none)."""
+        """The ignored publishers and their counts, one string ('' if none); publishers
+        still unresolved are looked up now (one message, sent before its node's name
+        was known, must be named too)."""
+        if any(gid not in self._node_of for gid in self.foreign):
+            self._lookup()
         return '; '.join(f'{self.who(gid)}: {count}' for gid, count in self.foreign.items())

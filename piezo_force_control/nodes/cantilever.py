@@ -206,7 +206,8 @@ class CantileverNode(ManagedNode):
 
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._created = time.monotonic()
-        self._twins_logged = False
+        self._blocked = ''              # why the start waits: another gripper
+        self._blocked_logged = False
         self._timer = None
         self._start_timer = self._steady_timer(0.005, self._try_start)
         self._diag_timer = self._steady_timer(1.0, self.publish_diagnostics)
@@ -302,38 +303,36 @@ class CantileverNode(ManagedNode):
                 not self.finger_drivers.driver_present():
             return False      # the finger's publisher resolved to its node first (as the
             #                   piezo's driver's): else its first answer may look foreign
-        if self._other_cantilever():
+        self._blocked = self._other_gripper()
+        if self._blocked:
+            if not self._blocked_logged:
+                self._blocked_logged = True
+                self.get_logger().error(f'not starting: {self._blocked}')
             return False
-        if self.drivers.any:
-            return self.drivers.driver_present()
-        instances = self.drivers.instances()
-        twins = {driver: gids for driver, gids in instances.items() if len(gids) > 1}
-        if twins:             # two instances of one driver: which one is this gripper's?
-            if not self._twins_logged:
-                self._twins_logged = True
-                self.get_logger().error(
-                    f'{self.drivers.topic}: not starting: two instances of a driver ('
-                    + '; '.join(f'{driver}: ' + ', '.join(self.drivers.who(g) for g in gids)
-                                for driver, gids in twins.items())
-                    + '): another gripper on the same names?')
-            return False
-        return bool(instances)
+        return self.drivers.driver_present()
 
-    def _other_cantilever(self) -> bool:
-        """Another node of this one's name publishes this one's force (another gripper
-        on the same names, started first): this one does not start (said once, with the
-        other's PID and GID)."""
+    def _other_gripper(self) -> str:
+        """'' unless another gripper on this one's names is in the graph: another node
+        of this one's name publishing its force, or two instances of one driver (which
+        one is this gripper's?); then the reason, naming them (PID, GID)."""
         me, mine = self.get_fully_qualified_name(), gid_of_process(os.getpid())
         others = [gid for gid, fqn in publishers_of(
             self, self.resolve_topic_name(contract.FORCE.name))
             if fqn == me and not mine(gid)]
-        if others and not self._twins_logged:
-            self._twins_logged = True
-            self.get_logger().error(
-                f'not starting: another {me} publishes {contract.FORCE} ('
-                + ', '.join(f'pid {gid_pid(gid)}, gid {gid_text(gid)}' for gid in others)
-                + '): one gripper per namespace and domain')
-        return bool(others)
+        if others:
+            return (f'another {me} publishes {contract.FORCE} ('
+                    + ', '.join(f'pid {gid_pid(gid)}, gid {gid_text(gid)}' for gid in others)
+                    + '): one gripper per namespace and domain')
+        if self.drivers.any:
+            return ''
+        twins = {driver: gids for driver, gids in self.drivers.instances().items()
+                 if len(gids) > 1}
+        if twins:
+            return (f'{self.drivers.topic}: two instances of a driver ('
+                    + '; '.join(f'{driver}: ' + ', '.join(self.drivers.who(g) for g in gids)
+                                for driver, gids in twins.items())
+                    + '): another gripper on the same names?')
+        return ''
 
     def _lifecycle_activate(self) -> str:
         """Resume a lockstep paused by a deactivation, if its inputs are all in."""
@@ -349,6 +348,13 @@ class CantileverNode(ManagedNode):
         waited = time.monotonic() - self._created
         if not self._matched():
             if waited < self.params.node['start_timeout']:
+                return
+            if self._blocked:                   # never run beside another gripper
+                self._start_timer.cancel()
+                self.get_logger().error(f'not started after start_timeout = '
+                                        f'{self.params.node["start_timeout"]} s: '
+                                        f'{self._blocked}')
+                request_shutdown(self, 1, self._blocked)
                 return
             self.get_logger().warning(
                 f'starting without a matched voltage publisher and force subscriber '

@@ -221,7 +221,7 @@ class FingerNode(ManagedNode):
         """A force sample with its publisher's GID: only the cantilever's is taken (the
         first publisher whose sample is the expected one, see the module docstring)."""
         source = self.force_source
-        if gid in source._driver_gids:
+        if source.holds(gid):
             self._on_force(data, gid)
         elif not source.kept and (self.mode == 'wall' or self._next_sample(
                 force_from_cdr(data)[0])):

@@ -1,6 +1,7 @@
 """Faults of the process tree: the terminal's Ctrl-C on a node, a SIGKILLed launcher."""
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import select
@@ -105,6 +106,13 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
             owned = shm_owned_by([proc.pid, *nodes])
             files = set().union(*owned.values())
             assert files, 'the nodes own no Fast DDS shm file?'
+            # port files are named by port number, on the whole machine: once swept, a
+            # participant of another run beside this one may create one of the same name
+            # (seen with a bringup loop running): only the very files (inodes) count
+            inodes = {}
+            for name in os.listdir('/dev/shm'):
+                with contextlib.suppress(OSError):
+                    inodes[name] = os.stat(os.path.join('/dev/shm', name)).st_ino
             proc.kill()
             proc.wait(10)
             deadline = time.monotonic() + 30
@@ -118,7 +126,12 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
             Launcher(domain_id=lease.id, log_dir=tmp_path / 'next').stop()   # the next launch
             deadline = time.monotonic() + 10
             while time.monotonic() < deadline:
-                present = set(os.listdir('/dev/shm'))
+                present = set()
+                for name in os.listdir('/dev/shm'):
+                    with contextlib.suppress(OSError):
+                        if os.stat(os.path.join('/dev/shm', name)).st_ino == \
+                                inodes.get(name):
+                            present.add(name)            # the same file, still there
                 left = sorted(n for n in present
                               if n in files or n.split('_el')[0].split('_sl')[0] in files
                               or n.split('_el')[0].split('_sl')[0] in ports

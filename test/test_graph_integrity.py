@@ -235,6 +235,11 @@ def test_a_second_gripper_on_the_same_names_is_refused_and_the_first_keeps_its_l
         assert re.search(rf'/(_controller_loop|finger) \(gid [0-9a-f.]+, pid '
                          rf'({b.pids["controller"]}|{b.pids["finger"]})\)',
                          summary['error']), summary['error']
+        own = summary['pids']
+        assert re.search(rf'only one instance, /(_controller_loop|finger) \(gid [0-9a-f.]+, '
+                         rf'pid ({own["controller"]}|{own["finger"]})\), may drive the '
+                         rf'(piezo|finger) \(another gripper on the same names\?\)',
+                         summary['error']), summary['error']
         assert a.returncode == 1
     else:
         assert a.returncode == 0, err.decode(errors='replace')[-2000:]

@@ -597,8 +597,10 @@ def driver_error(statuses: Mapping[str, Mapping[str, Mapping[str, str]]],
         if ignored:
             reasons.append(
                 f'{contract.absolute(topic, namespace)}: {ignored} {items} from another '
-                f'publisher ignored ({plant.get(f"{prefix}_foreign_publishers", "")}); only '
-                f'{plant.get(f"{prefix}_drivers", default)} may drive {drives}: stop it')
+                f'publisher ignored ({plant.get(f"{prefix}_foreign_publishers", "")}); '
+                + (plant.get(f'{prefix}_rule') or
+                   f'only {plant.get(f"{prefix}_drivers", default)} may drive {drives}')
+                + ': stop it')
     return '; '.join(reasons)
 
 
@@ -657,8 +659,10 @@ def _collect(run: _GraphRun, statuses, report) -> GraphResult:
 def _cut_short(run: _GraphRun, counters: Mapping[str, Any]) -> str:
     """'' unless the cantilever (or the composed process) ended the run by exiting
     before its ``duration`` (a signal, a kill from outside): then the one line that says
-    so, with the steps it took of those wanted."""
-    if not run.main_exited or run.main.name not in ('cantilever', 'composed'):
+    so, with the steps it took of those wanted. (Commanded grasps without a duration run
+    until they are stopped: there, stopping the cantilever is the run's end.)"""
+    if not run.main_exited or run.main.name not in ('cantilever', 'composed') or (
+            run.setup.commanded and run.setup.duration is None):
         return ''
     steps = counters.get('cantilever_steps')
     wanted = max(1, int(round(run.duration / run.setup.sample_period())))

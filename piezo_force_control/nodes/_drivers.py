@@ -199,6 +199,11 @@ class DriverFilter:
             return f'only one publisher may drive {self.drives}'
         return f'only {", ".join(self.names)} may drive {self.drives}'
 
+    def foreign_rule(self) -> str:
+        """:meth:`rule` as the first ignored publisher met it ('' if none was)."""
+        first = next(iter(self.foreign), None)
+        return self.rule(first) if first is not None else ''
+
     def pid(self, gid: bytes) -> int | None:
         """The PID of ``gid``'s process (:func:`~._attributed.gid_pid`), looked up once."""
         if gid not in self._pids:

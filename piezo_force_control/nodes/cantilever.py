@@ -541,9 +541,11 @@ class CantileverNode(ManagedNode):
                'voltage_foreign': self.drivers.ignored,
                'voltage_foreign_publishers': self.drivers.describe_foreign(),
                'voltage_drivers': ', '.join(self.drivers.names),
+               'voltage_rule': self.drivers.foreign_rule(),
                'finger_foreign': self.finger_drivers.ignored,
                'finger_foreign_publishers': self.finger_drivers.describe_foreign(),
-               'finger_drivers': ', '.join(self.finger_drivers.names)}
+               'finger_drivers': ', '.join(self.finger_drivers.names),
+               'finger_rule': self.finger_drivers.foreign_rule()}
         elapsed = time.monotonic() - self._wall_start if self.started else 0.0
         out['real_time_factor'] = self.plant.time / elapsed if elapsed > 0 else 0.0
         for item in self.inputs.values():

@@ -31,8 +31,10 @@ Clock modes (``clock_mode``):
     ``start_timeout``; not while two instances of one driver (two controllers of the
     same name) or another node of this one's name are in the graph (another gripper on
     the same names). Then only the first instance that sends drives the piezo, any other
-    is ignored and named (node, GID, PID: :class:`~._drivers.DriverFilter`). The samples are then exactly those of
-    ``CantileverPlant.simulate`` for the same voltages and seed, whatever the machine load.
+    is ignored and named (node, GID, PID: :class:`~._drivers.DriverFilter`); after
+    ``start_timeout`` beside another gripper it exits 1 with the reason. The samples are
+    then exactly those of ``CantileverPlant.simulate`` for the same voltages and seed,
+    whatever the machine load.
 ``wall``
     Wall clock: samples at ``sample_rate`` (produced in ticks of at least 1 ms, each
     stamped with its own sample time), using the latest voltage.

@@ -31,8 +31,9 @@ Clock modes (``clock_mode``, fixed while running):
     than the cantilever (the first publisher whose sample carries the expected stamp is
     kept; any other is ignored, counted as ``force_foreign`` and named with its node,
     GID and PID) or one whose stamp is not the next sample time (within half a period;
-    ``force_foreign_stamps``, the first one named in ``force_foreign_stamp_first``). The result is the in-process
-    :func:`~piezo_force_control.sim.gripper.run_gripper`, sample for sample. A reference
+    ``force_foreign_stamps``, the first one named in ``force_foreign_stamp_first``).
+    The result is the in-process :func:`~piezo_force_control.sim.gripper.run_gripper`,
+    sample for sample. A reference
     that does not come within ``lockstep_timeout`` (wall s) is replaced by the last one
     (``*_missing``).
 ``wall``

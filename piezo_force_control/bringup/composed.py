@@ -54,15 +54,41 @@ def _node_class(kind: str):
 NODE_CLASSES = ('cantilever', 'finger', 'controller', 'recorder')
 
 
-class PhaseWatcher:
-    """Follows ``grasp/phase`` on ``node`` (latest phase, reason, all phases seen)."""
+def _subscription(node: Node, msg_type, topic: str, qos, callback: Callable,
+                  sender: Callable[[bytes], bool] | None, refused: Callable[[], None]):
+    """``callback(msg)`` for the messages on ``topic``; with ``sender``
+    (``sender(gid) -> bool``) only for those of the publishers it accepts (each message
+    attributed to its publisher's GID, ``refused()`` called for the others), where GIDs
+    can be read here."""
+    from ..nodes._attributed import AttributedSubscription, attribution_available
+    if sender is None or attribution_available():
+        return node.create_subscription(msg_type, topic, callback, qos)
+    from rclpy.serialization import deserialize_message
 
-    def __init__(self, node: Node, topic: str, on_finished: Callable[[str], None] | None = None):
+    def attributed(data: bytes, gid: bytes, sent_ns: int) -> None:
+        if sender(gid):
+            callback(deserialize_message(data, msg_type))
+        else:
+            refused()
+    return AttributedSubscription(node, msg_type, topic, qos, attributed)
+
+
+class PhaseWatcher:
+    """Follows ``grasp/phase`` on ``node`` (latest phase, reason, all phases seen); with
+    ``sender``, of the publishers it accepts only (:func:`_subscription`)."""
+
+    def __init__(self, node: Node, topic: str, on_finished: Callable[[str], None] | None = None,
+                 sender: Callable[[bytes], bool] | None = None):
         self.phase = ''
         self.reason = ''
         self.history: list[str] = []
         self.on_finished = on_finished
-        self.sub = node.create_subscription(String, topic, self._on_phase, PHASE_QOS)
+        self.ignored = 0                 # messages of publishers ``sender`` refused
+        self.sub = _subscription(node, String, topic, PHASE_QOS, self._on_phase, sender,
+                                 self._refused)
+
+    def _refused(self) -> None:
+        self.ignored += 1
 
     def _on_phase(self, msg: String) -> None:
         text = msg.data
@@ -95,25 +121,16 @@ class DiagnosticsWatcher:
 
     def __init__(self, node: Node, topic: str = contract.DIAGNOSTICS.name,
                  sender: Callable[[bytes], bool] | None = None):
-        from ..nodes._attributed import AttributedSubscription, attribution_available
         self.statuses: dict[str, dict[str, dict[str, str]]] = {}
         self.received = 0
         self.ignored = 0                 # messages of publishers ``sender`` refused
         qos = QoSProfile(depth=self.DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
-        self._sender = sender
-        if sender is not None and not attribution_available():
-            self.sub = AttributedSubscription(node, DiagnosticArray, topic, qos,
-                                              self._on_attributed)
-        else:
-            self.sub = node.create_subscription(DiagnosticArray, topic, self._on_array, qos)
+        self.sub = _subscription(node, DiagnosticArray, topic, qos, self._on_array, sender,
+                                 self._refused)
 
-    def _on_attributed(self, data: bytes, gid: bytes, sent_ns: int) -> None:
-        if not self._sender(gid):
-            self.ignored += 1
-            return
-        from rclpy.serialization import deserialize_message
-        self._on_array(deserialize_message(data, DiagnosticArray))
+    def _refused(self) -> None:
+        self.ignored += 1
 
     def _on_array(self, msg: DiagnosticArray) -> None:
         self.received += 1
@@ -135,8 +152,9 @@ class GraphProbe:
     namespace : str
         The gripper's namespace ('' or '/ns'); topics given relative resolve in it.
     own_pids : callable, optional
-        ``own_pids() -> PIDs`` of the gripper's processes: the statuses of others (another
-        gripper on the same names) are not taken (:class:`DiagnosticsWatcher`).
+        ``own_pids() -> PIDs`` of the gripper's processes: the statuses and phases of
+        others (another gripper on the same names) are not taken
+        (:class:`DiagnosticsWatcher`, :class:`PhaseWatcher`).
     """
 
     def __init__(self, domain_id: int, namespace: str = '',
@@ -151,13 +169,14 @@ class GraphProbe:
         except (OSError, ValueError):      # EventsExecutor's faulthandler needs a real
             self.executor = make_executor('single', context=self.context)   # stderr fd
         self.executor.add_node(self.node)
-        self.phase = PhaseWatcher(self.node, self.topic(contract.GRASP_PHASE.name))
         sender = None
         if own_pids is not None:
             from ..fastdds import gid_of_process
 
             def sender(gid: bytes) -> bool:
                 return any(gid_of_process(pid)(gid) for pid in own_pids())
+        self.phase = PhaseWatcher(self.node, self.topic(contract.GRASP_PHASE.name),
+                                  sender=sender)
         self.diagnostics = DiagnosticsWatcher(self.node, sender=sender)
         self._lifecycle_clients: dict[str, object] = {}
 
@@ -237,8 +256,20 @@ class GraphProbe:
                                   len(self.phase.history)) == before else 0
 
     def close(self) -> None:
+        """Destroy the probe's node (its attributed subscriptions first: rclpy's
+        ``destroy_node`` leaves waitables, whose subscription would keep the node, and its
+        participant's shared-memory mappings, alive) and its context."""
+        from ..nodes._attributed import AttributedSubscription
         try:
-            close_executor(self.executor, [self.node])
+            try:
+                self.executor.remove_node(self.node)
+            except Exception:  # noqa: BLE001 - not added, or the executor is gone
+                pass
+            close_executor(self.executor, [])       # the executor shut down first
+            for watcher in (self.phase, self.diagnostics):
+                if isinstance(watcher.sub, AttributedSubscription):
+                    watcher.sub.destroy()
+            self.node.destroy_node()
         finally:
             self.context.try_shutdown()
 

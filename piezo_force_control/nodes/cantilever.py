@@ -565,6 +565,14 @@ class CantileverNode(ManagedNode):
              'voltage_foreign', 'finger_foreign'),
             'running' if self.started else 'waiting for a controller', stamp_ns))
 
+    def destroy_node(self):
+        """Destroy the node, its attributed subscriptions first (rclpy's ``destroy_node``
+        leaves waitables, whose subscription would keep the node alive)."""
+        for sub in (self.voltage_sub, self.finger_sub):
+            if isinstance(sub, AttributedSubscription):
+                sub.destroy()
+        return super().destroy_node()
+
     def on_shutdown(self) -> None:
         """Final diagnostics (delivered before exit) and a summary line in the log."""
         publish_final_diagnostics(self)

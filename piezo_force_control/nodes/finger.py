@@ -459,6 +459,14 @@ class FingerNode(ManagedNode):
             'running' if self.steps else 'waiting for the first force sample',
             int(round(self.finger.time * 1e9))))
 
+    def destroy_node(self):
+        """Destroy the node, its attributed subscriptions first (rclpy's ``destroy_node``
+        leaves waitables, whose subscription would keep the node alive)."""
+        for sub in (self.force_sub,):
+            if isinstance(sub, AttributedSubscription):
+                sub.destroy()
+        return super().destroy_node()
+
     def on_shutdown(self) -> None:
         """Final diagnostics and a summary line in the log."""
         publish_final_diagnostics(self)

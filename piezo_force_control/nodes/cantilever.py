@@ -28,8 +28,13 @@ Clock modes (``clock_mode``):
     voltage sent (DDS source time) before the sample it would answer was published
     answers an earlier sample: it is dropped ("late"). The run starts when a voltage
     publisher and a force (or deflection) subscriber are matched, or after
-    ``start_timeout``. The samples are then exactly those of ``CantileverPlant.simulate``
-    for the same voltages and seed, whatever the machine load.
+    ``start_timeout``; not while two instances of one driver (two controllers of the
+    same name) or another node of this one's name are in the graph (another gripper on
+    the same names). Then only the first instance that sends drives the piezo, any other
+    is ignored and named (node, GID, PID: :class:`~._drivers.DriverFilter`); after
+    ``start_timeout`` beside another gripper it exits 1 with the reason. The samples are
+    then exactly those of ``CantileverPlant.simulate`` for the same voltages and seed,
+    whatever the machine load.
 ``wall``
     Wall clock: samples at ``sample_rate`` (produced in ticks of at least 1 ms, each
     stamped with its own sample time), using the latest voltage.
@@ -50,6 +55,7 @@ the reason and the node runs on with the old values.
 from __future__ import annotations
 
 import math
+import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -64,8 +70,9 @@ from ..errors import InputError
 from ..physics import NODE_SPECS, CantileverPlant
 from ._lifecycle import ManagedNode
 from ._params import CLOCK_MODES, AdapterParams
-from ._attributed import AttributedSubscription, attribution_available
-from ._drivers import DriverFilter
+from ..fastdds import gid_of_process, gid_pid
+from ._attributed import AttributedSubscription, attribution_available, gid_text
+from ._drivers import DriverFilter, publishers_of
 from ._wire import DATA_QOS, OUTPUT_QOS, CdrTemplate, float64_from_cdr
 from ._running import diagnostics_array, publish_final_diagnostics, request_shutdown, run_node
 
@@ -201,6 +208,8 @@ class CantileverNode(ManagedNode):
 
         self._steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self._created = time.monotonic()
+        self._blocked = ''              # why the start waits: another gripper
+        self._blocked_logged = False
         self._timer = None
         self._start_timer = self._steady_timer(0.005, self._try_start)
         self._diag_timer = self._steady_timer(1.0, self.publish_diagnostics)
@@ -296,7 +305,36 @@ class CantileverNode(ManagedNode):
                 not self.finger_drivers.driver_present():
             return False      # the finger's publisher resolved to its node first (as the
             #                   piezo's driver's): else its first answer may look foreign
+        self._blocked = self._other_gripper()
+        if self._blocked:
+            if not self._blocked_logged:
+                self._blocked_logged = True
+                self.get_logger().error(f'not starting: {self._blocked}')
+            return False
         return self.drivers.driver_present()
+
+    def _other_gripper(self) -> str:
+        """'' unless another gripper on this one's names is in the graph: another node
+        of this one's name publishing its force, or two instances of one driver (which
+        one is this gripper's?); then the reason, naming them (PID, GID)."""
+        me, mine = self.get_fully_qualified_name(), gid_of_process(os.getpid())
+        others = [gid for gid, fqn in publishers_of(
+            self, self.resolve_topic_name(contract.FORCE.name))
+            if fqn == me and not mine(gid)]
+        if others:
+            return (f'another {me} publishes {contract.FORCE} ('
+                    + ', '.join(f'pid {gid_pid(gid)}, gid {gid_text(gid)}' for gid in others)
+                    + '): one gripper per namespace and domain')
+        if self.drivers.any:
+            return ''
+        twins = {driver: gids for driver, gids in self.drivers.instances().items()
+                 if len(gids) > 1}
+        if twins:
+            return (f'{self.drivers.topic}: two instances of a driver ('
+                    + '; '.join(f'{driver}: ' + ', '.join(self.drivers.who(g) for g in gids)
+                                for driver, gids in twins.items())
+                    + '): another gripper on the same names?')
+        return ''
 
     def _lifecycle_activate(self) -> str:
         """Resume a lockstep paused by a deactivation, if its inputs are all in."""
@@ -312,6 +350,13 @@ class CantileverNode(ManagedNode):
         waited = time.monotonic() - self._created
         if not self._matched():
             if waited < self.params.node['start_timeout']:
+                return
+            if self._blocked:                   # never run beside another gripper
+                self._start_timer.cancel()
+                self.get_logger().error(f'not started after start_timeout = '
+                                        f'{self.params.node["start_timeout"]} s: '
+                                        f'{self._blocked}')
+                request_shutdown(self, 1, self._blocked)
                 return
             self.get_logger().warning(
                 f'starting without a matched voltage publisher and force subscriber '
@@ -498,9 +543,11 @@ class CantileverNode(ManagedNode):
                'voltage_foreign': self.drivers.ignored,
                'voltage_foreign_publishers': self.drivers.describe_foreign(),
                'voltage_drivers': ', '.join(self.drivers.names),
+               'voltage_rule': self.drivers.foreign_rule(),
                'finger_foreign': self.finger_drivers.ignored,
                'finger_foreign_publishers': self.finger_drivers.describe_foreign(),
-               'finger_drivers': ', '.join(self.finger_drivers.names)}
+               'finger_drivers': ', '.join(self.finger_drivers.names),
+               'finger_rule': self.finger_drivers.foreign_rule()}
         elapsed = time.monotonic() - self._wall_start if self.started else 0.0
         out['real_time_factor'] = self.plant.time / elapsed if elapsed > 0 else 0.0
         for item in self.inputs.values():
@@ -517,6 +564,14 @@ class CantileverNode(ManagedNode):
              'finger_late', 'finger_missing', 'skipped_samples', 'guard_steps',
              'voltage_foreign', 'finger_foreign'),
             'running' if self.started else 'waiting for a controller', stamp_ns))
+
+    def destroy_node(self):
+        """Destroy the node, its attributed subscriptions first (rclpy's ``destroy_node``
+        leaves waitables, whose subscription would keep the node alive)."""
+        for sub in (self.voltage_sub, self.finger_sub):
+            if isinstance(sub, AttributedSubscription):
+                sub.destroy()
+        return super().destroy_node()
 
     def on_shutdown(self) -> None:
         """Final diagnostics (delivered before exit) and a summary line in the log."""

@@ -83,6 +83,20 @@ def test_bad_start_value_exits_2_with_one_line(launcher, tmp_path, content, mess
     assert 'Traceback' not in echo.output()
 
 
+@pytest.mark.ros
+def test_a_key_given_twice_in_a_nodes_params_file_exits_2_naming_file_and_line(launcher,
+                                                                             tmp_path):
+    """rcl itself takes the last of two values silently (the echo node ran with gain 3.0):
+    the node reads its params files as the package does and refuses."""
+    params = tmp_path / 'echo.yaml'
+    params.write_text('echo:\n  ros__parameters:\n    gain: 2.0\n    gain: 3.0\n')
+    echo = launcher.start('echo', params_file=params)
+    assert launcher.wait_for_exit(echo, 30) == 2, echo.output()
+    errors = [line for line in echo.stderr_tail() if 'error' in line]
+    assert errors == [f"echo: error: {params}: line 4: key 'gain' given twice"], echo.output()
+    assert 'Traceback' not in echo.output()
+
+
 def _node(context, name='t'):
     import rclpy
     return rclpy.create_node(name, context=context)

@@ -454,10 +454,18 @@ def run_in_process(setup: GripperSetup, controller=None, steps: int | None = Non
     on_step = sequencer.replay(commands) if commands and sequencer is not None else None
     if script is not None and sequencer is not None:
         on_step = lambda k: script(k, sequencer)      # noqa: E731
+    # the controller node's supervision, from the same parameters (sensor_timeout and
+    # supervisor.*), so that a graph run with its own values is still this run's twin
+    from ..control.supervisor import PREFIX, SENSOR_TIMEOUT, SensorSupervisor
+    node = setup.params('controller')
+    supervisor = SensorSupervisor(
+        float(node.get('sensor_timeout', SENSOR_TIMEOUT)), 'lockstep',
+        params={k: v for k, v in node.items() if k.startswith(PREFIX)}, ctrl=controller,
+        where='controller')
     result = run_gripper(plant, finger, controller, n, sequencer=sequencer,
                          force_reference=fr, finger_reference=pr,
                          stop_when_finished=stop_when_finished, matcher=matcher,
-                         on_step=on_step)
+                         on_step=on_step, supervisor=supervisor)
     return result, sequencer
 
 

@@ -20,6 +20,7 @@ import time
 
 from ..errors import InputError
 from ..files import check_outputs, write_json
+from ._common import finite_float
 
 HELP = 'start the gripper graph (cantilever, finger, controller, recorder), run, stop'
 
@@ -32,14 +33,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 0)')
     parser.add_argument('--composed', action='store_true',
                         help='all nodes in one process (EventsExecutor) instead of four')
-    parser.add_argument('--duration', type=float, default=None, metavar='S',
+    parser.add_argument('--duration', type=finite_float, default=None, metavar='S',
                         help='run S seconds of sim time without the grasp sequence '
                              '(default: the grasp sequence, until it finishes)')
     from ..physics import PRESET_NAMES
     parser.add_argument('--object', choices=PRESET_NAMES,
                         default=None, help='the object between the tips (default: the '
                                            'params file\'s)')
-    parser.add_argument('--gap', type=float, default=None, metavar='M',
+    parser.add_argument('--gap', type=finite_float, default=None, metavar='M',
                         help='object gap, m (default: config/gripper.yaml, 10 um)')
     parser.add_argument('--bag', default=None, metavar='DIR',
                         help='record into this bag directory (must not exist; default: '

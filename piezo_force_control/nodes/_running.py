@@ -34,6 +34,7 @@ from rclpy.task import Future
 from ..contract import EXECUTOR_ENV, PARENT_PID_ENV
 from ..errors import InputError, one_line
 from ..fastdds import clean_shm, domain_shm_ports, shm_files_of
+from ..params import check_ros_params_files
 
 __all__ = ['EXECUTOR_ENV', 'make_executor', 'run_node', 'run_nodes',
            'request_shutdown', 'diagnostics_array', 'publish_final_diagnostics',
@@ -249,7 +250,9 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | No
     """Create nodes, spin them in one executor until a signal or a request, clean up.
 
     Returns the process exit code: 0 after SIGINT/SIGTERM or :func:`request_shutdown`
-    (or the code it asked for), 2 with a one-line message on stderr when a factory raises
+    (or the code it asked for), 2 with a one-line message on stderr when a params file
+    of the command line is not one the package reads (a key given twice, see
+    :func:`~piezo_force_control.params.check_ros_params_files`) or a factory raises
     :class:`InputError` (bad parameters), 1 with a traceback on any other exception.
     Each node may define ``on_shutdown()``, called after spinning with the context still
     valid (for a final diagnostics message or summary log).
@@ -261,6 +264,9 @@ def run_nodes(node_factories: Sequence[Callable[[], Node]], args: list[str] | No
     code = 0
     crash = ''
     try:
+        # rcl takes a key given twice silently (the last wins): read the files as the
+        # package does first, so that such a file is refused, naming file and line
+        check_ros_params_files(sys.argv if args is None else args)
         exec_ = make_executor(executor)
         parent = os.environ.get(PARENT_PID_ENV)
         stopper = _Stopper(exec_, int(parent) if parent and parent.isdigit() else None)

@@ -434,7 +434,11 @@ def test_wall_mode_a_sensor_slower_than_the_timeout_is_said_once_and_does_not_ch
         'supervisor.rail_time': 0.0})
     assert node.wait_for_output(READY, 60), node.output()
     said = diag.wait(LOOP, lambda d: 'slower than sensor_timeout' in d['sensor_notes'], 60)
-    assert float(said['sensor_timeout_effective_s']) >= 3 * 1.5e-3, said
+    # the rule, on the period the node saw (the stand-in's Python timer stamps its
+    # samples when it publishes: on a loaded machine an interval can be short)
+    period = float(said['sensor_period_s'])
+    assert period > 5e-4, said                    # slower than the 0.5 ms time-out
+    assert float(said['sensor_timeout_effective_s']) >= 3 * period * (1 - 1e-9), said
     later = diag.wait(LOOP, lambda d: int(d['samples']) >= int(said['samples']) + 500, 60)
     timeouts = int(later['sensor_timeouts']) - int(said['sensor_timeouts'])
     print(f'500 Hz sensor, wall mode: {timeouts} time-outs in '

@@ -161,10 +161,12 @@ def test_a_node_crash_stops_the_graph_and_leaves_nothing(tmp_path):
     rec = read_bag(setup.bag, strict=True)
     assert rec.counts['/cantilever/force'] > 100
     assert os.path.exists(os.path.join(setup.bag, 'metadata.yaml'))
-    # every shared-memory file our processes owned is gone (the killed finger's too)
+    # every shared-memory file our processes owned is gone (the killed finger's too).
+    # Fast DDS reuses port-file names machine-wide: a file of one of these names that a
+    # live process maps or locks now is another graph's (none of ours is alive, checked
+    # above), so the rule is leaked_shm's: present, unmapped and unlocked
     assert result.shm_files
     assert not leaked_shm(result.shm_files)
-    assert not [n for n in result.shm_files if os.path.exists(f'/dev/shm/{n}')]
 
 
 def test_bringup_cli_composed_and_bad_input(tmp_path, capfd):

@@ -109,17 +109,26 @@ def test_a_run_leaving_the_envelope_stops_with_the_reason_exit_1(tmp_path):
 
 
 @pytest.mark.ros
-def test_a_trip_while_holding_aborts_the_grasp_and_refuses_the_next(ros_env, ros_node,
-                                                                   tmp_path):
-    """The issue's case on the commanded graph: the controller's max_force lowered below
-    the held force trips the envelope; grasp/phase goes to 'aborted: controller tripped:
-    ...' (it stayed 'hold'), the grasp's result is 'aborted' with the reason (it was
-    'released'), the next grasp is refused naming ~/enable true (it was accepted and
-    'reached' 0.40 mN), and after ~/enable true a grasp is accepted again."""
-    from std_srvs.srv import SetBool
+def test_a_limit_lowered_below_the_held_force_aborts_the_grasp_it_knows(ros_env, ros_node,
+                                                                      tmp_path):
+    """The issue's case on the commanded graph: the force limits lowered below the held
+    force. The controller's max_force alone is refused while grasp.max_force is above it
+    (the grasp's limit must follow the controller's); both in one batch (with a set-point
+    below them) are accepted and
+    the grasp aborts on the next sample: grasp/phase 'aborted: ...' with the reason (it
+    stayed 'hold'), the result 'aborted' (it was 'released'), and a grasp below the new
+    limits is reached afterwards. (The envelope's own trip, latched until ~/enable true,
+    and the grasp it aborts are test_supervisor_gripper.py's, in-process.)"""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParametersAtomically
     from test_ros_commanded import COMMANDED, _Client, graph_in_background
 
     from piezo_force_control.bringup.setup import GripperSetup
+
+    def double(name, value):
+        return Parameter(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+
     setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
                                  overrides={'controller': COMMANDED})
     with graph_in_background(setup, ros_env, tmp_path / 'logs') as (procs, out):
@@ -128,26 +137,24 @@ def test_a_trip_while_holding_aborts_the_grasp_and_refuses_the_next(ros_env, ros
         assert reply.success, reply.message
         assert gripper.result(1, 'reached')['outcome'] == 'reached'
         assert gripper.spin_until(lambda: gripper.phases[-1:] == ['hold'])
-        lowered = gripper.set_force('max_force', 4e-3)          # below the held 8 mN
+        alone = gripper.set_force('max_force', 4e-3)           # below the held 8 mN
+        assert not alone.successful and 'grasp.max_force' in alone.reason, alone.reason
+        batch = ros_node.create_client(SetParametersAtomically,
+                                       '/controller/set_parameters_atomically')
+        lowered = gripper.call(batch, SetParametersAtomically.Request(parameters=[
+            double('grasp.force_setpoint', 3e-3), double('grasp.max_force', 4e-3),
+            double('max_force', 4e-3)])).result
         assert lowered.successful, lowered.reason
         aborted = gripper.result(1, 'aborted')
         assert aborted['outcome'] == 'aborted', aborted
-        assert 'controller tripped' in aborted['reason'] and 'max_force' in \
-            aborted['reason']
-        assert gripper.spin_until(lambda: gripper.phases[-1].startswith(
-            'aborted: controller tripped: '))
+        assert 'max_force' in aborted['reason'], aborted
+        assert gripper.spin_until(lambda: gripper.phases[-1].startswith('aborted: '))
         assert not any(r['outcome'] == 'released' for r in gripper.results)
-        again = gripper.trigger(gripper.grasp)
-        assert not again.success and '~/enable true' in again.message, again.message
-        # (the next grasp below the lowered limit: the test is the trip's, not the
-        # retune's)
-        assert gripper.set_force('grasp.force_setpoint', 3e-3).successful
-        enable = ros_node.create_client(SetBool, '/controller/enable')
-        cleared = gripper.call(enable, SetBool.Request(data=True))
-        assert cleared.success, cleared.message
         reply = gripper.trigger(gripper.grasp)
         assert reply.success and 'grasp 2 started' in reply.message, reply.message
+        assert 'max_force 0.004 N' in reply.message, reply.message
         second = gripper.result(2, 'reached')
         assert second['outcome'] == 'reached', (second, gripper.phases[-5:])
+        assert second['peak_force_n'] < 4e-3, second
     result = out['result']
     assert result.ok or 'trip' in result.error, result.error

@@ -109,8 +109,14 @@ class Run:
         if self._done_k is not None and self.grasp2_k is None:
             if self.state == 'idle' and k == self._done_k + 10:
                 self.change(k)
-            if k >= self._done_k + 20 and (self.cleared_k is not None
-                                           or self.state != 'tripped'):
+            if k >= self._done_k + 20 and ctrl.trip is not None and \
+                    self.state != 'tripped':
+                # the change itself tripped the envelope (max_force lowered below the
+                # held force): the operator clears it (~/enable true) before a grasp
+                assert ctrl.clear_trip()
+                return
+            if k >= self._done_k + 20 and not seq.tripped and (
+                    self.cleared_k is not None or self.state != 'tripped'):
                 assert seq.command('grasp') == ''
                 self.grasp2_k = k
                 self._hold_k = None

@@ -321,9 +321,52 @@ def test_one_far_future_sample_from_a_foreign_node_does_not_stop_the_lockstep(la
     expected = _expected(CantileverPlant.from_file(CANTILEVER), n, {}, 8e-3)
     np.testing.assert_allclose(np.array(sensor.u), expected, rtol=1e-9, atol=1e-12)
     final = diag.wait(LOOP, lambda d: d['samples'] == str(n))
-    assert final['stamps_future'] == '1' and final['voltages_published'] == str(n)
-    assert 'stamp in the far future' in final['last_refusal']
+    # ignored as another publisher's before its stamp is looked at (a far-future stamp
+    # from the kept publisher itself is refused by the supervisor: test_supervisor.py)
+    assert final['force_foreign'] == '1' and final['voltages_published'] == str(n)
     assert final['tripped'] == 'False'
+
+
+@pytest.mark.ros
+def test_plausible_samples_from_a_second_force_publisher_are_ignored_and_named(launcher,
+                                                                            ros_node):
+    """A second publisher on cantilever/force sends 20 samples stamped exactly at the
+    next sample times, each before the real one: the controller stepped on them (and
+    refused the real ones as repeated stamps), driving the plant on a false force. Now
+    they are ignored by publisher: every real sample answered with the voltages of the
+    run without them, the 20 counted and the publisher named on /diagnostics."""
+    from geometry_msgs.msg import WrenchStamped
+
+    from piezo_force_control.physics import CantileverPlant
+    n, first, count = 600, 300, 20
+    diag = DiagnosticsLog(ros_node)
+    foreign = ros_node.create_publisher(WrenchStamped, 'cantilever/force', 100)
+
+    def send_foreign(k):
+        def gate():
+            msg = WrenchStamped()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * T_NS, 10**9)
+            msg.wrench.force.x = 0.0
+            foreign.publish(msg)
+            return True
+        return gate
+    sensor = FakeLockstepSensor(ros_node, CantileverPlant.from_file(CANTILEVER), n, {},
+                                {k: send_foreign(k) for k in range(first, first + count)},
+                                wait=5.0)
+    node = launcher.start('controller', params_file=CONTROLLER, parameters={
+        'reference': 8e-3, 'diagnostics_rate': 20.0})
+    assert node.wait_for_output(READY, 60), node.output()
+    assert spin_rounds(ros_node, lambda: sensor.matched()
+                       and foreign.get_subscription_count() >= 1, 60), node.output()
+    sensor._publish()
+    assert spin_rounds(ros_node, sensor.poll, 120), (sensor.k, node.output()[-800:])
+    assert sensor.missing == []
+    expected = _expected(CantileverPlant.from_file(CANTILEVER), n, {}, 8e-3)
+    np.testing.assert_allclose(np.array(sensor.u), expected, rtol=1e-9, atol=1e-12)
+    final = diag.wait(LOOP, lambda d: d['samples'] == str(n))
+    assert final['force_foreign'] == str(count), final
+    assert 'pid' in final['force_foreign_publishers'], final
+    assert final['stamps_backwards'] == '0' and final['tripped'] == 'False', final
 
 
 class WallPlant:

@@ -116,11 +116,13 @@ def test_a_limit_lowered_below_the_held_force_aborts_the_grasp_it_knows(ros_env,
     (the grasp's limit must follow the controller's); both in one batch (with a set-point
     below them) are accepted and
     the grasp aborts on the next sample: grasp/phase 'aborted: ...' with the reason (it
-    stayed 'hold'), the result 'aborted' (it was 'released'), and a grasp below the new
-    limits is reached afterwards. (The envelope's own trip, latched until ~/enable true,
-    and the grasp it aborts are test_supervisor_gripper.py's, in-process.)"""
+    stayed 'hold'), the result 'aborted' (it was 'released'); the envelope trips on the
+    same held sample, so the next grasp is refused naming ~/enable true (it was accepted
+    and 'reached' 0.40 mN), and after ~/enable true a grasp below the new limits is
+    reached."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParametersAtomically
+    from std_srvs.srv import SetBool
     from test_ros_commanded import COMMANDED, _Client, graph_in_background
 
     from piezo_force_control.bringup.setup import GripperSetup
@@ -150,6 +152,13 @@ def test_a_limit_lowered_below_the_held_force_aborts_the_grasp_it_knows(ros_env,
         assert 'max_force' in aborted['reason'], aborted
         assert gripper.spin_until(lambda: gripper.phases[-1].startswith('aborted: '))
         assert not any(r['outcome'] == 'released' for r in gripper.results)
+        # the held force was beyond the controller's new max_force too: the envelope
+        # tripped on the same sample (latched), so the next grasp waits for ~/enable
+        again = gripper.trigger(gripper.grasp)
+        assert not again.success and '~/enable true' in again.message, again.message
+        enable = ros_node.create_client(SetBool, '/controller/enable')
+        cleared = gripper.call(enable, SetBool.Request(data=True))
+        assert cleared.success, cleared.message
         reply = gripper.trigger(gripper.grasp)
         assert reply.success and 'grasp 2 started' in reply.message, reply.message
         assert 'max_force 0.004 N' in reply.message, reply.message

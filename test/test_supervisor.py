@@ -274,3 +274,21 @@ def test_a_voltage_limit_lowered_below_the_hold_does_not_trip_the_rail_rule():
     broken = SensorSupervisor(TIMEOUT, ctrl=ctrl, params={PREFIX + 'stuck_repeats': 0})
     _closed_loop(broken, ctrl, 6000, on_sample=lambda k: 0.0 if k >= 3000 else None)
     assert broken.trip is not None and broken.rail_trips == 1
+
+
+def test_a_held_sample_beyond_the_envelope_trips_latched():
+    """The grasp's idle, approach and release phases hold the safe voltage without
+    stepping the controller: the envelope judges those samples too (a force beyond
+    max_force trips, latched; NaN, or a force within it, does not)."""
+    ctrl = _pi(max_force=4e-3)
+    ctrl.arm_trip()
+    assert drive(ctrl, STEP, 3e-3, 3e-3, hold=True) == ctrl.safe_voltage
+    assert drive(ctrl, HOLD, math.nan, 3e-3, hold=True) == ctrl.safe_voltage
+    assert ctrl.trip is None
+    assert drive(ctrl, STEP, 8e-3, 3e-3, hold=True) == ctrl.safe_voltage
+    assert ctrl.trip is not None and 'max_force' in ctrl.trip['reason']
+    assert drive(ctrl, STEP, 1e-3, 3e-3) == ctrl.safe_voltage      # latched
+    assert ctrl.clear_trip() and ctrl.trip is None
+    unarmed = _pi(max_force=4e-3)
+    drive(unarmed, STEP, 8e-3, 3e-3, hold=True)
+    assert unarmed.trip is None

@@ -233,7 +233,27 @@ class ParameterTransaction:
     def _grasp_then_commit(self, params: dict, design, ctrl_changes: dict,
                            grasp_changes: dict, outcome: RetuneOutcome) -> None:
         """The grasp's commands (the sequencer may still refuse: nothing else changed
-        yet), then the controller's commit, which cannot fail."""
+        yet), then the controller's commit, which cannot fail.
+
+        A batch that lowers the controller's ``max_force`` (limits only) commits first:
+        the envelope then judges the very next sample by the new limit, whatever the
+        grasp commands do after (a held force beyond it trips, latched, and the grasp
+        aborts on it), instead of racing the force the grasp's own abort lets fall. A
+        refused grasp command then puts the old limits back."""
+        ctrl = self.controller
+        lowering = (design is None and grasp_changes and 'max_force' in ctrl_changes
+                    and float(params['max_force']) < ctrl.max_force)
+        if lowering:
+            old_params, old_limits, old_design = dict(self.ctrl_params), ctrl.limits, \
+                self.design
+            self._commit(params, None, outcome)
+            try:
+                self._command_grasp(grasp_changes, outcome)
+            except InputError:
+                ctrl.set_limits(**old_limits)
+                self.ctrl_params, self.design = old_params, old_design
+                raise
+            return
         if grasp_changes:
             self._command_grasp(grasp_changes, outcome)
         if ctrl_changes:

@@ -478,6 +478,15 @@ class ForceController:
             self._trip_level = self.max_force if self.trip_armed else math.inf
         return True
 
+    def check_envelope(self, force_measured: float) -> bool:
+        """Judge a sample that is not stepped (the safe voltage held: the grasp's idle,
+        approach and release phases) by the armed envelope too: a finite force beyond
+        ``max_force`` trips, latched, as in :meth:`step`. True if tripped (now or
+        before)."""
+        if self.trip is None and abs(force_measured) > self._trip_level:
+            self._tripped_step(force_measured)
+        return self.trip is not None
+
     def _tripped_step(self, force_measured: float) -> float:
         """A sample beyond the envelope (or after the trip): the safe voltage."""
         if self.trip is None:

@@ -144,8 +144,14 @@ def drive(ctrl, decision: int, force: float, reference: float, hold: bool = Fals
 
     ``hold`` (the grasp's idle/approach phases) and :data:`SAFE` apply the safe voltage;
     :data:`STEP` and :data:`HOLD` step the controller (which holds its last voltage for a
-    non-finite force)."""
+    non-finite force). A held sample is still judged by the safety envelope
+    (:meth:`ForceController.check_envelope`): a force beyond ``max_force`` trips, latched,
+    whatever the grasp's phase (the grasp's own abort at ``grasp.max_force`` puts it in
+    the safe state on the same sample; the trip keeps the next grasp from starting until
+    it is cleared)."""
     if hold or decision == SAFE:
+        if force == force:
+            ctrl.check_envelope(force)
         return ctrl.hold()
     return ctrl.step(force, reference)
 

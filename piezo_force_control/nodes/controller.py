@@ -517,6 +517,8 @@ class ControllerNode(ManagedNode):
             'clock_subscriptions': loop.clock_watch.subscriptions,
             'invalid_samples': loop.nan_samples, 'sensor_timeouts': loop.sensor_timeouts,
             'sensor_resumes': loop.resumes,
+            'force_foreign': loop.force_source.ignored,
+            'force_foreign_publishers': loop.force_source.describe_foreign(),
             'voltage_V': ctrl.voltage, 'unsaturated_voltage_V': ctrl.unsaturated_voltage,
             'saturated': ctrl.saturated, 'saturated_samples': loop.saturated_samples,
             'reference_N': ctrl.reference, 'reference_requested_N': loop.reference,
@@ -567,6 +569,9 @@ class ControllerNode(ManagedNode):
         if loop.sup.last_refusal:
             warn.append(f'{sum(loop.sup.refused.values())} {loop.sup.last_refusal}')
         warn.extend(f'force sensor: {note}' for note in loop.sup.notes)
+        if loop.force_source.ignored:
+            warn.append(f'{loop.force_source.ignored} force samples from another publisher '
+                        f'ignored ({loop.force_source.describe_foreign()})')
         if ctrl.saturated:
             warn.append(f'voltage saturated at {ctrl.voltage:g} V')
         if ctrl.reference_clamped:

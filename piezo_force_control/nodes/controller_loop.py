@@ -55,7 +55,10 @@ from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, String
 
+from .. import contract
 from ..control.supervisor import SAFE, SENSOR_STATES, SensorSupervisor, drive
+from ._attributed import AttributedSubscription, attribution_available
+from ._drivers import DriverFilter
 from ._wire import (DATA_QOS, OUTPUT_QOS, PHASE_QOS, CdrTemplate, clock_from_cdr,
                     float64_from_cdr, force_from_cdr)
 from ._running import make_executor
@@ -303,8 +306,19 @@ class ControlLoop(Node):
         self.voltage_sub = None
         self.reference_sub = None
         on_force = self._make_reference_io()
-        self.force_sub = self.create_subscription(WrenchStamped, self.topics['force'],
-                                                  on_force, DATA_QOS, raw=True)
+        # one force sensor: samples attributed to their publisher (GID); the first
+        # publisher is kept, any other is ignored, counted and named (a second publisher
+        # on cantilever/force, with plausible stamps, would otherwise be stepped on)
+        self.force_source = DriverFilter(self, ['*'], contract.FORCE, 'the controller',
+                                         'force samples', single=True)
+        self.force_source.topic = self.topics['force']
+        self._on_force_taken = on_force
+        if not attribution_available():
+            self.force_sub = AttributedSubscription(self, WrenchStamped, self.topics['force'],
+                                                    DATA_QOS, self._on_force_from)
+        else:
+            self.force_sub = self.create_subscription(WrenchStamped, self.topics['force'],
+                                                      on_force, DATA_QOS, raw=True)
         self.matching = _Matching(matcher)
         if matcher is not None:
             self.matching.subscribe(self)
@@ -403,6 +417,25 @@ class ControlLoop(Node):
                 self._executor.spin_until_future_complete(self._stop, timeout_sec=1.0)
         except ExternalShutdownException:
             pass
+
+    def _on_force_from(self, data: bytes, gid: bytes, sent_ns: int) -> None:
+        """A force sample with its publisher's GID: the kept publisher's is taken (the
+        first that sent), any other publisher's is ignored and counted."""
+        source = self.force_source
+        if source.holds(gid):
+            self._on_force_taken(data)
+        elif not source.kept:
+            source.keep(gid)
+            self._on_force_taken(data)
+        else:
+            source.ignore(gid)
+
+    def destroy_node(self):
+        """Destroy the node, its attributed subscription first (rclpy's ``destroy_node``
+        leaves waitables, whose subscription would keep the node alive)."""
+        if isinstance(self.force_sub, AttributedSubscription):
+            self.force_sub.destroy()
+        return super().destroy_node()
 
     def stop(self, timeout: float = 5.0) -> None:
         """End the loop thread (bounded) and its executor."""

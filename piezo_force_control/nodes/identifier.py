@@ -67,6 +67,8 @@ from ._params import declare_params
 from ..errors import one_line
 
 __all__ = ['IdentifierNode', 'NODE_SPECS', 'EXPERIMENT_SPECS', 'RunError', 'main']
+#: s, longest wait for the cantilever's force and deflection before the hand-over
+INPUT_WAIT = 2.0
 
 #: what the model.* names of the controller are made of
 MODEL_NAMES = ('alpha_o', 'alpha_e', 'sp', 'a', 'b')
@@ -232,6 +234,7 @@ class IdentifierNode(Node):
             period = self._sample_period()
             _, u, load = self.experiment.signals(1.0 / period)
             self._reset_recording(u, load)
+            self._await_inputs()
             disabled = self._hand_over()
             self._check_publishers(disabled)
             self.voltage_pub = self.create_publisher(Float64, contract.VOLTAGE.name,
@@ -263,6 +266,27 @@ class IdentifierNode(Node):
                 raise RunError(f'{self.cantilever_fqn}: sample_rate: not a rate: {rate!r}; '
                                f'set sample_rate')
         return 1.0 / float(rate)
+
+    def _await_inputs(self) -> None:
+        """Before the hand-over: the force and deflection publishers matched, and, when
+        the cantilever is stepping, one deflection sample heard, so that the sample the
+        cantilever waits on once the controller falls silent reaches this node (a
+        subscription matched late missed it: the plant then stepped on after its
+        lockstep time-out, answered late)."""
+        # bounded and never an error here: without a cantilever the hand-over and _arm
+        # say what is missing
+        wait = min(self.params['handover_timeout'], INPUT_WAIT)
+        deadline = time.monotonic() + wait
+        while min(self.force_sub.get_publisher_count(),
+                  self.deflection_sub.get_publisher_count()) < 1:
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.01)
+        # a stepping cantilever publishes within a few lockstep periods; one that has not
+        # started yet publishes its first sample only once it is driven (see _arm)
+        heard = time.monotonic() + wait
+        while self._last_rx is None and time.monotonic() < heard:
+            time.sleep(0.005)
 
     def _hand_over(self) -> bool:
         """Disable the controller; True if there is one (and it accepted)."""

@@ -397,3 +397,47 @@ def test_a_limit_changed_during_a_redesign_is_in_force_at_once_and_kept(fixed):
     for _ in range(20):
         assert ctrl.step(0.0, 0.019) <= 20.0
     assert ctrl.swaps == 1 and ctrl.matrices[3] == tx.design.D
+
+
+def test_a_prepared_redesign_is_taken_by_its_apply_and_limits_go_on_meanwhile(fixed):
+    """prepare() designs ahead (once), changes nothing in force, and the apply of the same
+    batch takes that design (no second design), also after a limit changed meanwhile; a
+    prepared refusal refuses the apply with the designer's reason, nothing changed."""
+    from piezo_force_control.control.designer import design_in_process
+    from piezo_force_control.errors import InputError, SynthesisError
+
+    class CountingDesigner:
+        calls = 0
+        fail = False
+
+        def design(self, params, where='', timeout=None):
+            self.calls += 1
+            if self.fail:
+                raise SynthesisError('no stabilizing controller (test)')
+            return design_in_process(params, where)
+    designer = CountingDesigner()
+    ctrl = fixed.controller()
+    tx = ParameterTransaction(fixed, ctrl, designer=designer)
+    assert not tx.needs_design({'voltage_max': 20.0}) and tx.needs_design({'design': 'pi'})
+    tx.prepare({'voltage_max': 20.0})                 # a limit: nothing to prepare
+    assert designer.calls == 0
+    tx.prepare({'design': 'pi'})
+    assert designer.calls == 1 and tx.design.kind == 'hinf' and not ctrl.swap_pending
+    tx.apply({'voltage_max': 20.0})                   # meanwhile: at once
+    assert ctrl.voltage_max == 20.0
+    outcome = tx.apply({'design': 'pi'})
+    assert designer.calls == 1 and outcome.how == 're-designed'
+    assert tx.design.kind == 'pi' and tx.design.params['voltage_max'] == 20.0
+    assert ctrl.swap_pending and ctrl.voltage_max == 20.0
+    # a refusal prepared: the apply refuses with it, without designing again
+    designer.fail = True
+    tx.prepare({'design': 'paper'})
+    assert designer.calls == 2
+    designer.fail = False
+    with pytest.raises(InputError, match='design: no stabilizing controller'):
+        tx.apply({'design': 'paper'})
+    assert designer.calls == 2 and tx.design.kind == 'pi'
+    # a prepared design of other parameters is not taken: designed anew
+    tx.prepare({'design': 'paper'})
+    tx.apply({'design': 'hinf'})
+    assert designer.calls == 4 and tx.design.kind == 'hinf'

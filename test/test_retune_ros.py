@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import glob
 import os
+import time
 
 import pytest
 
@@ -177,3 +178,94 @@ def test_retunes_while_inactive_are_in_force_and_survive_a_redesign(ros_env):
     finally:
         node.destroy_node()
         context.try_shutdown()
+
+
+@pytest.mark.parametrize('scheme', ['loop-thread', 'one-executor'])
+def test_a_limit_is_answered_and_in_force_while_a_redesign_runs(ros_env, ros_node, tmp_path,
+                                                                 monkeypatch, scheme):
+    """Holding a grasp at ~33 V, a re-design (``design: paper``) is requested and held
+    running (the controller's design gate, a test hook: the design returns once a file
+    exists); ``voltage_max`` 10 V sent meanwhile is answered (accepted) while the design
+    still runs, and every recorded voltage from then on is within it (the bag, read by
+    mcap); the re-design answers only once its design is done, and its swap keeps the
+    10 V. Both with the fast path in its own thread and on the node's
+    one executor."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    from piezo_force_control.bringup.setup import GripperSetup
+    from piezo_force_control.nodes.controller import DESIGN_GATE_ENV, SCHEME_ENV
+    gate = tmp_path / 'design-gate'
+    monkeypatch.setenv(DESIGN_GATE_ENV, str(gate))
+    monkeypatch.setenv(SCHEME_ENV, scheme)
+    # held at the new 10 V rail below the set-point's ~33 V: the rail supervision off
+    setup = GripperSetup.default(overrides={'controller': {
+        **COMMANDED, 'diagnostics_rate': 20.0, 'supervisor.rail_time': 0.0}},
+        bag=str(tmp_path / 'bag'))
+    samples_seen: list[tuple[str, int]] = []     # (voltage_max_V, samples) per message
+
+    def request(name, value):
+        if isinstance(value, str):
+            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+        else:
+            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        return g.params.call_async(SetParameters.Request(
+            parameters=[ParameterMsg(name=name, value=pv)]))
+
+    try:
+        with graph_in_background(setup, ros_env, tmp_path / 'logs') as (procs, out):
+            g = _Gripper(ros_node)
+
+            def record(msg):
+                for status in msg.status:
+                    if status.name.endswith(': force loop'):
+                        values = {kv.key: kv.value for kv in status.values}
+                        samples_seen.append((values['voltage_max_V'],
+                                             int(values['samples'])))
+            ros_node.create_subscription(DiagnosticArray, '/diagnostics', record, 50)
+            assert g.params.wait_for_service(timeout_sec=WAIT)
+            g.started()
+            reached = g.result(1, 'reached')
+            assert reached['setpoint_n'] == 8e-3, reached          # ~33 V held
+            # the re-design, held running by the gate
+            redesign = request('design', 'paper')
+            g.diag('design', 'retuning', 'design')
+            before = len(samples_seen)
+            assert g.spin_until(lambda: len(samples_seen) > before)
+            held_until = samples_seen[-1][1]          # a sample before voltage_max changes
+            sent = time.monotonic()
+            limit = request('voltage_max', 10.0)
+            assert g.spin_until(limit.done), 'voltage_max not answered during the design'
+            print(f'voltage_max answered in {time.monotonic() - sent:.3f} s, design running')
+            assert limit.result().results[0].successful, limit.result().results[0].reason
+            assert not redesign.done(), 'the re-design answered before its design ended'
+            assert g.diagnostics['design']['retuning'] == 'design'
+            # two diagnostics messages in force after the answer: the second's sample count
+            # is after the limit's commit
+            answered = len(samples_seen)
+            assert g.spin_until(lambda: sum(v == '10.0' for v, _ in samples_seen[answered:])
+                                >= 2)
+            in_force_from = [s for v, s in samples_seen[answered:] if v == '10.0'][1]
+            gate.touch()                                  # the design ends
+            assert g.spin_until(redesign.done)
+            assert redesign.result().results[0].successful, redesign.result().results[0]
+            g.diag('design', 'design', 'paper')
+            assert g.value('voltage_max') == 10.0
+            g.diag('force loop', 'voltage_max_V', '10.0')
+            assert int(g.diagnostics['force loop']['swaps']) >= 1
+            after_swap = len(samples_seen)
+            assert g.spin_until(lambda: len(samples_seen) > after_swap + 1)
+            end = samples_seen[-1][1]
+    finally:
+        gate.touch()
+    result = out['result']
+    assert result.ok, result.error
+    commands = [tuple(c) for r in g.results for c in r['commands']]
+    grasp_k = next(k for k, name, _ in commands if name == 'grasp')
+    volts = _bag_series(setup.bag)['voltage']
+    assert len(volts) > end
+    assert max(volts[grasp_k:held_until]) > 20.0          # it held above the new limit
+    assert max(volts[in_force_from:end]) <= 10.0          # in force, through the swap
+

@@ -168,3 +168,66 @@ def test_declare_params_in_process(ros_env):
         typo.destroy_node()
     finally:
         context.try_shutdown()
+
+
+def test_parameter_server_serves_while_a_preparation_runs(ros_env):
+    """ParameterServer: a set request whose preparation blocks (a worker thread) does not
+    hold up another set request or a get; it is served once the preparation is done, in
+    the node's one set_parameters_atomically; the wrapped set services are rclpy's
+    (a ParameterService that made none fails loudly)."""
+    import threading
+
+    import rclpy
+    from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from piezo_force_control.nodes._params import ParameterServer, _wrap_set_services
+    from piezo_force_control.nodes._running import make_executor, spin_until
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']))
+    node = Node('served', context=context, start_parameter_services=False)
+    node.declare_parameter('slow', 0.0)
+    node.declare_parameter('fast', 0.0)
+    go, started = threading.Event(), threading.Event()
+
+    def preparation(params):
+        if any(p.name == 'slow' for p in params):
+            return lambda: (started.set(), go.wait(60))
+        return None
+    server = ParameterServer(node, preparation)
+    server.start()
+    client = Node('client', context=context)
+    executor = make_executor('single', context=context)
+    executor.add_node(client)
+    try:
+        setter = client.create_client(SetParameters, '/served/set_parameters')
+        atomic = client.create_client(SetParametersAtomically,
+                                      '/served/set_parameters_atomically')
+        getter = client.create_client(GetParameters, '/served/get_parameters')
+        for c in (setter, atomic, getter):
+            assert c.wait_for_service(timeout_sec=30), c.srv_name
+        slow = atomic.call_async(SetParametersAtomically.Request(
+            parameters=[Parameter('slow', value=1.0).to_parameter_msg()]))
+        assert started.wait(30)
+        fast = setter.call_async(SetParameters.Request(
+            parameters=[Parameter('fast', value=2.0).to_parameter_msg()]))
+        assert spin_until(executor, fast.done, 30)
+        assert fast.result().results[0].successful and node.get_parameter('fast').value == 2.0
+        got = getter.call_async(GetParameters.Request(names=['slow']))
+        assert spin_until(executor, got.done, 30)
+        assert got.result().values[0].double_value == 0.0 and not slow.done()
+        go.set()
+        assert spin_until(executor, slow.done, 30)
+        assert slow.result().result.successful and node.get_parameter('slow').value == 1.0
+    finally:
+        go.set()
+        executor.remove_node(client)
+        executor.shutdown()
+        client.destroy_node()
+        server.stop()
+        node.destroy_node()
+        context.try_shutdown()
+    with pytest.raises(RuntimeError, match='set_parameters'):
+        _wrap_set_services([], None, None, SetParameters, SetParametersAtomically)

@@ -23,7 +23,10 @@ and applies a batch of changes in three steps:
 Batches may come from several threads: a limit change checks and commits under a short
 lock and is in force at once, also while another batch re-designs (the re-design runs
 outside that lock; its commit merges into the parameters in force then, so the limit
-changed meanwhile stays).
+changed meanwhile stays). A caller that must not block while a design runs (the node's
+parameter service) calls :meth:`ParameterTransaction.prepare` first, in a thread of its
+own: it designs the batch (or keeps the designer's refusal), and the :meth:`apply` of the
+same batch that follows takes that design instead of designing again.
 
 The ``controller`` node calls it from its parameter callback (the designer is a worker
 process there); the in-process tests call it between two samples of
@@ -141,6 +144,8 @@ class ParameterTransaction:
         self.last = ''                   # 'accepted (...)' or 'refused: ...'
         self.last_s = 0.0                # s, the last batch took
         self.retuning = ''               # names being re-designed ('' when none)
+        #: (key, design or InputError) of the last :meth:`prepare`, taken by :meth:`apply`
+        self._prepared: tuple[tuple, Any] | None = None
 
     # --- the batch --------------------------------------------------------------------
     def split(self, changes: Mapping[str, Any]) -> tuple[dict, dict, dict]:
@@ -187,6 +192,38 @@ class ParameterTransaction:
             what += f', gamma {d.summary["gamma"]:.4f}, {d.loop_rate:g} Hz'
         self.last = f'accepted ({names}): {what}, in {seconds:.3f} s'
         return outcome
+
+    def needs_design(self, ctrl_changes: Mapping[str, Any]) -> bool:
+        """Whether applying ``ctrl_changes`` re-designs (anything but a runtime limit
+        changes a value in force)."""
+        return any(name not in RUNTIME_LIMITS and value != self.ctrl_params.get(name)
+                   for name, value in ctrl_changes.items())
+
+    def prepare(self, ctrl_changes: Mapping[str, Any],
+                grasp_changes: Mapping[str, Any] | None = None) -> None:
+        """Design the batch ``ctrl_changes`` ahead of its :meth:`apply`, which then takes
+        this design (or this refusal of the designer) instead of designing itself.
+
+        Blocks for the design (under the design lock, not the short one: limit changes
+        go on meanwhile); changes nothing in force. A batch that needs no design, or that
+        fails its checks (:meth:`apply` refuses it then), prepares nothing.
+        """
+        ctrl_changes = {k: v for k, v in ctrl_changes.items()
+                        if v != self.ctrl_params.get(k)}
+        if not self.needs_design(ctrl_changes):
+            return
+        with self.design_lock:
+            try:
+                with self.lock:
+                    params = self._checked(ctrl_changes, dict(grasp_changes or {}))
+            except InputError:
+                return
+            key = _design_key(params)
+            try:
+                outcome: Any = self._redesign(params, ctrl_changes, use_prepared=False)
+            except InputError as exc:
+                outcome = exc
+            self._prepared = (key, outcome)
 
     def check(self) -> None:
         """The parameters in force hold together (``grasp.max_force`` <= ``max_force``:
@@ -258,8 +295,13 @@ class ParameterTransaction:
                          f'(lower {name} first, or both in one batch), got '
                          f'{ctrl_changes["max_force"]!r}')
 
-    def _redesign(self, params: dict, ctrl_changes: dict):
+    def _redesign(self, params: dict, ctrl_changes: dict, use_prepared: bool = True):
         names = ', '.join(sorted(ctrl_changes))
+        prepared, self._prepared = (self._prepared, None) if use_prepared else (None, None)
+        if prepared is not None and prepared[0] == _design_key(params):
+            if isinstance(prepared[1], InputError):
+                raise prepared[1]
+            return prepared[1]
         self.retuning = names
         try:
             try:
@@ -326,3 +368,9 @@ class ParameterTransaction:
                     f're-design ({", ".join(sorted(outcome.ctrl_changes))}): the fixed '
                     'design runs until the node restarts')
         self.ctrl_params = dict(params)
+
+
+def _design_key(params: Mapping[str, Any]) -> tuple:
+    """What a design depends on: every controller parameter but the runtime limits."""
+    return tuple(sorted((name, tuple(value) if isinstance(value, list) else value)
+                        for name, value in params.items() if name not in RUNTIME_LIMITS))

@@ -9,11 +9,15 @@
 - :class:`AdapterParams`, :func:`check_clock_mode`: what the lockstep node adapters
   (cantilever, finger) share: their own and their core object's parameters with
   all-or-nothing runtime changes, and the clock mode.
+- :class:`ParameterServer`: a node's parameter services served from a helper node in a
+  thread of their own, a change that needs long work (the controller's re-design) done
+  in a worker thread first, so that the other requests are answered meanwhile.
 - :class:`RemoteParameters`: get and set another node's parameters through its services
   (the identifier's push to the controller; tests and benchmarks).
 """
 from __future__ import annotations
 
+import threading
 import traceback
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -27,7 +31,8 @@ from ..params import ParamSpec
 from ._running import spin_until
 
 __all__ = ['descriptor_for', 'declare_params', 'add_param_validator', 'undeclared_overrides',
-           'CLOCK_MODES', 'check_clock_mode', 'AdapterParams', 'RemoteParameters']
+           'coerced_changes', 'CLOCK_MODES', 'check_clock_mode', 'AdapterParams',
+           'ParameterServer', 'RemoteParameters']
 
 
 _TYPES = {
@@ -196,18 +201,8 @@ def add_param_validator(node: Node, specs: Sequence[ParamSpec],
         return params
 
     def on_set(params: list[Parameter]) -> SetParametersResult:
-        changes: dict[str, Any] = {}
         try:
-            for param in params:
-                spec = by_name.get(param.name)
-                if spec is None:
-                    continue
-                if param.type_ == Parameter.Type.NOT_SET:
-                    raise InputError(f'{where}: {param.name}: cannot be undeclared')
-                value = param.value
-                if hasattr(value, 'tolist'):
-                    value = value.tolist()
-                changes[param.name] = spec.coerce(value, where)
+            changes = coerced_changes(by_name, params, where)
             if changes:
                 apply(changes)
         except InputError as exc:
@@ -222,6 +217,24 @@ def add_param_validator(node: Node, specs: Sequence[ParamSpec],
     node.add_pre_set_parameters_callback(before_set)
     node.add_on_set_parameters_callback(on_set)
     return on_set
+
+
+def coerced_changes(by_name: Mapping[str, ParamSpec], params: Iterable[Parameter],
+                    where: str) -> dict[str, Any]:
+    """``{name: coerced value}`` of the ``params`` that ``by_name`` (specs by name) holds,
+    or InputError (one line) for the first bad one (an undeclare among them)."""
+    changes: dict[str, Any] = {}
+    for param in params:
+        spec = by_name.get(param.name)
+        if spec is None:
+            continue
+        if param.type_ == Parameter.Type.NOT_SET:
+            raise InputError(f'{where}: {param.name}: cannot be undeclared')
+        value = param.value
+        if hasattr(value, 'tolist'):
+            value = value.tolist()
+        changes[param.name] = spec.coerce(value, where)
+    return changes
 
 
 #: the clock modes of the lockstep nodes (see the cantilever's module docstring)
@@ -289,6 +302,178 @@ class AdapterParams:
             applied(old, node_changes)
         self.owner.get_logger().info('parameters changed: ' + ', '.join(
             f'{k}={v!r}' for k, v in changes.items()))
+
+
+#: ``preparation(parameters) -> work or None``: called (quickly) in the server's thread
+#: for each set request; ``work()`` (blocking, e.g. a re-design) then runs in a worker
+#: thread before the request is served, or None: served at once
+Preparation = Callable[[list[Parameter]], 'Callable[[], None] | None']
+
+
+class ParameterServer:
+    """The six parameter services of ``node`` (as rclpy's own, through
+    :class:`rclpy.parameter_service.ParameterService`), served from a helper node
+    ``_<name>_params`` in its own thread and SingleThreadedExecutor.
+
+    Create ``node`` with ``start_parameter_services=False``. The set services
+    (``set_parameters``, ``set_parameters_atomically``) first ask ``preparation``
+    whether the request needs long work; if so, that work runs in a worker thread while
+    the server answers the other requests, then the request is served (rclpy's
+    callback: ``node.set_parameters_atomically``, which then finds the work done). The
+    prepared requests are served one at a time, in the order they came; a request that
+    needs no work is served at once, also while another one is prepared.
+
+    Why a helper node: rclpy spins a node in one executor only, and the node's own
+    executor may be busy (an EventsExecutor; the fast path on it in some schemes).
+    Why SingleThreadedExecutor: its service callbacks may be coroutines (the await on
+    the worker thread); the EventsExecutor of rclpy 7.1.6 sends a coroutine back as the
+    response (TypeError) and stops spinning.
+    """
+
+    def __init__(self, node: Node, preparation: Preparation | None = None):
+        from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter_service import ParameterService
+        self.node = node
+        self.preparation = preparation
+        self.host = Node(f'_{node.get_name()}_params', namespace=node.get_namespace(),
+                         context=node.context, start_parameter_services=False,
+                         use_global_arguments=False, enable_rosout=False)
+        self._view = _ServiceView(node, self.host)     # ParameterService keeps a weakref
+        self._service = ParameterService(self._view)
+        wrapped = _wrap_set_services(self.host.services, self._set_each, self._set_atomically,
+                                     SetParameters, SetParametersAtomically)
+        self._set_request = SetParameters.Request
+        self._set_response = SetParameters.Response
+        self._original = wrapped
+        self._turn: Future | None = None   # the prepared request served last (or being)
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(self.host)
+        self._stop = Future()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Serve from now on (a daemon thread)."""
+        self._thread = threading.Thread(target=self._spin, name=self.host.get_name(),
+                                        daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        try:
+            while not self._stop.done() and self.node.context.ok():
+                self.executor.spin_until_future_complete(self._stop, timeout_sec=1.0)
+        except ExternalShutdownException:
+            pass
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """End the thread (bounded), the executor and the helper node."""
+        if not self._stop.done():
+            self._stop.set_result(True)
+        self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        self._thread = None
+        for step in (lambda: self.executor.remove_node(self.host), self.executor.shutdown,
+                     self.host.destroy_node):
+            try:
+                step()
+            except Exception:  # noqa: BLE001 - already closed
+                pass
+
+    def _wake(self) -> None:
+        try:
+            self.executor.wake()
+        except Exception:  # noqa: BLE001 - already shut down
+            pass
+
+    async def _set_atomically(self, request, response):
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        set_atomically = self._original[1]
+        return await self._serve(params, lambda: set_atomically(request, response))
+
+    async def _set_each(self, request, response):
+        """``set_parameters``: each parameter its own batch, in the order given."""
+        set_each = self._original[0]
+        for msg in request.parameters:
+            single = self._set_request(parameters=[msg])
+            part = await self._serve([Parameter.from_parameter_msg(msg)],
+                                     lambda: set_each(single, self._set_response()))
+            response.results.extend(part.results)
+        return response
+
+    async def _serve(self, params: list[Parameter], serve: Callable[[], Any]) -> Any:
+        try:
+            work = self.preparation(params) if self.preparation is not None else None
+        except Exception:  # noqa: BLE001 - then served unprepared: the node's check says
+            self.node.get_logger().error('parameter preparation failed:\n'
+                                         + traceback.format_exc())
+            work = None
+        if work is None:
+            return serve()
+        previous, mine = self._turn, Future()
+        self._turn = mine
+        try:
+            if previous is not None:
+                await previous
+            done = Future()
+            threading.Thread(target=self._work, args=(work, done), daemon=True,
+                             name=f'{self.host.get_name()}-work').start()
+            await done
+            return serve()
+        finally:
+            mine.set_result(None)
+            self._wake()
+
+    def _work(self, work: Callable[[], None], done: Future) -> None:
+        try:
+            work()
+        except Exception:  # noqa: BLE001 - the request is served anyway (and says why)
+            self.node.get_logger().error('parameter preparation failed:\n'
+                                         + traceback.format_exc())
+        finally:
+            done.set_result(None)
+            self._wake()
+
+
+class _ServiceView:
+    """The node rclpy's ParameterService sees: ``owner``'s name and parameters, its
+    services created on ``host``."""
+
+    def __init__(self, owner: Node, host: Node):
+        self._owner = owner
+        self._host = host
+
+    def get_name(self) -> str:
+        return self._owner.get_name()
+
+    def create_service(self, *args, **kwargs):
+        # reentrant: a set request awaiting its preparation must not hold up the others
+        # (the default group is mutually exclusive until that callback's task ends)
+        from rclpy.callback_groups import ReentrantCallbackGroup
+        kwargs.setdefault('callback_group', ReentrantCallbackGroup())
+        return self._host.create_service(*args, **kwargs)
+
+    def __getattr__(self, name: str):
+        return getattr(self._owner, name)
+
+
+def _wrap_set_services(services, set_each, set_atomically, set_type, atomic_type):
+    """Replace the callbacks of the two set services (by type) among ``services`` with
+    ``set_each`` and ``set_atomically``; returns rclpy's two (checked against rclpy 7.1.6:
+    ``Service.callback`` is the attribute the executors call). Raises RuntimeError if
+    either is not there, so that an rclpy that makes them otherwise fails loudly."""
+    found = {}
+    for service in services:
+        for kind, wrapper in ((set_type, set_each), (atomic_type, set_atomically)):
+            if service.srv_type is kind and callable(getattr(service, 'callback', None)):
+                found[kind] = service.callback
+                service.callback = wrapper
+    if len(found) != 2:
+        raise RuntimeError('ParameterServer: rclpy ParameterService made no set_parameters '
+                           f'/ set_parameters_atomically service with a callback (found '
+                           f'{sorted(k.__name__ for k in found)})')
+    return found[set_type], found[atomic_type]
 
 
 class RemoteParameters:

@@ -66,8 +66,20 @@ every state (idle, holding, tripped, inactive), never through a swap; anything e
 (weights, model, specs, loop rate, design, ...) is re-designed in a worker process (off
 the control path: the loop keeps answering in its own thread) and swapped in bumplessly,
 the swap carrying the matrices only
-(:class:`~piezo_force_control.control.retune.ParameterTransaction`). The parameter services share this node's executor thread: a
-change requested while a re-design runs is served when the design ends.
+(:class:`~piezo_force_control.control.retune.ParameterTransaction`).
+
+The parameter services (``~/set_parameters`` and the other five) are served from a helper
+node ``_<name>_params`` in a thread of its own
+(:class:`~piezo_force_control.nodes._params.ParameterServer`), not from this node's
+executor: a request that needs a re-design is designed in a worker thread first (the
+design itself in the designer's process) and answered once its design is done (accepted,
+or refused with the reason); a request meanwhile that changes no re-designed parameter
+(a limit, the node's own) is answered at once, in force from the next sample. Re-designs
+are answered one at a time, in the order they came; a refused one changes nothing, and
+the limits set during a design stay in force after its swap. This holds in every scheme
+(``one-executor`` and the composed graph too: the helper never joins the process's
+executor). A second executor for this node was not the way: rclpy spins a node in one
+executor only, and the EventsExecutor of rclpy 7.1.6 cannot await in a service callback.
 A change that fails (invalid value, synthesis error or time-out, unstable sampled loop)
 is refused with the reason (``SetParametersResult.successful = False``) and the running
 controller stays.
@@ -95,7 +107,7 @@ from ..control.object_matching import matcher_from_params
 from ..control.supervisor import PREFIX as SUPERVISOR_PREFIX
 from ..control.supervisor import SENSOR_TIMEOUT, supervisor_parameter_specs
 from ..params import ParamSpec, finite, non_negative, one_of, positive
-from ._params import add_param_validator, declare_params
+from ._params import ParameterServer, add_param_validator, coerced_changes, declare_params
 from ..errors import one_line
 from ._running import publish_final_diagnostics, run_node, run_nodes
 from ..control.designer import DesignResult, DesignWorker
@@ -104,16 +116,24 @@ from ..control.design_cache import cached_design
 from .controller_loop import START_GRACE, ControlLoop
 from ._lifecycle import ManagedNode
 
-__all__ = ['ControllerNode', 'NODE_SPECS', 'RUNTIME_LIMITS', 'SCHEME_ENV', 'SCHEMES', 'main']
+__all__ = ['ControllerNode', 'NODE_SPECS', 'RUNTIME_LIMITS', 'SCHEME_ENV', 'SCHEMES',
+           'DESIGN_GATE_ENV', 'main']
 
 CLOCK_MODES = ('lockstep', 'wall')
 #: Environment variable choosing how the fast path and re-designs share the process, for
 #: bench/bench_controller_node.py (the default is the design this node is built for):
 #: ``loop-thread``: fast path in its own thread + EventsExecutor, designs in a worker
 #: process; ``design-in-thread``: the same, but designs in this process (GIL contention);
-#: ``one-executor``: fast path and parameter services in one executor (a design stops it).
+#: ``one-executor``: fast path on this node's executor (no thread hand-over per sample; the
+#: parameter services and re-designs stay in their own threads, so a design stops nothing).
 SCHEME_ENV = 'PIEZO_FORCE_CONTROLLER_SCHEME'
 SCHEMES = ('loop-thread', 'design-in-thread', 'one-executor')
+#: Test hook: a file path; every re-design then returns only once that file exists (at
+#: most :data:`DESIGN_GATE_WAIT` s), so that a test holds a re-design running while it
+#: sends other changes. Unset (the default): no gate.
+DESIGN_GATE_ENV = 'PIEZO_FORCE_CONTROLLER_DESIGN_GATE'
+#: s, the longest a gated re-design waits for its file
+DESIGN_GATE_WAIT = 120.0
 
 
 def _scheme() -> str:
@@ -121,6 +141,31 @@ def _scheme() -> str:
     if scheme not in SCHEMES:
         raise InputError(f'{SCHEME_ENV}: must be one of {", ".join(SCHEMES)}, got {scheme!r}')
     return scheme
+
+
+class _GatedDesigner:
+    """The designer, each design returned only once the file ``path`` exists (at most
+    :data:`DESIGN_GATE_WAIT` s; the test hook :data:`DESIGN_GATE_ENV`)."""
+
+    def __init__(self, designer, path: str):
+        self.designer = designer
+        self.path = path
+
+    @property
+    def pid(self):
+        return self.designer.pid
+
+    def design(self, params, where: str = '', timeout: float | None = None):
+        import time
+        try:
+            return self.designer.design(params, where, timeout)
+        finally:
+            deadline = time.monotonic() + DESIGN_GATE_WAIT
+            while not os.path.exists(self.path) and time.monotonic() < deadline:
+                time.sleep(0.01)
+
+    def close(self) -> None:
+        self.designer.close()
 
 
 def _int_at_least(low: int):
@@ -188,7 +233,9 @@ class ControllerNode(ManagedNode):
     """The force controller (see the module docstring)."""
 
     def __init__(self, **kwargs):
-        super().__init__('controller', **kwargs)
+        # the parameter services: from self.params_server's thread (module docstring)
+        super().__init__('controller', start_parameter_services=False, **kwargs)
+        self._param_lock = threading.RLock()    # one set_parameters at a time
         sys.setswitchinterval(GIL_SWITCH_INTERVAL)
         where = self.get_name()
         self.ctrl_specs = controller_parameter_specs()
@@ -213,6 +260,11 @@ class ControllerNode(ManagedNode):
         self.scheme = _scheme()
         self.worker = (InProcessDesigner() if self.scheme == 'design-in-thread'
                        else DesignWorker())    # idle until the first retune
+        gate = os.environ.get(DESIGN_GATE_ENV, '').strip()
+        if gate:
+            self.worker = _GatedDesigner(self.worker, gate)
+            self.get_logger().warning(f'{DESIGN_GATE_ENV} set: every re-design waits for '
+                                      f'{gate} (a test hook)')
         #: the parameter transaction: the controller's and the grasp's parameters in force
         self.tx = ParameterTransaction(
             design, self.controller, designer=self.worker, sequencer=self.sequencer,
@@ -260,6 +312,8 @@ class ControllerNode(ManagedNode):
                                                lambda req, res: self._trigger('release', res),
                                                qos_profile=SERVICE_QOS)
         self._clock_shared = self.mode == 'lockstep' and self._share_clock_subscription()
+        self._by_name = {spec.name: spec for spec in self.specs}
+        self.params_server = ParameterServer(self, self._preparation)
         self.init_lifecycle()
         self.loop.active = self.lifecycle_active
         if self.scheme != 'one-executor':        # else run_nodes spins it with this node
@@ -267,6 +321,7 @@ class ControllerNode(ManagedNode):
         self._diag_thread = threading.Thread(target=self._diagnostics_loop,
                                              name='controller-diagnostics', daemon=True)
         self._diag_thread.start()
+        self.params_server.start()
         d = self.design
         self.get_logger().info(
             f'controller ready: {d.kind}, gamma {d.summary["gamma"]:.4f}, order '
@@ -316,13 +371,40 @@ class ControllerNode(ManagedNode):
         clock.set_ros_time_override(now)
 
     # --- parameters -------------------------------------------------------------------
+    def set_parameters(self, parameter_list):
+        """rclpy's, one call at a time (the parameter server's thread, ``~/enable``)."""
+        with self._param_lock:
+            return super().set_parameters(parameter_list)
+
+    def set_parameters_atomically(self, parameter_list):
+        """rclpy's, one call at a time (the parameter server's thread, ``~/enable``)."""
+        with self._param_lock:
+            return super().set_parameters_atomically(parameter_list)
+
+    def _preparation(self, params: list[Parameter]):
+        """For :class:`ParameterServer`: the re-design of a request that needs one (run
+        in a worker thread before the request is served), else None (served at once).
+        A request that fails its checks needs none: serving it refuses it."""
+        try:
+            changes = coerced_changes(self._by_name, params, self.get_name())
+        except InputError:
+            return None
+        ctrl, grasp, _ = self.tx.split({k: v for k, v in changes.items()
+                                        if k not in NODE_NAMES})
+        if not self.tx.needs_design(ctrl):
+            return None
+        self._diag_event.set()
+        return lambda: self.tx.prepare(ctrl, grasp)
+
     def _apply_changes(self, changes: dict) -> None:
         """Validate and apply one batch of parameter changes, all or nothing: the
         controller's and the grasp's through :class:`ParameterTransaction` (limits in
         force from the next sample, re-designs swapped in), then the node's own.
 
-        Runs in the parameter service's thread (the main executor); a re-design blocks
-        it, not the loop thread.
+        Runs in the parameter server's thread (:class:`ParameterServer`), which has
+        prepared a re-design first (:meth:`_preparation`), so that a re-design blocks
+        neither the loop nor the other parameter requests (or in ``~/enable``'s thread:
+        ``enabled``, never a re-design); one batch at a time (:meth:`set_parameters`).
         """
         where = self.get_name()
         node_changes = {k: v for k, v in changes.items()
@@ -674,6 +756,7 @@ class ControllerNode(ManagedNode):
 
     def destroy_node(self):
         self._stop_threads()
+        self.params_server.stop()
         self.worker.close()
         try:
             self.loop.destroy_node()

@@ -338,7 +338,10 @@ class ParameterServer:
         self.preparation = preparation
         self.host = Node(f'_{node.get_name()}_params', namespace=node.get_namespace(),
                          context=node.context, start_parameter_services=False,
-                         use_global_arguments=False, enable_rosout=False)
+                         use_global_arguments=False, enable_rosout=False,
+                         # nothing but the six services on the graph (discovery)
+                         parameter_overrides=[Parameter('start_type_description_service',
+                                                        value=False)])
         self._view = _ServiceView(node, self.host)     # ParameterService keeps a weakref
         self._service = ParameterService(self._view)
         wrapped = _wrap_set_services(self.host.services, self._set_each, self._set_atomically,

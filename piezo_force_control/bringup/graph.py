@@ -305,8 +305,8 @@ def _start_composed(run: _GraphRun, say: Callable[[str], None]) -> None:
     from ..nodes.controller import SCHEME_ENV
     composed_env = dict(run.child_env)
     # the controller's fast path on the process's one executor: no thread hand-over
-    # per sample (measured 7.5k vs 5.9k steps/s); a re-design then pauses the whole
-    # lockstep graph for its 0.3-1 s (sim time does not move)
+    # per sample (measured 7.5k vs 5.9k steps/s); its parameter services (and a
+    # re-design) run on their own helper node and thread, so the lockstep goes on
     if SCHEME_ENV not in os.environ:
         composed_env[SCHEME_ENV] = 'one-executor'
     run.processes['composed'] = run.launcher.start_command(

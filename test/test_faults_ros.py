@@ -4,13 +4,14 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import select
 import signal
 import subprocess
 import sys
 import time
 
 import pytest
+
+from ros_probes import read_until
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -32,18 +33,6 @@ def _children(pid: int) -> list[int]:
         out += kids
         todo += kids
     return out
-
-
-def _read_until(stream, text: str, timeout: float) -> str:
-    seen, deadline = '', time.monotonic() + timeout
-    while text not in seen and time.monotonic() < deadline:
-        ready, _, _ = select.select([stream], [], [], 0.5)
-        if ready:
-            chunk = os.read(stream.fileno(), 65536).decode(errors='replace')
-            if not chunk:
-                break
-            seen += chunk
-    return seen
 
 
 @pytest.mark.ros
@@ -98,7 +87,7 @@ def test_a_sigkilled_bringup_leaves_no_process_and_no_shm_file(tmp_path):
                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 start_new_session=True, cwd=str(tmp_path))
         try:
-            seen = _read_until(proc.stderr, 'all connections matched', 120)
+            seen = read_until(proc.stderr, 'all connections matched', 120)
             assert 'all connections matched' in seen, seen
             nodes = _children(proc.pid)
             # what the bringup process and its nodes own (lock): theirs to leave or remove;

@@ -283,33 +283,24 @@ def test_wall_clock_sensor_timeout_and_hand_over(launcher, ros_node):
     assert result.returncode == 0, node.output()
 
 
-@pytest.mark.ros
-def test_one_far_future_sample_from_a_foreign_node_does_not_stop_the_lockstep(launcher,
-                                                                             ros_node):
-    """The issue's case: one WrenchStamped stamped far in the future from another node
-    (a second publisher on cantilever/force) in the middle of a lockstep run. It is
-    refused and counted; every real sample is still answered, with the voltages of the
-    run without it (the controller used to answer it and then none of the real ones:
-    the plant held its voltage, the run froze)."""
+def _run_beside_a_foreign_force_publisher(launcher, ros_node, foreign_samples, n=600):
+    """A lockstep run of ``n`` samples at 8 mN on the fake sensor while a second publisher
+    on cantilever/force sends ``foreign_samples[k]`` (WrenchStamped messages) just before
+    real sample k. Checks that every real sample was answered with the voltages of the
+    run without them; returns the loop's final /diagnostics values."""
     from geometry_msgs.msg import WrenchStamped
 
     from piezo_force_control.physics import CantileverPlant
-    n, k_bad = 600, 300
     diag = DiagnosticsLog(ros_node)
-    foreign = ros_node.create_publisher(WrenchStamped, 'cantilever/force', 10)
-    bad = WrenchStamped()
-    bad.header.stamp.sec = 2**31 - 1                       # far in the future
-    bad.header.frame_id = 'elsewhere'
-    bad.wrench.force.x = 0.0
-    sent = {}
+    foreign = ros_node.create_publisher(WrenchStamped, 'cantilever/force', 100)
 
-    def send_bad():
-        if 'bad' not in sent:
-            foreign.publish(bad)
-            sent['bad'] = True
-        return True
+    def gate(k):
+        def send():
+            foreign.publish(foreign_samples[k])
+            return True
+        return send
     sensor = FakeLockstepSensor(ros_node, CantileverPlant.from_file(CANTILEVER), n, {},
-                                {k_bad: send_bad}, wait=5.0)
+                                {k: gate(k) for k in foreign_samples}, wait=5.0)
     node = launcher.start('controller', params_file=CONTROLLER, parameters={
         'reference': 8e-3, 'diagnostics_rate': 20.0})
     assert node.wait_for_output(READY, 60), node.output()
@@ -321,10 +312,32 @@ def test_one_far_future_sample_from_a_foreign_node_does_not_stop_the_lockstep(la
     expected = _expected(CantileverPlant.from_file(CANTILEVER), n, {}, 8e-3)
     np.testing.assert_allclose(np.array(sensor.u), expected, rtol=1e-9, atol=1e-12)
     final = diag.wait(LOOP, lambda d: d['samples'] == str(n))
-    # ignored as another publisher's before its stamp is looked at (a far-future stamp
-    # from the kept publisher itself is refused by the supervisor: test_supervisor.py)
-    assert final['force_foreign'] == '1' and final['voltages_published'] == str(n)
-    assert final['tripped'] == 'False'
+    assert final['voltages_published'] == str(n) and final['tripped'] == 'False', final
+    return final
+
+
+def _wrench(stamp_ns: int, force: float = 0.0, frame: str = ''):
+    from geometry_msgs.msg import WrenchStamped
+    msg = WrenchStamped()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    msg.header.frame_id = frame
+    msg.wrench.force.x = force
+    return msg
+
+
+@pytest.mark.ros
+def test_one_far_future_sample_from_a_foreign_node_does_not_stop_the_lockstep(launcher,
+                                                                             ros_node):
+    """The issue's case: one WrenchStamped stamped far in the future from another node
+    (a second publisher on cantilever/force) in the middle of a lockstep run: every real
+    sample is still answered, with the voltages of the run without it (the controller
+    used to answer it and then none of the real ones: the plant held its voltage, the
+    run froze). It is ignored as another publisher's before its stamp is looked at (a
+    far-future stamp from the kept publisher itself is refused by the supervisor:
+    test_supervisor.py)."""
+    final = _run_beside_a_foreign_force_publisher(
+        launcher, ros_node, {300: _wrench((2**31 - 1) * 10**9, frame='elsewhere')})
+    assert final['force_foreign'] == '1', final
 
 
 @pytest.mark.ros
@@ -335,38 +348,11 @@ def test_plausible_samples_from_a_second_force_publisher_are_ignored_and_named(l
     refused the real ones as repeated stamps), driving the plant on a false force. Now
     they are ignored by publisher: every real sample answered with the voltages of the
     run without them, the 20 counted and the publisher named on /diagnostics."""
-    from geometry_msgs.msg import WrenchStamped
-
-    from piezo_force_control.physics import CantileverPlant
-    n, first, count = 600, 300, 20
-    diag = DiagnosticsLog(ros_node)
-    foreign = ros_node.create_publisher(WrenchStamped, 'cantilever/force', 100)
-
-    def send_foreign(k):
-        def gate():
-            msg = WrenchStamped()
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * T_NS, 10**9)
-            msg.wrench.force.x = 0.0
-            foreign.publish(msg)
-            return True
-        return gate
-    sensor = FakeLockstepSensor(ros_node, CantileverPlant.from_file(CANTILEVER), n, {},
-                                {k: send_foreign(k) for k in range(first, first + count)},
-                                wait=5.0)
-    node = launcher.start('controller', params_file=CONTROLLER, parameters={
-        'reference': 8e-3, 'diagnostics_rate': 20.0})
-    assert node.wait_for_output(READY, 60), node.output()
-    assert spin_rounds(ros_node, lambda: sensor.matched()
-                       and foreign.get_subscription_count() >= 1, 60), node.output()
-    sensor._publish()
-    assert spin_rounds(ros_node, sensor.poll, 120), (sensor.k, node.output()[-800:])
-    assert sensor.missing == []
-    expected = _expected(CantileverPlant.from_file(CANTILEVER), n, {}, 8e-3)
-    np.testing.assert_allclose(np.array(sensor.u), expected, rtol=1e-9, atol=1e-12)
-    final = diag.wait(LOOP, lambda d: d['samples'] == str(n))
-    assert final['force_foreign'] == str(count), final
+    final = _run_beside_a_foreign_force_publisher(
+        launcher, ros_node, {k: _wrench(k * T_NS) for k in range(300, 320)})
+    assert final['force_foreign'] == '20', final
     assert 'pid' in final['force_foreign_publishers'], final
-    assert final['stamps_backwards'] == '0' and final['tripped'] == 'False', final
+    assert final['stamps_backwards'] == '0', final
 
 
 class WallPlant:

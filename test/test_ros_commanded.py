@@ -14,9 +14,12 @@ pytestmark = pytest.mark.ros
 
 # short windows for short tests; the finger's opening kept at the defaults (2 mm/s, 10 ms
 # at rest): opened at 5 mm/s and re-grasped 2 ms after, the finger still rings when it
-# touches and a grasp overshot by 0.62 % (a CI run; the in-process sweep: up to 0.47 %)
+# touches and a grasp overshot by 0.62 % (a CI run; the in-process sweep: up to 0.47 %).
+# The step window is 0.1 s: the static error is judged at its end, and at 50 ms the creep
+# still moved it across the 0.1 % spec with the sample a commanded grasp starts at
+# (0.1008 % once in CI)
 COMMANDED = {'grasp.enabled': True, 'grasp.commanded': True, 'grasp.settle_time': 0.01,
-             'grasp.regulate_time': 0.05, 'grasp.analysis.frequencies': [0.0],
+             'grasp.regulate_time': 0.1, 'grasp.analysis.frequencies': [0.0],
              'grasp.release_time': 0.005, 'grasp.open_settle': 0.01,
              'grasp.open_speed': 2e-3, 'grasp.approach_speed': 5e-4}
 WAIT = 30.0

@@ -146,8 +146,10 @@ def test_grasps_back_to_back_each_within_the_specs():
     from test_ros_commanded import COMMANDED
 
     from piezo_force_control.bringup.setup import GripperSetup, run_in_process
-    setup = GripperSetup.default(object_preset='flexible', gap=4e-6,
-                                 overrides={'controller': COMMANDED}, orchestrator={})
+    # (the 50 ms step window it was sized for: four grasps in 6 500 samples; in-process
+    # the start samples are fixed, so the static error at its end is too)
+    setup = GripperSetup.default(object_preset='flexible', gap=4e-6, overrides={
+        'controller': {**COMMANDED, 'grasp.regulate_time': 0.05}}, orchestrator={})
     forces = (4e-3, 6e-3, 8e-3, 4e-3)
     for hold, delay in ((150, 20), (500, 3), (310, 0)):
         state = {'next': 970, 'results': 0, 'grasps': 0, 'grasp_at': None}

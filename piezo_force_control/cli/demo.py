@@ -37,7 +37,7 @@ from ..sim.recording import write_simulation_bag
 from ..files import check_outputs, write_json
 
 HELP = "run the simulated gripper through the paper's experiments (bags, PNG plots, table)"
-#: the objects grasped on the gripper graph (the paper's two and a soft one, issue 14)
+#: the objects grasped on the gripper graph (the paper's two and a soft one)
 GRAPH_PRESETS = ('soft', 'flexible', 'rigid')
 #: N/m, the in-process stiffness sweep (fixed design vs matched to the object)
 SWEEP_STIFFNESS = (200.0, 300.0, 1000.0, 4000.0, 2.0e4, 5.0e4, 1.0e5)

@@ -1,4 +1,4 @@
-"""A force controller matched to the object, chosen at the squeeze (issue 14; no rclpy).
+"""A force controller matched to the object, chosen at the squeeze (no rclpy).
 
 The paper's fixed design covers the object only as a gain uncertainty (Eq. 17, se = 0):
 on a soft object the loop gain falls to sp/(se + sp) and the squeeze slows (20+ ms at

@@ -2,8 +2,8 @@
 
 rclpy 7.1.6 (Jazzy) hands a callback the message info without the publisher's GID (its
 binding keeps only the timestamps and sequence numbers of ``rmw_message_info_t``). The
-cantilever must tell its one driver from any other publisher on ``cantilever/voltage``
-(issue 11), so :class:`AttributedSubscription` takes its messages itself, through rcl's
+cantilever must tell its one driver from any other publisher on ``cantilever/voltage``,
+so :class:`AttributedSubscription` takes its messages itself, through rcl's
 ``rcl_take_serialized_message`` (ctypes), with the whole ``rmw_message_info_t``.
 
 It is an rclpy :class:`~rclpy.waitable.Waitable` holding one rcl subscription, so both

@@ -1,4 +1,4 @@
-"""The gripper's finger as a mode of the force cantilever's mechanics (issue 14).
+"""The gripper's finger as a mode of the force cantilever's mechanics.
 
 The two tips squeeze the object between them: one mechanical system. Exchanging the
 finger's position and the force once per sample between two separately integrated plants

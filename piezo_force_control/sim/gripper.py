@@ -19,11 +19,10 @@ One mechanical system (``paired_finger``)
     used for its own piezo only (delay, amplifier, hysteresis, creep, noise seed; its
     ``actuate`` gives the static deflection psi_f) and its position sensor (``sense``,
     on the tip the force cantilever simulated), under the position loop of
-    :mod:`piezo_force_control.control.position_loop`. Until issue 14 the two plants
-    were integrated apart and exchanged the finger's position and the force once per
-    sample: an explicit coupling through the object's stiffness, which at 10 kHz diverged
-    on lightly damped objects (1e15 N on 10 kN/m at 0.1 N s/m) and rang on the rigid
-    one (0.33-0.77 % overshoot); together, every object is as stable as its physics.
+    :mod:`piezo_force_control.control.position_loop`. Integrated together, every object
+    is as stable as its physics: two plants exchanging the finger's position and the
+    force once per sample would couple explicitly through the object's stiffness, which
+    at 10 kHz diverges on lightly damped objects and rings on the rigid one.
 
 The finger's reference lags one sample
     The finger acts at t_k on the position reference and force set-point of t_(k-1): in
